@@ -22,10 +22,10 @@ from pathlib import Path
 
 import numpy as np
 
-from services.controller import mrac
+from services.algorithms.controllers import mrac
+from services.algorithms.plants.first_order import FirstOrderPlant
 from services.kernels import c31, ffi, lib
 from services.kernels.timer import CycleTimer
-from services.plant.first_order import FirstOrderPlant
 
 REPO = Path(__file__).resolve().parents[1]
 DOC = REPO / "docs" / "benchmarks.md"
@@ -94,7 +94,7 @@ def f64_batch(n: int) -> float:
     def once() -> float:
         cs = ffi.new("mrac_f64_state *")
         t0 = time.perf_counter()
-        lib.mrac_f64_loop(cp, cs, PLANT._phi, PLANT._gam, 0.0, 0.0, ffi.from_buffer("double[]", r),
+        lib.mrac_f64_loop(cp, cs, PLANT.phi, PLANT.gam, 0.0, 0.0, ffi.from_buffer("double[]", r),
                           n, *ptr)
         return time.perf_counter() - t0
 
@@ -125,7 +125,7 @@ def python_control(n: int) -> float:
         sc = p.gamma * p.ts
         th1n, th2n = th1 - sc * f1 * e, th2 + sc * f2 * e
         un = th1n * uc - th2n * y
-        return [PLANT._phi * y + PLANT._gam * un, th1n, th2n, p.p * ym + p.km * uc,
+        return [PLANT.phi * y + PLANT.gam * un, th1n, th2n, p.p * ym + p.km * uc,
                 p.p * f1 + p.g * uc, p.p * f2 + p.g * y]
 
     sys_ = control.nlsys(upd, lambda t, x, u, params: x[0], inputs=1, outputs=1, states=6, dt=TS,
@@ -148,7 +148,7 @@ def plain_c(n: int) -> tuple[float, str]:
     with tempfile.TemporaryDirectory() as d:
         src = Path(d) / "loop.c"
         src.write_text(PLAIN_C % {"ts": TS, "gamma": PARAMS.gamma, "p": PARAMS.p, "km": PARAMS.km,
-                                  "g": PARAMS.g, "phi": PLANT._phi, "gam": PLANT._gam})
+                                  "g": PARAMS.g, "phi": PLANT.phi, "gam": PLANT.gam})
         exe = Path(d) / "loop"
         flags = ["-std=c99", "-O2", "-fno-fast-math", "-ffp-contract=off"]
         subprocess.run([cc, *flags, str(src), "-o", str(exe)], check=True)
@@ -162,7 +162,7 @@ def c31_loop(n: int) -> float:
     m = c31.C31Mrac()
     ent = np.full(n, 10000.0)
     t0 = time.perf_counter()
-    m.loop(PLANT._phi, PLANT._gam, ent, u_scale=1e-4, adc_gain=1e4 / m.params.adc_scale)
+    m.loop(PLANT.phi, PLANT.gam, ent, u_scale=1e-4, adc_gain=1e4 / m.params.adc_scale)
     return n / (time.perf_counter() - t0)
 
 

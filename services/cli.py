@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import argparse
 import sys
-import tomllib
 from pathlib import Path
 from typing import Any
 
+from services.cliutil import parse_assignments
 from services.core.experiment import Experiment, ExperimentError, load
 
 DESCRIPTION = """\
@@ -18,24 +18,6 @@ Each service is its own process; `up` starts a router and all of them for one ex
   adaptlab simulate experiments/mrac_demo.toml      the same step functions in one process
   adaptlab plot runs/demo.mcap -o demo.png          plant vs model, u and the adapted θ
 Run `adaptlab COMMAND --help` for the options of each command."""
-
-
-def parse_value(text: str) -> Any:
-    """``1.5`` -> float, ``true`` -> bool, ``[1, 2]`` -> list, anything else -> the string."""
-    try:
-        return tomllib.loads(f"v = {text}")["v"]
-    except tomllib.TOMLDecodeError:
-        return text
-
-
-def parse_assignments(items: list[str], what: str) -> dict[str, Any]:
-    out = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep or not key:
-            raise SystemExit(f"adaptlab: {what}: expected KEY=VALUE, got {item!r}")
-        out[key.strip()] = parse_value(value.strip())
-    return out
 
 
 def load_experiment(args: argparse.Namespace) -> Experiment:
@@ -132,7 +114,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] == ["sweep"]:  # its own parser, with its own --help
-        from services import sweeps
+        from services.offline import sweeps
         return sweeps.main(argv[1:])
     args = build_parser().parse_args(argv)
     try:
@@ -169,7 +151,7 @@ def _dispatch(args: argparse.Namespace) -> int:
         from services import tools
         return tools.simulate_cmd(load_experiment(args), args)
     if cmd == "compare":
-        from services import compare
+        from services.offline import compare
         try:
             return compare.main(load_experiment(args), args)
         except ValueError as exc:
@@ -184,7 +166,7 @@ def _dispatch(args: argparse.Namespace) -> int:
             print(path)
         return 0
     if cmd == "plot":
-        from services.logger.plot import plot_compare, plot_run
+        from services.offline.plot import plot_compare, plot_run
         if len(args.mcap) == 1:
             plot_run(Path(args.mcap[0]), Path(args.out), title=args.title)
         else:

@@ -188,13 +188,13 @@ def main(exp: Experiment, args: argparse.Namespace) -> int:
         kids.close()
         signal.signal(signal.SIGINT, signal.default_int_handler)
     if rc == 0 and not args.no_logger:
-        from services.logger.summary import summarize
+        from services.offline.summary import summarize
         from services.tools import format_summary
 
         print(format_summary(summarize(out)))
         print(f"log: {out}")
         if args.plot:
-            from services.logger.plot import plot_run
+            from services.offline.plot import plot_run
             plot_run(out, Path(args.plot), title=exp.path.stem)
             print(f"plot: {args.plot}")
     return rc

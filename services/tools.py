@@ -7,29 +7,12 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from services.cliutil import progress_printer
 from services.core.experiment import Experiment
 
 
-def progress_printer(label: str):
-    """Progress of a long one-process run on stderr: one updating line on a terminal, a line
-    every 10% otherwise (logs, CI)."""
-    last = [-1]
-    tty = sys.stderr.isatty()
-
-    def show(k: int, n: int) -> None:
-        pct = int(100 * k / max(n, 1))
-        if pct // 10 != last[0]:
-            last[0] = pct // 10
-            print(f"{chr(13) if tty else ''}{label}: {pct:3d}% ({k}/{n} ticks)",
-                  end="" if tty else "\n", file=sys.stderr, flush=True)
-        if k + 1000 >= n and tty:
-            print(file=sys.stderr)
-
-    return show
-
-
 def simulate_cmd(exp: Experiment, args: argparse.Namespace) -> int:
-    from services.simulate import simulate, simulate_to_mcap
+    from services.offline.simulate import simulate, simulate_to_mcap
 
     show = progress_printer("simulate")
     if args.out:
@@ -47,14 +30,14 @@ def simulate_cmd(exp: Experiment, args: argparse.Namespace) -> int:
     if args.out:
         print(f"log: {args.out}")
         if args.plot:
-            from services.logger.plot import plot_run
+            from services.offline.plot import plot_run
             plot_run(Path(args.out), Path(args.plot), title=exp.path.stem)
             print(f"plot: {args.plot}")
     return 0
 
 
 def config_cmd(args: argparse.Namespace) -> int:
-    from services.cli import parse_assignments
+    from services.cliutil import parse_assignments
     from services.core import bus, codec
     from services.core.keys import Keys
 
@@ -92,14 +75,14 @@ def _fmt(d: dict[str, Any], indent: str = "") -> str:
 
 
 def summary_cmd(path: Path) -> int:
-    from services.logger.summary import summarize
+    from services.offline.summary import summarize
 
     print(format_summary(summarize(path)))
     return 0
 
 
 def format_summary(s: dict[str, Any]) -> str:
-    """The launcher's end-of-run summary, from ``services.logger.summary.summarize``."""
+    """The launcher's end-of-run summary, from ``services.offline.summary.summarize``."""
 
     def num(v: Any, unit: str = "") -> str:
         return "n/a" if v is None else f"{v:.4g}{unit}"

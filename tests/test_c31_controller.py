@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 from conftest import EXPERIMENTS, adaptlab
 
-from services.controller.algorithms import build_controller
-from services.controller.mrac_listing import MracListingF64
+from services.algorithms.chips.c31_mrac_f64 import MracListingF64
+from services.algorithms.registry import build_controller
 from services.core.experiment import load
 from services.logger.mcap_io import read_mcap
-from services.simulate import simulate
+from services.offline.simulate import simulate
 
 
 def test_c31_step_is_pure_and_reports_its_cycle_budget():

@@ -12,7 +12,7 @@ import pytest
 
 from services.logger.export import csv_name, export_csv
 from services.logger.mcap_io import McapLog
-from services.logger.plot import plot_compare, plot_run
+from services.offline.plot import plot_compare, plot_run
 
 B = "adaptlab/l1/"
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"

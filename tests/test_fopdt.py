@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from services.plant.fopdt import FopdtPlant, split_delay
-from services.plant.models import build_plant
+from services.algorithms.plants.fopdt import FopdtPlant, split_delay
+from services.algorithms.registry import build_plant
 
 
 def run(plant: FopdtPlant, u: np.ndarray) -> np.ndarray:

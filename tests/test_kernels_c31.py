@@ -13,8 +13,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from models import c31 as M
 
+from services.algorithms.plants.first_order import FirstOrderPlant
 from services.kernels import c31 as C
-from services.plant.first_order import FirstOrderPlant
 
 
 def xw(e: int, s: int, f: int) -> int:
@@ -341,7 +341,7 @@ def test_c_loop_equals_python_loop_with_first_order_plant() -> None:
     sc = _paper_units(plant)
     n = 20_000
     ent = np.where(np.arange(n) < 10_000, 10000.0, 6000.0)
-    fast = C.C31Mrac().loop(plant._phi, plant._gam, ent, **sc)
+    fast = C.C31Mrac().loop(plant.phi, plant.gam, ent, **sc)
     chip, state, us = C.C31Mrac(), plant.initial_state(), []
     for k in range(n):
         y = plant.output(state, k)
@@ -359,7 +359,7 @@ def test_listing_tracks_reference_model_on_the_motor() -> None:
     n = 400_000  # 40 s, square 10000/5000 with a 20 s period
     ent = np.where((np.arange(n) // 100_000) % 2 == 0, 10000.0, 5000.0)
     chip = C.C31Mrac()
-    r = chip.loop(plant._phi, plant._gam, ent, **_paper_units(plant))
+    r = chip.loop(plant.phi, plant.gam, ent, **_paper_units(plant))
     err = np.abs(r["y"] * 1e4 - r["ym"])
     assert err[:1000].max() > 300  # it starts far away (theta = 0)
     late = slice(200_000, n)
@@ -371,6 +371,6 @@ def test_listing_tracks_reference_model_on_the_motor() -> None:
     assert 9950 <= r["ym"][299_999] <= 10000
     assert chip.counters["overflow"] == chip.counters["underflow"] == 0
     # without adaptation nothing tracks
-    frozen = C.C31Mrac(C.C31MracParams(gama=0.0)).loop(plant._phi, plant._gam, ent[:50_000],
+    frozen = C.C31Mrac(C.C31MracParams(gama=0.0)).loop(plant.phi, plant.gam, ent[:50_000],
                                                        **_paper_units(plant))
     assert np.abs(frozen["y"][-1] * 1e4 - frozen["ym"][-1]) > 9000

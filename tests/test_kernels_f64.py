@@ -8,10 +8,10 @@ import math
 import numpy as np
 import pytest
 
-from services.controller import mrac
+from services.algorithms.controllers import mrac
+from services.algorithms.plants.first_order import FirstOrderPlant
 from services.kernels import ffi, lib
 from services.kernels.f64 import mrac_params as c_params
-from services.plant.first_order import FirstOrderPlant
 
 CASES = [
     mrac.MracParams(ts=1e-4, gamma=2.0),
@@ -46,7 +46,7 @@ def test_step_and_loop_equal_python_bit_for_bit(params: mrac.MracParams) -> None
     cs = ffi.new("mrac_f64_state *")
     outs = {k: np.empty(n) for k in ref}
     buf = {k: ffi.from_buffer("double[]", v) for k, v in outs.items()}
-    yf = lib.mrac_f64_loop(cp, cs, plant._phi, plant._gam, plant.load, 0.0,
+    yf = lib.mrac_f64_loop(cp, cs, plant.phi, plant.gam, plant.load, 0.0,
                            ffi.from_buffer("double[]", r), n, buf["y"], buf["u"], buf["ym"],
                            buf["theta1"], buf["theta2"])
     for k in ref:
@@ -59,7 +59,7 @@ def test_step_and_loop_equal_python_bit_for_bit(params: mrac.MracParams) -> None
 def test_simulate_fast_path_equals_the_step_by_step_loop():
     """`simulate` without a log takes the C batch loop; with a log it steps in Python: same bits."""
     from services.core.experiment import load
-    from services.simulate import simulate
+    from services.offline.simulate import simulate
 
     exp = load("experiments/mrac_demo.toml", {"loop.duration": 30.0, "plant.y0": 0.2,
                                               "controller.params.theta1_0": 0.3})
@@ -72,7 +72,7 @@ def test_simulate_fast_path_equals_the_step_by_step_loop():
 
 @pytest.mark.parametrize("m", [0, 2, 5])
 def test_precomp_kernel_equals_python_bit_for_bit(m: int):
-    from services.controller.precomp import Precompensator
+    from services.algorithms.precomp.static_gain import Precompensator
     from services.kernels.f64 import precomp_run
 
     rng = np.random.default_rng(m)

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from services.logger.mcap_io import McapLog, loop_arrays, read_mcap, topic_arrays
+from services.logger.mcap_io import McapLog, read_mcap
+from services.offline.runs import loop_arrays, topic_arrays
 
 Y = "adaptlab/l1/plant/y"
 U = "adaptlab/l1/plant/u"

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from services.controller import mrac
-from services.plant.first_order import FirstOrderPlant
+from services.algorithms.controllers import mrac
+from services.algorithms.plants.first_order import FirstOrderPlant
 
 
 def run(params: mrac.MracParams, plant: FirstOrderPlant, r: np.ndarray):
@@ -45,7 +45,7 @@ def test_discrete_ideal_parameters_give_perfect_following():
     plant = FirstOrderPlant(ts=0.01, a=1.0, b=2.0)
     p = mrac.MracParams(ts=0.01, am=3.0, bm=4.0, gamma=0.0)
     th1, th2 = mrac.discrete_ideal(1.0, 2.0, p)
-    p = p.with_changes(theta1_0=th1, theta2_0=th2)
+    p = p.with_params(theta1_0=th1, theta2_0=th2)
     y, ym, _ = run(p, plant, square(2000, 0.01, 4.0))
     assert np.max(np.abs(y - ym)) < 1e-12
 

@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from services import sweeps
 from services.core.experiment import load
-from services.simulate import SimResult, simulate
+from services.offline import sweeps
+from services.offline.simulate import SimResult, simulate
 
 EXP = Path(__file__).resolve().parent.parent / "experiments"
 A, B = 1 / 1.4, 1.01  # the motor, eq. 1

@@ -20,7 +20,7 @@ from conftest import REPO
 
 from services.core.experiment import load
 from services.logger.mcap_io import read_mcap
-from services.simulate import simulate
+from services.offline.simulate import simulate
 
 pytestmark = pytest.mark.bus
 

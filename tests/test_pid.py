@@ -6,9 +6,9 @@ import math
 
 import pytest
 
-from services.controller.algorithms import build_controller
-from services.controller.pid import PController, PiController
-from services.plant.fopdt import FopdtPlant
+from services.algorithms.controllers.pid import PController, PiController
+from services.algorithms.plants.fopdt import FopdtPlant
+from services.algorithms.registry import build_controller
 
 
 def close_loop(plant: FopdtPlant, ctl: PController | PiController, r: float, n: int) -> float:

@@ -8,9 +8,10 @@ import msgpack
 import numpy as np
 import pytest
 
+from services.algorithms.discretize import zoh_first_order, zoh_first_order_scipy
+from services.algorithms.plants.first_order import FirstOrderPlant
+from services.algorithms.references.signals import Reference, validate_components, value
 from services.core import codec
-from services.plant.first_order import FirstOrderPlant, zoh_first_order, zoh_first_order_scipy
-from services.reference.signals import Reference, validate_components, value
 
 
 def test_plant_step_response_is_exact_at_the_samples():

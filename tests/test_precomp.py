@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from services.controller.pid import PController
-from services.controller.precomp import Precompensator
-from services.controller.precomp_loop import plateaus, run_loop, section_4_4, square_wave
-from services.plant.fopdt import FopdtPlant
+from services.algorithms.controllers.pid import PController
+from services.algorithms.plants.fopdt import FopdtPlant
+from services.algorithms.precomp.static_gain import Precompensator
+from services.offline.precomp_loop import run_loop, section_4_4, square_wave, trace_plateaus
 
 # ---- the update law and its timing, by hand -------------------------------------------------
 
@@ -186,12 +186,12 @@ def test_section_4_4_bhat(loops: tuple[dict, dict]) -> None:
 
 def test_section_4_4_steady_state_errors(loops: tuple[dict, dict]) -> None:
     comp, raw = loops
-    for pc, pr in zip(plateaus(comp), plateaus(raw), strict=True):
-        if pc["t0"] == 25.0:  # the 5 s right after the drop: both loops still settling
+    for pc, pr in zip(trace_plateaus(comp), trace_plateaus(raw), strict=True):
+        if pc["t_start"] == 25.0:  # the 5 s right after the drop: both loops still settling
             continue
-        assert pr["err"] == pytest.approx((1 - pr["bstar"]) * pr["r"], abs=1e-3)  # eq. 4.5
-        assert abs(pc["err"]) < 0.01 * pc["r"], pc
+        assert pr["e_ss"] == pytest.approx((1 - pr["bstar"]) * pr["r"], abs=1e-3)  # eq. 4.5
+        assert abs(pc["e_ss"]) < 0.01 * pc["r"], pc
     # the uncompensated error grows with the gain drop (r = 2 plateaus before and after 25 s)
-    before = next(p for p in plateaus(raw) if p["t1"] < 25.0 and p["t0"] == 20.0)
-    after = next(p for p in plateaus(raw) if p["t0"] == 40.0)
-    assert after["err"] > 2 * before["err"] > 0.6
+    before = next(p for p in trace_plateaus(raw) if p["t_end"] < 25.0 and p["t_start"] == 20.0)
+    after = next(p for p in trace_plateaus(raw) if p["t_start"] == 40.0)
+    assert after["e_ss"] > 2 * before["e_ss"] > 0.6

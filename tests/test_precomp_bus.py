@@ -17,10 +17,10 @@ import pytest
 from conftest import EXPERIMENTS, adaptlab, spawn, wait_until
 
 from services.cli import main as cli_main
-from services.controller.precomp_loop import loop_static_gain
 from services.core.experiment import load
 from services.logger.mcap_io import read_mcap
-from services.simulate import simulate
+from services.offline.metrics import loop_static_gain
+from services.offline.simulate import simulate
 
 pytestmark = pytest.mark.bus
 

@@ -13,13 +13,13 @@ import numpy as np
 import pytest
 from conftest import EXPERIMENTS, adaptlab
 
+from services.algorithms.chips.hc11_precomp import Hc11PrecompAlgo
+from services.algorithms.chips.hc11_precomp_f64 import Hc11PrecompF64
 from services.cli import main as cli_main
-from services.controller.precomp_hc11 import Hc11PrecompAlgo
-from services.controller.precomp_hc11_f64 import Hc11PrecompF64
 from services.core.experiment import load
 from services.kernels.hc11 import adc_word
 from services.logger.mcap_io import read_mcap
-from services.simulate import simulate
+from services.offline.simulate import simulate
 
 EXP = EXPERIMENTS / "precomp_hc11.toml"
 # yy = b*_chip rf1 on the chip for y = b* rf [V/V]: PORTC = rf1 $1840/256, rf = PORTC vref/256,

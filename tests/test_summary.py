@@ -11,7 +11,8 @@ import pytest
 from scipy.integrate import quad
 
 from services.logger.mcap_io import McapLog
-from services.logger.summary import iae, overshoot, step_overshoots, summarize, tick_gaps
+from services.offline.metrics import iae, overshoot, step_overshoots
+from services.offline.summary import summarize, tick_gaps
 
 
 def second_order_step(t: np.ndarray, zeta: float, wn: float) -> np.ndarray:

@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.logger.mcap_io import McapLog, loop_arrays
-from services.logger.summary import plateau_errors
+from services.logger.mcap_io import McapLog
+from services.offline.metrics import plateaus
+from services.offline.runs import loop_arrays
 
 
 def test_plateau_error_is_the_settled_offset_of_a_first_order_response():
@@ -20,7 +21,7 @@ def test_plateau_error_is_the_settled_offset_of_a_first_order_response():
     a = np.exp(-(1 + K * kp) / T * ts)  # the closed loop's pole
     for k in range(1, t.size):
         y[k] = a * y[k - 1] + (1 - a) * bstar * r[k - 1]
-    plats = plateau_errors(t, y, r)
+    plats = plateaus(t, y, r)
     assert [p["r"] for p in plats] == [2.0, 1.0, 2.0, 1.0]
     for p in plats:
         assert p["e_ss"] == pytest.approx((1 - bstar) * p["r"], rel=1e-6)

@@ -13,7 +13,7 @@ from conftest import adaptlab, client_session, spawn, wait_past_tick, wait_until
 
 from services.core.experiment import load
 from services.logger.mcap_io import read_mcap
-from services.simulate import simulate
+from services.offline.simulate import simulate
 
 pytestmark = pytest.mark.bus
 ROOT = "adaptlab/mrac_swap"

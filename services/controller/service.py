@@ -19,9 +19,9 @@ from typing import Any
 
 import zenoh
 
-from services.controller.algorithms import build_controller
-from services.controller.handover import shadow_step, take_over
+from services.algorithms.registry import build_controller
 from services.core import bus, codec, messages
+from services.core.arbiter import shadow_step, take_over
 from services.core.experiment import ControllerSpec, Experiment
 from services.core.keys import Keys
 from services.core.runtime import ConfigEndpoint, Stop, declare_alive, setup_logging

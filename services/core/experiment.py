@@ -44,7 +44,7 @@ class PrecompSpec:
     name: str
     enabled: bool  # whether ``up`` and ``simulate`` include it; ``adaptlab precomp`` runs it anyway
     params: dict[str, Any]  # float64: gamma, b0, bmin, bmax, m; hc11: gamma_mag, parb0, vref
-    arith: str = "float64"  # "hc11": the 68HC11 program (services/controller/precomp_hc11.py)
+    arith: str = "float64"  # "hc11": the 68HC11 program (services/algorithms/chips/hc11_precomp.py)
 
 
 @dataclass(frozen=True)
@@ -155,9 +155,8 @@ def _check_values(ck: _Checker, params: dict, where: str) -> None:
 
 
 def parse(doc: dict[str, Any], path: Path) -> Experiment:
-    from services.controller.algorithms import BUILDERS as CONTROLLERS
-    from services.plant.models import BUILDERS as PLANTS
-    from services.reference.signals import validate_components
+    from services.algorithms.references.signals import validate_components
+    from services.algorithms.registry import PLANTS, controller_algorithms, controller_ariths
 
     ck = _Checker(path)
     loop = ck.table(doc, "loop", "[loop]")
@@ -210,9 +209,9 @@ def parse(doc: dict[str, Any], path: Path) -> Experiment:
     for c, where in zip(raw_ctrls, wheres, strict=True):
         if not isinstance(c, dict):
             raise ck.fail(where, "a table", c)
-        algorithm = ck.string(c, "algorithm", where, choices=tuple(sorted(CONTROLLERS)))
+        algorithm = ck.string(c, "algorithm", where, choices=tuple(controller_algorithms()))
         cname = ck.name(c, "name", where, algorithm)
-        arith = ck.string(c, "arith", where, "float64", ("float64", "c31", "hc11"))
+        arith = ck.string(c, "arith", where, "float64", tuple(controller_ariths()))
         params = dict(ck.table(c, "params", f"{where}.params", required=False))
         _check_values(ck, params, f"{where}.params")
         ctrls.append(ControllerSpec(cname, algorithm, arith, params))
@@ -244,8 +243,8 @@ PRECOMP_NUMBERS = ("gamma", "b0", "bmin", "bmax")
 def _precomp(ck: _Checker, doc: dict[str, Any]) -> PrecompSpec | None:
     """``[precomp]``: checked by constructing the Precompensator (or, with ``arith = "hc11"``, the
     chip program), whose ValueError names the field."""
-    from services.controller.precomp import ARITHS, build_precomp
-    from services.reference.signals import DEFAULT_WINDOW
+    from services.algorithms.references.signals import DEFAULT_WINDOW
+    from services.algorithms.registry import PRECOMPS, build_precomp
 
     if "precomp" not in doc:
         return None
@@ -254,7 +253,7 @@ def _precomp(ck: _Checker, doc: dict[str, Any]) -> PrecompSpec | None:
     enabled = t.get("enabled", True)
     if not isinstance(enabled, bool):
         raise ck.fail("[precomp].enabled", "true or false", enabled)
-    arith = ck.string(t, "arith", "[precomp]", "float64", ARITHS)
+    arith = ck.string(t, "arith", "[precomp]", "float64", tuple(sorted(PRECOMPS)))
     params = {k: v for k, v in t.items() if k not in ("name", "enabled", "arith")}
     m = params.get("m", 0)
     if arith == "float64":
@@ -265,7 +264,7 @@ def _precomp(ck: _Checker, doc: dict[str, Any]) -> PrecompSpec | None:
             raise ck.fail("[precomp].m", "a whole number of samples >= 0", m)
     spec = PrecompSpec(name, enabled, params, arith)
     try:
-        m = build_precomp(spec).m  # hc11: m = 4, the program's SBRCorr
+        m = build_precomp(spec.arith, spec.params).m  # hc11: m = 4, the program's SBRCorr
     except TypeError as exc:
         raise ExperimentError(f"{ck.path}: [precomp]: {_clean(exc)}") from None
     except ValueError as exc:
@@ -277,8 +276,7 @@ def _precomp(ck: _Checker, doc: dict[str, Any]) -> PrecompSpec | None:
 
 def _build_check(exp: Experiment, ck: _Checker) -> None:
     """Construct every algorithm once so a wrong parameter name or value fails here, not mid-run."""
-    from services.controller.algorithms import build_controller
-    from services.plant.models import build_plant
+    from services.algorithms.registry import build_controller, build_plant
 
     names = [c.name for c in exp.controllers]
     try:

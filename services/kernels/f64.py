@@ -6,13 +6,15 @@ The C performs the same IEEE operations in the same order as the pure-Python ste
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
-from services.controller.mrac import MracParams
 from services.kernels._ckernels import ffi, lib
 
 
-def mrac_params(p: MracParams):
+def mrac_params(p: Any):
+    """The C struct of an MRAC's parameters (services/algorithms/controllers/mrac.py: MracParams)."""
     cp = ffi.new("mrac_f64_params *")
     cp.ts, cp.gamma, cp.alpha, cp.p, cp.km, cp.g = p.ts, p.gamma, p.alpha, p.p, p.km, p.g
     cp.normalized = int(p.normalized)
@@ -21,7 +23,7 @@ def mrac_params(p: MracParams):
     return cp
 
 
-def mrac_loop(p: MracParams, phi: float, gam: float, load: float, y0: float,
+def mrac_loop(p: Any, phi: float, gam: float, load: float, y0: float,
               r: np.ndarray) -> dict[str, np.ndarray]:
     """MRAC on ``y+ = phi y + gam (u + load)``: per-tick y, u, ym, e, theta1, theta2."""
     r = np.ascontiguousarray(r, dtype=float)

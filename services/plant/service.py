@@ -17,7 +17,8 @@ from typing import Any
 
 import zenoh
 
-from services.core import bus, codec, messages
+from services.algorithms.registry import build_plant
+from services.core import arbiter, bus, codec, messages
 from services.core.clock import Pacer
 from services.core.experiment import Experiment
 from services.core.keys import Keys
@@ -29,12 +30,10 @@ from services.core.runtime import (
     setup_logging,
     wait_alive,
 )
-from services.plant.models import build_plant
 
 PROGRESS_EVERY_S = 0.5
 CLOCK_EVERY = 10  # ticks between plant/clock messages (the reference runs ahead on them)
 WAKE = b"adaptlab-wake"  # attachment of the local sample that wakes a plant waiting for u
-FALLBACKS = ("standby", "hold", "safe")
 
 
 class _Resender:
@@ -142,10 +141,7 @@ class PlantService:
         self._status("switch", k, owner=owner or "", epoch=self.epoch, why=why)
 
     def _fallback_owner(self) -> str | None:
-        if self.args.fallback == "standby":
-            standby = sorted(self.alive_ctrls - {self.owner})
-            return standby[0] if standby else None
-        return None
+        return arbiter.fallback_owner(self.args.fallback, self.alive_ctrls, self.owner)
 
     def _check_owner(self, k: int) -> None:
         if self.owner_lost.is_set():
@@ -170,18 +166,17 @@ class PlantService:
         except codec.Reject as r:
             self.rejects.add(self.keys.u, r.reason, str(r))
             return None
-        if msg["controller"] != self.owner:
-            self.rejects.add(self.keys.u, "not_owner", msg["controller"])
-            return None
-        if msg["epoch"] != self.epoch:
-            self.rejects.add(self.keys.u, "stale_epoch", f"got {msg['epoch']}, at {self.epoch}")
+        why = arbiter.reject_u(msg["controller"], msg["epoch"], self.owner, self.epoch)
+        if why is not None:
+            detail = msg["controller"] if why == "not_owner" else f"got {msg['epoch']}, at {self.epoch}"
+            self.rejects.add(self.keys.u, why, detail)
             return None
         return msg
 
     def _wait_u(self, k: int, y_of: Any, resender: _Resender) -> float:
         while True:
             if self.owner is None:  # nobody drives: hold the last u, or the safe value
-                return self.u_hold if self.args.fallback != "safe" else float(self.args.safe_u)
+                return arbiter.idle_u(self.args.fallback, self.u_hold, float(self.args.safe_u))
             sample = self.sub_u.recv()
             if sample.attachment is not None and sample.attachment.to_bytes() == WAKE:
                 self._check_owner(k)
@@ -257,13 +252,9 @@ class PlantService:
                 else:
                     pacer.wait()
                     got = self._latest_u(k) if self.owner is not None else None
-                    if got is None and self.owner is None and self.args.fallback == "safe":
-                        u = float(self.args.safe_u)
-                    elif got is None:
-                        self.late += 1
-                        u = self.u_hold
-                    else:
-                        u = got
+                    u, late = arbiter.applied_u(got, self.owner, self.args.fallback, self.u_hold,
+                                                float(self.args.safe_u))
+                    self.late += int(late)
                 self.u_hold = u
                 self.pub_applied.put(codec.encode(messages.applied_msg(k, t, u, self.owner or "")))
                 state = self.model.step(state, u, k)
@@ -310,7 +301,7 @@ def add_args(p: argparse.ArgumentParser) -> None:
                         "deadlines, default) or time.sleep to the same deadlines")
     p.add_argument("--spin-us", type=float, default=0.0, metavar="US",
                    help="realtime, C timer: busy-wait the last US microseconds before each deadline")
-    p.add_argument("--fallback", choices=FALLBACKS, default="standby",
+    p.add_argument("--fallback", choices=arbiter.FALLBACKS, default="standby",
                    help="when the owner controller leaves the bus: hand the actuator to the first "
                         "standby controller (default), hold the last u, or apply --safe-u")
     p.add_argument("--wait-logger", action="store_true",

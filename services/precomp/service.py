@@ -29,7 +29,8 @@ from typing import Any
 
 import zenoh
 
-from services.controller.precomp import PrecompState, build_precomp
+from services.algorithms.precomp.static_gain import PrecompState
+from services.algorithms.registry import build_precomp
 from services.controller.service import ReferenceBuffer
 from services.core import bus, codec, messages
 from services.core.experiment import NAME_RE, Experiment, ExperimentError, PrecompSpec
@@ -50,7 +51,7 @@ class PrecompService:
         self.s = s
         self.log = setup_logging(spec.name[:10], args.verbose)
         self.keys = k = Keys(exp.loop)
-        self.pre = build_precomp(spec)  # float64 Precompensator or the hc11 program, same shape
+        self.pre = build_precomp(spec.arith, spec.params, exp.ts)  # float64 or the hc11 program
         self.rejects = codec.Rejects(self.log)
         self.pub_rf = bus.publisher(s, k.rf(spec.name))
         self.pub_state = bus.publisher(s, k.precomp_state(spec.name))

@@ -14,11 +14,11 @@ from typing import Any
 
 import zenoh
 
+from services.algorithms.references.signals import DEFAULT_WINDOW, Reference, validate_components
 from services.core import bus, codec, messages
 from services.core.experiment import Experiment
 from services.core.keys import Keys
 from services.core.runtime import ConfigEndpoint, Stop, declare_alive, setup_logging
-from services.reference.signals import DEFAULT_WINDOW, Reference, validate_components
 
 MAX_EVERY = 1000  # a clock claiming more would make us publish far ahead for nothing
 

@@ -12,8 +12,9 @@ further into the limit, ``i`` is held instead of integrated.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields, replace
-from typing import Any
+from dataclasses import dataclass
+
+from services.algorithms.shapes import ControllerBase
 
 
 def _check_limits(u_min: float | None, u_max: float | None) -> None:
@@ -29,9 +30,6 @@ def _clip(v: float, u_min: float | None, u_max: float | None) -> float:
     return v
 
 
-def _params(obj: Any) -> dict[str, Any]:
-    return {f.name: getattr(obj, f.name) for f in fields(obj) if f.init and f.name != "algorithm"}
-
 
 @dataclass(frozen=True, slots=True)
 class PState:
@@ -39,7 +37,7 @@ class PState:
 
 
 @dataclass(frozen=True, slots=True)
-class PController:
+class PController(ControllerBase):
     ts: float
     kp: float = 1.0
     u_min: float | None = None
@@ -68,11 +66,7 @@ class PController:
         """``G_c(1)``, for ``b*`` (eq. 4.4)."""
         return self.kp
 
-    def with_params(self, **changes: Any) -> PController:
-        return replace(self, **changes)
 
-    def params(self) -> dict[str, Any]:
-        return _params(self)
 
 
 @dataclass(frozen=True, slots=True)
@@ -82,7 +76,7 @@ class PiState:
 
 
 @dataclass(frozen=True, slots=True)
-class PiController:
+class PiController(ControllerBase):
     ts: float
     kp: float = 1.0
     ki: float = 1.0
@@ -120,8 +114,4 @@ class PiController:
         """``G_c(1)``: infinite with integral action (then ``b* = 1``)."""
         return math.inf if self.ki != 0.0 else self.kp
 
-    def with_params(self, **changes: Any) -> PiController:
-        return replace(self, **changes)
 
-    def params(self) -> dict[str, Any]:
-        return _params(self)

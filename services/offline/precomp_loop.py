@@ -14,9 +14,10 @@ from typing import Any
 
 import numpy as np
 
-from services.controller.pid import PController
-from services.controller.precomp import Precompensator
-from services.plant.fopdt import FopdtPlant
+from services.algorithms.controllers.pid import PController
+from services.algorithms.plants.fopdt import FopdtPlant
+from services.algorithms.precomp.static_gain import Precompensator
+from services.offline.metrics import loop_static_gain, plateaus
 
 Reference = Callable[[int], float]
 
@@ -34,13 +35,6 @@ def square_wave(
         return high if first == high_first else low
 
     return r
-
-
-def loop_static_gain(gc: float, gp: float) -> float:
-    """``b* = G_c(1) G_p(1)/(1 + G_c(1) G_p(1))`` (eq. 4.4); integral action gives 1."""
-    if math.isinf(gc):
-        return 1.0
-    return gc * gp / (1.0 + gc * gp)
 
 
 def run_loop(
@@ -81,29 +75,11 @@ def run_loop(
     return out
 
 
-def plateaus(trace: Mapping[str, np.ndarray], tail: float = 1.0) -> list[dict[str, float]]:
-    """Per plateau (r and b* both constant): means over its last ``tail`` seconds.
-
-    ``err = r - y`` is the steady-state tracking error; ``bhat`` is NaN without precompensator.
-    """
-    r, bstar, t = trace["r"], trace["bstar"], trace["t"]
-    n_tail = max(1, round(tail / (t[1] - t[0]))) if len(t) > 1 else 1
-    cuts = np.flatnonzero((np.diff(r) != 0) | (np.diff(bstar) != 0)) + 1
-    edges = [0, *cuts.tolist(), len(r)]
-    out = []
-    for a, b in zip(edges[:-1], edges[1:], strict=True):
-        s = slice(max(a, b - n_tail), b)
-        out.append(
-            {
-                "t0": float(t[a]),
-                "t1": float(t[b - 1]),
-                "r": float(r[a]),
-                "bstar": float(bstar[a]),
-                "err": float(np.mean(r[s] - trace["y"][s])),
-                "bhat": float(np.mean(trace["bhat"][s])),
-            }
-        )
-    return out
+def trace_plateaus(trace: Mapping[str, np.ndarray], tail: float = 1.0) -> list[dict[str, float]]:
+    """``metrics.plateaus`` of a ``run_loop`` trace, cut where r or b* changes, over the last
+    ``tail`` seconds, with ``bstar`` and the tail mean ``bhat_tail`` (NaN without precompensator)."""
+    return plateaus(trace["t"], trace["y"], trace["r"], tail_s=tail, cut=trace["bstar"], min_len=1,
+                    extra={"bstar": trace["bstar"], "bhat": trace["bhat"]})
 
 
 # Section 4.4 (eqs. 4.17-4.20). The square's period is not given in the thesis: we take 20 s

@@ -6,7 +6,7 @@ step relative to the signal's *own* steady value (the model's DC gain ``b_m/a_m`
 so overshoot past the reference would be meaningless), the IAE of ``e = y - y_m``, and the final
 θ against the perfect-following values ``(b_m/b, (a_m - a)/b)``.
 
-CLI: ``python -m services.sweeps EXP.toml --ratios 0.3,0.5,1,1.5,2,3,4 [--plot FIG.png]``.
+CLI: ``python -m services.offline.sweeps EXP.toml --ratios 0.3,0.5,1,1.5,2,3,4 [--plot FIG.png]``.
 """
 
 from __future__ import annotations
@@ -20,48 +20,20 @@ from typing import Any
 
 import numpy as np
 
-from services.controller.mrac import MracParams, continuous_ideal, discrete_ideal
+from services.algorithms.controllers.mrac import MracParams, continuous_ideal, discrete_ideal
+from services.algorithms.registry import build_plant
 from services.core.experiment import Experiment, ExperimentError, load
-from services.logger.summary import iae, overshoot
-from services.plant.models import build_plant
-from services.simulate import SimResult, simulate
+from services.offline.metrics import iae, step_overshoots, step_windows
+from services.offline.simulate import SimResult, simulate
 
 DEFAULT_RATIOS = (0.3, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0)
 
 
-def step_windows(r: np.ndarray, min_hold: int = 3) -> list[tuple[int, int]]:
-    """(start, end) index pairs of the segments where a piecewise-constant ``r`` holds a new value.
-
-    The first segment counts when it starts away from 0 (the loop starts at rest); segments
-    shorter than ``min_hold`` samples (a sampled ramp) are skipped.
-    """
-    r = np.asarray(r, dtype=float)
-    scale = max(1.0, float(np.max(np.abs(r)))) if r.size else 1.0
-    changes = [int(i) + 1 for i in np.flatnonzero(np.abs(np.diff(r)) > 1e-9 * scale)]
-    starts = ([0] if r.size and abs(r[0]) > 1e-9 * scale else []) + changes
-    ends = changes + [r.size]
-    ends = [next(e for e in ends if e > s) for s in starts]
-    return [(s, e) for s, e in zip(starts, ends, strict=True) if e - s >= min_hold]
-
-
-def own_overshoots(x: np.ndarray, r: np.ndarray, rel_tol: float = 1e-3) -> list[float]:
-    """Overshoot [%] of ``x`` in every reference-step window, past its own steady value.
-
-    Steady value: ``x`` at the end of the window (the next step); step size: steady value minus
-    ``x`` at the step. A window where ``x`` moves by less than ``rel_tol`` of max |x| gives nan
-    (no step to speak of, e.g. while θ1 is still 0).
-    """
-    x = np.asarray(x, dtype=float)
-    scale = float(np.nanmax(np.abs(x))) if x.size else 0.0
-    out: list[float] = []
-    for s, e in step_windows(r):
-        w = x[s:e]
-        ss = float(w[-1])
-        if not (math.isfinite(ss) and abs(ss - w[0]) > rel_tol * max(scale, 1e-12)):
-            out.append(math.nan)
-            continue
-        out.append(overshoot(w, float(w[0]), ss))
-    return out
+def own_overshoots(x: np.ndarray, r: np.ndarray) -> list[float]:
+    """Overshoot [%] of ``x`` past its own settled value after every step of ``r``, the start
+    counting as a step from 0 (the loop starts at rest); nan where ``x`` did not move."""
+    t = np.arange(len(x), dtype=float)
+    return [s["overshoot_pct"] for s in step_overshoots(t, x, r, initial_from=0.0)]
 
 
 def sign_changes(x: np.ndarray, rel_floor: float = 0.01) -> int:
@@ -113,8 +85,8 @@ def metrics(exp: Experiment, res: SimResult | None = None, late_steps: int = 2) 
     th1_d, th2_d = discrete_ideal(a, b, params)
     ym = res.outputs["ym"]
     os_y = own_overshoots(res.y, res.r)
-    wins = step_windows(res.r)
-    first = slice(*wins[0]) if wins else slice(None)
+    wins = step_windows(res.r, initial_from=0.0)
+    first = slice(*wins[0][:2]) if wins else slice(None)
     return {
         "am": params.am, "bm": params.bm, "bm_over_b": params.bm / b,
         "iae": iae(res.t, res.y, ym),
@@ -183,37 +155,6 @@ def plot_sweep(rows: Sequence[dict[str, float]], out_png: str, limit_pct: float 
     fig.savefig(out_png, dpi=80)
 
 
-def plot_runs(exps: Sequence[Experiment], out_png: str, labels: Sequence[str] | None = None) -> None:
-    """Simulate each experiment; one row per run: y and y_m (left), θ1 and θ2 with ideals (right)."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(9.0, 2.2 * len(exps)))
-    FigureCanvasAgg(fig)
-    axes = fig.subplots(len(exps), 2, squeeze=False, sharex=True)
-    for i, exp in enumerate(exps):
-        res = simulate(exp)
-        m = metrics(exp, res)
-        label = labels[i] if labels else exp.path.stem
-        ax, bx = axes[i]
-        ax.plot(res.t, res.r, color="0.6", lw=0.8, drawstyle="steps-post", label="$u_c$")
-        ax.plot(res.t, res.outputs["ym"], "C1--", lw=1.0, label="$y_m$")
-        ax.plot(res.t, res.y, "C0", lw=0.9, label="$y$")
-        ax.set_ylabel("[V]")
-        ax.set_title(label, fontsize=9, loc="left")
-        bx.plot(res.t, res.outputs["theta1"], "C4", lw=0.9, label=r"$\theta_1$")
-        bx.plot(res.t, res.outputs["theta2"], "C5", lw=0.9, label=r"$\theta_2$")
-        for v, c in ((m["theta1_ideal"], "C4"), (m["theta2_ideal"], "C5")):
-            bx.axhline(v, color=c, ls=":", lw=0.8)
-        if i == 0:
-            ax.legend(fontsize=7, loc="lower right")
-            bx.legend(fontsize=7, loc="lower right")
-    for ax in axes[-1]:
-        ax.set_xlabel("t [s]")
-    fig.tight_layout()
-    fig.savefig(out_png, dpi=80)
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="adaptlab sweep", description=__doc__.splitlines()[0])
     p.add_argument("experiment", help="base experiment TOML (first-order plant, mrac controller)")
@@ -224,7 +165,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                    help="override a field of the base experiment (as for simulate); repeatable")
     p.add_argument("--markdown", action="store_true", help="print a Markdown table")
     args = p.parse_args(argv)
-    from services.cli import parse_assignments  # lazy: the CLI may import this module
+    from services.cliutil import parse_assignments
     try:
         ratios = [float(v) for v in args.ratios.split(",") if v.strip()]
     except ValueError:

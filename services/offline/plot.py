@@ -14,7 +14,7 @@ from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from .mcap_io import loop_arrays
+from services.offline.runs import loop_arrays
 
 # panel -> [(array name, label, style kwargs)]; a panel is drawn when any series has data
 _PANELS: list[tuple[str, list[tuple[str, str, dict]]]] = [

@@ -35,9 +35,10 @@ non-finite samples before they reach a precompensator; ``adc_word`` raises on th
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass
 from typing import Any
 
+from services.algorithms.shapes import Params
 from services.kernels import hc11
 from services.kernels._ckernels import ffi, lib
 
@@ -60,7 +61,9 @@ def chip_level(k: int) -> float:
 
 
 @dataclass(frozen=True)
-class Hc11PrecompAlgo:
+class Hc11PrecompAlgo(Params):
+    NOT_PARAMS = ("arith",)
+
     gamma_mag: int = 0x0019  # |gamma| in 8.8: $19/256 = 0.0977 (the listing's "0.1")
     parb0: int = 0x0100  # ParB at reset: 1.0 in chip units
     vref: float = 5.0  # A/D VRH and D/A full scale [V]
@@ -150,8 +153,4 @@ class Hc11PrecompAlgo:
         }
         return bytes(ffi.buffer(s)), out
 
-    def with_params(self, **changes: Any) -> Hc11PrecompAlgo:
-        return replace(self, **changes)
 
-    def params(self) -> dict[str, Any]:
-        return {f.name: getattr(self, f.name) for f in fields(self) if f.name != "arith"}

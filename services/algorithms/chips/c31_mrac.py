@@ -15,10 +15,10 @@ pure function and a lockstep run equals ``simulate`` bit for bit on this path to
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass
 from typing import Any
 
-from services.controller.mrac_listing import INT32, ListingConstants
+from services.algorithms.chips.c31_mrac_f64 import INT32, ListingConstants
 from services.kernels import c31
 from services.kernels._ckernels import ffi, lib
 
@@ -71,9 +71,4 @@ class C31MracController(ListingConstants):
         }
         return bytes(ffi.buffer(m)), out
 
-    def with_params(self, **changes: Any) -> C31MracController:
-        return replace(self, **changes)
 
-    def params(self) -> dict[str, Any]:
-        return {f.name: getattr(self, f.name) for f in fields(self)
-                if f.name not in ("algorithm", "arith")}

@@ -17,24 +17,12 @@ so the model is the exact ZOH of its local linearization.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import signal
 
-
-def zoh_first_order(a: float, b: float, ts: float) -> tuple[float, float]:
-    """Exact ZOH of ``b/(s+a)``: ``y+ = φ y + Γ u`` (closed form; equals scipy's cont2discrete)."""
-    if a == 0.0:
-        return 1.0, b * ts
-    return math.exp(-a * ts), -b / a * math.expm1(-a * ts)
-
-
-def zoh_first_order_scipy(a: float, b: float, ts: float) -> tuple[float, float]:
-    ad, bd, _, _, _ = signal.cont2discrete(
-        (np.array([[-a]]), np.array([[b]]), np.eye(1), np.zeros((1, 1))), ts, method="zoh"
-    )
-    return float(ad[0, 0]), float(bd[0, 0])
+from services.algorithms.discretize import zoh_first_order, zoh_first_order_scipy
+from services.algorithms.shapes import Params
 
 
 @dataclass(frozen=True, slots=True)
@@ -43,7 +31,7 @@ class FirstOrderState:
 
 
 @dataclass(frozen=True, slots=True)
-class FirstOrderPlant:
+class FirstOrderPlant(Params):
     ts: float
     a: float = 1.0 / 1.4
     b: float = 1.01
@@ -56,14 +44,14 @@ class FirstOrderPlant:
     nl_kb: float = 0.3
     nl_yref: float = 2.0
     kind: str = "first_order"
-    _phi: float = field(init=False, repr=False, compare=False)
-    _gam: float = field(init=False, repr=False, compare=False)
+    phi: float = field(init=False, repr=False, compare=False)
+    gam: float = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         # LTI coefficients from scipy once; the nonlinear path recomputes them per sample.
         phi, gam = zoh_first_order_scipy(self.a, self.b, self.ts)
-        object.__setattr__(self, "_phi", phi)
-        object.__setattr__(self, "_gam", gam)
+        object.__setattr__(self, "phi", phi)
+        object.__setattr__(self, "gam", gam)
 
     def initial_state(self) -> FirstOrderState:
         return FirstOrderState(self.y0)
@@ -85,15 +73,11 @@ class FirstOrderPlant:
         if self.nonlinear:
             phi, gam = zoh_first_order(*self.local_params(state.y), self.ts)
         else:
-            phi, gam = self._phi, self._gam
+            phi, gam = self.phi, self.gam
         return FirstOrderState(phi * state.y + gam * (u + self.load))
 
     def truth(self, state: FirstOrderState) -> dict[str, float]:
         a, b = self.local_params(state.y)
         return {"a": a, "b": b, "load": self.load, "static_gain": b / a if a else math.inf}
 
-    def with_params(self, **changes: object) -> FirstOrderPlant:
-        return replace(self, **changes)
 
-    def params(self) -> dict[str, object]:
-        return {f.name: getattr(self, f.name) for f in fields(self) if f.init}

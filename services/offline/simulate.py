@@ -17,14 +17,12 @@ from typing import Any
 
 import numpy as np
 
-from services.controller.algorithms import build_controller
-from services.controller.handover import shadow_step, take_over
-from services.controller.precomp import build_precomp
+from services.algorithms.references.signals import Reference
+from services.algorithms.registry import build_controller, build_plant, build_precomp
 from services.core import messages
+from services.core.arbiter import shadow_step, take_over
 from services.core.experiment import Experiment
 from services.core.keys import Keys
-from services.plant.models import build_plant
-from services.reference.signals import Reference
 
 
 @dataclass
@@ -68,7 +66,7 @@ def simulate(exp: Experiment, log: Callable[[str, dict[str, Any]], None] | None 
     cstates = {name: c.initial_state() for name, c in ctrls.items()}
     pspec = exp.precomp_on
     # ``precomp`` replaces the experiment's precompensator (``adaptlab compare``, the hc11 twin)
-    pre = (precomp or build_precomp(pspec)) if pspec is not None else None
+    pre = (precomp or build_precomp(pspec.arith, pspec.params, exp.ts)) if pspec is not None else None
     qs = pre.initial_state() if pre is not None else None  # from rest: rf_{-1..-m} = 0, b̂ = b0
     prev_owner, prev_outs = owner, {}
     last_truth = None
@@ -141,7 +139,7 @@ def _batch(exp: Experiment) -> SimResult | None:
                     [(exp.event_tick(e), e.set["signal"]) for e in exp.reference_events])
     n = exp.ticks
     r = np.array([ref.at(k) for k in range(n)])
-    o = mrac_loop(ctrl.params_, plant._phi, plant._gam, plant.load, plant.y0, r)
+    o = mrac_loop(ctrl, plant.phi, plant.gam, plant.load, plant.y0, r)
     truth = plant.truth(plant.initial_state())
     return SimResult(np.arange(n) * exp.ts, o["y"], o["u"], r,
                      {f: o[f] for f in ("u", "theta1", "theta2", "ym", "e")},

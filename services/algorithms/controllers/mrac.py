@@ -2,8 +2,9 @@
 
 Continuous design: plant ``b/(s+a)``, model ``b_m/(s+a_m)``, law ``u = θ1 uc - θ2 y``,
 ``dθ1/dt = -γ (a_m/(p+a_m) uc) e`` and ``dθ2/dt = +γ (a_m/(p+a_m) y) e`` (the sign of eq. 15 is a
-typo, see SPEC §1). Discretized exactly at the loop's sample time: the model and both sensitivity
-filters are zero-order-hold first-order sections, the θ integrators are forward Euler.
+typo: eq. 17 and the DSP listing agree on +γ). Discretized exactly at the loop's sample time:
+the model and both sensitivity filters are zero-order-hold first-order sections, the θ
+integrators are forward Euler.
 
 Timing follows the sampled loop: at tick k the plant has already integrated ``u_{k-1}``, so the
 model output ``y_m[k]`` (compared to ``y[k]``) is built from ``uc`` up to ``k-1``, and so are the
@@ -17,11 +18,18 @@ the paper's dependence of the right γ on the reference amplitude.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
+from typing import Any
+
+from services.algorithms.discretize import zoh_first_order
+from services.algorithms.shapes import ControllerBase
 
 
 @dataclass(frozen=True, slots=True)
-class MracParams:
+class MracParams(ControllerBase):
+    """The MRAC's parameters, and the controller itself (the shape of services/algorithms/shapes.py):
+    its methods are the module's functions below, which keep the paper's notation."""
+
     ts: float
     am: float = 1.0 / 1.4
     bm: float = 1.01
@@ -37,14 +45,44 @@ class MracParams:
     km: float = field(init=False)
     g: float = field(init=False)
 
-    def __post_init__(self) -> None:
-        one_minus_p = -math.expm1(-self.am * self.ts)
-        object.__setattr__(self, "p", math.exp(-self.am * self.ts))
-        object.__setattr__(self, "g", one_minus_p)
-        object.__setattr__(self, "km", self.bm / self.am * one_minus_p)
+    algorithm = "mrac"
 
-    def with_changes(self, **changes: object) -> MracParams:
-        return replace(self, **changes)
+    def __post_init__(self) -> None:
+        p, g = zoh_first_order(self.am, self.am, self.ts)
+        object.__setattr__(self, "p", p)
+        object.__setattr__(self, "g", g)
+        object.__setattr__(self, "km", zoh_first_order(self.am, self.bm, self.ts)[1])
+
+    def initial_state(self) -> MracState:
+        return initial_state(self)
+
+    def step(self, state: MracState, r: float, y: float) -> tuple[MracState, dict]:
+        return step(self, state, r, y)
+
+    def standby_step(self, state: MracState, r: float, y: float) -> tuple[MracState, dict]:
+        return step(self, state, r, y, adapt=False)
+
+    def adopt(self, state: MracState, owner_out: dict[str, Any]) -> MracState:
+        if "theta1" in owner_out and "theta2" in owner_out:
+            return adopt(state, owner_out["theta1"], owner_out["theta2"])
+        return state
+
+    def with_params(self, **changes: Any) -> MracParams:
+        return replace(self, **bounds_as_tuples(changes))
+
+    def params(self) -> dict[str, Any]:
+        return {f.name: getattr(self, f.name) for f in fields(self) if f.init}
+
+
+def bounds_as_tuples(d: dict[str, Any]) -> dict[str, Any]:
+    """TOML and msgpack give lists; bounds are stored as tuples, and ±inf where unbounded (None)."""
+    out = {}
+    for k, v in d.items():
+        if k.endswith("_bounds"):
+            lo, hi = v
+            v = (-math.inf if lo is None else float(lo), math.inf if hi is None else float(hi))
+        out[k] = v
+    return out
 
 
 @dataclass(frozen=True, slots=True)
@@ -111,8 +149,7 @@ def discrete_ideal(a: float, b: float, params: MracParams) -> tuple[float, float
     Plant ``y+ = φ y + Γ u``; with ``u = θ1 uc - θ2 y`` the loop is ``y+ = (φ - Γθ2) y + Γθ1 uc``,
     equal to ``y_m+ = p y_m + k_m uc`` when ``θ1 = k_m/Γ`` and ``θ2 = (φ - p)/Γ``.
     """
-    phi = math.exp(-a * params.ts)
-    gam = b * params.ts if a == 0 else -b / a * math.expm1(-a * params.ts)
+    phi, gam = zoh_first_order(a, b, params.ts)
     return params.km / gam, (phi - params.p) / gam
 
 

@@ -25,8 +25,9 @@ with 0 outside ``[bmin, bmax]`` (rf divides by b̂), ``bmin <= b0 <= bmax``, ``m
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields, replace
-from typing import Any
+from dataclasses import dataclass
+
+from services.algorithms.shapes import Params
 
 
 @dataclass(frozen=True, slots=True)
@@ -38,7 +39,7 @@ class PrecompState:
 
 
 @dataclass(frozen=True, slots=True)
-class Precompensator:
+class Precompensator(Params):
     gamma: float = 0.1
     b0: float = 1.0
     bmin: float = 0.1
@@ -101,24 +102,3 @@ class Precompensator:
             "clamp_count": nxt.clamps,
         }
         return nxt, out
-
-    def with_params(self, **changes: Any) -> Precompensator:
-        return replace(self, **changes)
-
-    def params(self) -> dict[str, Any]:
-        return {f.name: getattr(self, f.name) for f in fields(self)}
-
-
-ARITHS = ("float64", "hc11")
-
-
-def build_precomp(spec: Any) -> Any:
-    """The precompensator a ``PrecompSpec`` names: this float one, or with ``arith = "hc11"`` the
-    68HC11 program (services/controller/precomp_hc11.py), which has the same shape."""
-    if spec.arith == "hc11":
-        from services.controller.precomp_hc11 import Hc11PrecompAlgo  # needs the C kernels
-
-        return Hc11PrecompAlgo(**spec.params)
-    if spec.arith != "float64":
-        raise ValueError(f"arith: expected one of {', '.join(ARITHS)}, got {spec.arith!r}")
-    return Precompensator(**spec.params)

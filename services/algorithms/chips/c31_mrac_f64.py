@@ -10,8 +10,10 @@ services/controller/mrac.py, which ``compare`` shows separately).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass
 from typing import Any, NamedTuple
+
+from services.algorithms.shapes import ControllerBase
 
 INT32 = (-(2**31), 2**31 - 1)
 
@@ -30,7 +32,7 @@ def _fix(x: float) -> int:
 
 
 @dataclass(frozen=True)
-class ListingConstants:
+class ListingConstants(ControllerBase):
     """What the paper's DSP program holds in its data memory (printed values), and our units."""
 
     ts: float
@@ -76,9 +78,4 @@ class MracListingF64(ListingConstants):
                "u_int": u}
         return ListingState(sal_ant, amant, bamant, teta1, teta2), out
 
-    def with_params(self, **changes: Any) -> MracListingF64:
-        return replace(self, **changes)
 
-    def params(self) -> dict[str, Any]:
-        return {f.name: getattr(self, f.name) for f in fields(self)
-                if f.name not in ("algorithm", "arith")}

@@ -5,126 +5,17 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, TypedDict
+from typing import Any
 
 import numpy as np
 
-from .mcap_io import loop_arrays, loops, read_mcap, split_key
+from services.logger.mcap_io import read_mcap
+from services.offline.metrics import Step, iae, plateaus, step_overshoots
+from services.offline.runs import loop_arrays, loops, split_key
 
 # topics that carry k but are not published once per tick
 _NOT_TICK_KEYED = ("run/status", "plant/truth", "plant/clock", "plant/timing")
 _MAX_LISTED = 1000  # cap on listed missing ticks so a dead topic cannot bloat the summary
-
-
-class Step(TypedDict):
-    t: float  # time of the first sample at the new reference value
-    r_from: float
-    r_to: float
-    overshoot_pct: float
-
-
-def iae(t: np.ndarray, y: np.ndarray, ym: np.ndarray) -> float:
-    """Integral of |y - ym| dt by the trapezoid rule over samples where all are finite."""
-    t, y, ym = (np.asarray(a, dtype=float) for a in (t, y, ym))
-    ok = np.isfinite(t) & np.isfinite(y) & np.isfinite(ym)
-    if ok.sum() < 2:
-        return math.nan
-    e = np.abs(y[ok] - ym[ok])
-    return float(np.sum(0.5 * (e[1:] + e[:-1]) * np.diff(t[ok])))
-
-
-def overshoot(y: np.ndarray, r_step_from: float, r_step_to: float) -> float:
-    """Percent by which ``y`` goes past ``r_step_to``, relative to the step size.
-
-    Works for steps in either direction (a down-step overshoots below). 0 when ``y`` never
-    passes the target; nan when ``y`` has no finite sample.
-    """
-    size = r_step_to - r_step_from
-    if size == 0:
-        raise ValueError("step of size zero has no overshoot")
-    s = (np.asarray(y, dtype=float) - r_step_from) / size  # 0 before, 1 at the target
-    s = s[np.isfinite(s)]
-    if s.size == 0:
-        return math.nan
-    return float(max(0.0, s.max() - 1.0) * 100.0)
-
-
-def _ffill(r: np.ndarray) -> np.ndarray:
-    r = np.asarray(r, dtype=float).copy()
-    idx = np.where(np.isfinite(r), np.arange(r.size), 0)
-    np.maximum.accumulate(idx, out=idx)
-    return r[idx]
-
-
-def step_overshoots(
-    t: np.ndarray,
-    y: np.ndarray,
-    r: np.ndarray,
-    initial_from: float | None = None,
-    min_hold: int = 3,
-) -> list[Step]:
-    """Overshoot of ``y`` after every step of a piecewise-constant reference ``r``.
-
-    The overshoot is the textbook one of the *response*: how far ``y`` goes past the value it
-    settles at within the window (its last sample), relative to how far it moved (from its
-    value just before the step). A model with DC gain 1.414 answering a unit step settles at
-    1.414, not at 1, so comparing with the reference would call a gain an overshoot.
-
-    A step is a change of ``r`` that then holds for at least ``min_hold`` samples (so a
-    sampled ramp or sine yields no steps). The response window runs to the next step. With
-    ``initial_from``, the start of the record counts as a step from that value (e.g. y[0]).
-    Missing reference samples (nan) hold the previous value.
-    """
-    t, y = np.asarray(t, dtype=float), np.asarray(y, dtype=float)
-    r = _ffill(r)
-    if r.size == 0 or not np.isfinite(r).any():
-        return []
-    first = int(np.argmax(np.isfinite(r)))
-    scale = max(1.0, float(np.nanmax(np.abs(r))))
-    change = np.zeros(r.size, dtype=bool)
-    change[first + 1 :] = np.abs(np.diff(r[first:])) > 1e-9 * scale
-    starts = [int(i) for i in np.flatnonzero(change)]
-    bounds = starts + [r.size]
-    held = [i for i, j in zip(starts, bounds[1:], strict=True) if j - i >= min_hold]
-    steps: list[tuple[int, float]] = [(i, float(r[i - 1])) for i in held]
-    if initial_from is not None and r[first] != initial_from:
-        steps.insert(0, (first, float(initial_from)))
-    # window ends at the next change of r, held or not
-    all_changes = sorted(set(starts) | {r.size})
-    out: list[Step] = []
-    for i, r_from in steps:
-        end = next(c for c in all_changes if c > i)
-        win = y[i:end]
-        fin = win[np.isfinite(win)]
-        y_from = float(y[i - 1]) if i > 0 and np.isfinite(y[i - 1]) else r_from
-        if fin.size == 0 or fin[-1] == y_from:
-            pct = math.nan
-        else:
-            pct = overshoot(win, y_from, float(fin[-1]))
-        out.append(Step(t=float(t[i]), r_from=r_from, r_to=float(r[i]), overshoot_pct=pct))
-    return out
-
-
-def plateau_errors(t: np.ndarray, y: np.ndarray, r: np.ndarray, tail: float = 0.1) -> list[dict]:
-    """Steady-state error ``r - y`` per plateau of a piecewise-constant reference: the mean over
-    the last ``tail`` fraction of the plateau (thesis Ilustr. 23-24 compare these)."""
-    t, y, r = (np.asarray(a, dtype=float) for a in (t, y, r))
-    r = _ffill(r)
-    ok = np.isfinite(r)
-    if not ok.any():
-        return []
-    edges = [int(np.argmax(ok))] + [int(i) + 1 for i in np.flatnonzero(np.diff(r) != 0)] + [r.size]
-    out = []
-    for i, j in zip(edges[:-1], edges[1:], strict=True):
-        if j - i < 3:
-            continue
-        a = max(i, j - max(1, int(round(tail * (j - i)))))
-        e = r[a:j] - y[a:j]
-        e = e[np.isfinite(e)]
-        if e.size:
-            out.append({"t_start": float(t[i]), "t_end": float(t[j - 1]), "r": float(r[i]),
-                        "e_ss": float(e.mean())})
-    return out
 
 
 def tick_gaps(ks: Sequence[int]) -> dict[str, Any]:
@@ -213,7 +104,7 @@ def summarize(path: str | Path, loop: str | None = None) -> dict[str, Any]:
                      "overshoot_y_pct": _num(s["overshoot_pct"]),
                      "overshoot_ym_pct": _num(by_t.get((s["t"], s["r_to"]), math.nan))}
                     for s in steps_y]
-    out["plateaus"] = plateau_errors(t, y, r) if r is not None and y is not None else []
+    out["plateaus"] = plateaus(t, y, r) if r is not None and y is not None else []
     out["final"] = {name: _last_finite(a.get(name))
                     for name in ("theta1", "theta2", "bhat", "bstar", "static_gain") if name in a}
     timing = log.get(f"adaptlab/{out['loop']}/plant/timing", [])

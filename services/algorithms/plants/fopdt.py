@@ -22,9 +22,11 @@ change of ``tau`` re-pads or trims the delay line with its oldest value.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field
 
 import numpy as np
+
+from services.algorithms.shapes import Params
 
 
 def split_delay(tau: float, ts: float) -> tuple[int, float]:
@@ -54,7 +56,7 @@ class FopdtState:
 
 
 @dataclass(frozen=True, slots=True)
-class FopdtPlant:
+class FopdtPlant(Params):
     ts: float
     K: float = 1.0
     T: float = 1.0
@@ -117,8 +119,4 @@ class FopdtPlant:
     def truth(self, state: FopdtState) -> dict[str, float]:
         return {"K": self.K, "T": self.T, "tau": self.tau, "load": self.load, "static_gain": self.K}
 
-    def with_params(self, **changes: object) -> FopdtPlant:
-        return replace(self, **changes)
 
-    def params(self) -> dict[str, object]:
-        return {f.name: getattr(self, f.name) for f in fields(self) if f.init}

@@ -1,12 +1,12 @@
 """``adaptlab compare EXP.toml``: an emulated-chip path next to the same program in float64.
 
 The experiment names the emulated path (``arith = "c31"`` ...); its twin is the same program,
-same constants and units, in IEEE double (``TWINS``). Both run the one-process simulation of
+same constants and units, in IEEE double (the registry's twin). Both run the one-process simulation of
 the same loop, so the printed differences (max and RMS of u and of the adapted parameters)
 are what the chip's arithmetic alone changes.
 
 An experiment whose ``[precomp]`` runs ``arith = "hc11"`` compares the precompensator instead
-(``PRECOMP_TWINS``: the 68HC11 program in float64, same converters), with the experiment's
+(its twin: the 68HC11 program in float64, same converters), with the experiment's
 controller in both runs: rows ``rf`` and ``bhat`` (the precompensator's) and ``u``.
 """
 
@@ -15,32 +15,12 @@ from __future__ import annotations
 import argparse
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
+from services.algorithms.registry import PRECOMPS, controller_twin, emulated_paths, precomp_twin
 from services.core.experiment import Experiment
-from services.simulate import SimResult, simulate
-
-
-def _mrac_listing(exp: Experiment, params: dict[str, Any]) -> Any:
-    from services.controller.mrac_listing import MracListingF64
-
-    keep = {f for f in MracListingF64.__dataclass_fields__ if f not in ("ts", "algorithm", "arith")}
-    return MracListingF64(ts=exp.ts, **{k: v for k, v in params.items() if k in keep})
-
-
-TWINS: dict[tuple[str, str], Callable[[Experiment, dict[str, Any]], Any]] = {
-    ("mrac", "c31"): _mrac_listing,
-}
-
-def _hc11_precomp(exp: Experiment, params: dict[str, Any]) -> Any:
-    from services.controller.precomp_hc11_f64 import Hc11PrecompF64
-
-    return Hc11PrecompF64(**params)
-
-
-PRECOMP_TWINS: dict[str, Callable[[Experiment, dict[str, Any]], Any]] = {"hc11": _hc11_precomp}
+from services.offline.simulate import SimResult, simulate
 
 COMPARED = ("u", "theta1", "theta2", "ym", "bhat", "rf")
 PRECOMP_COMPARED = ("rf", "bhat", "u")  # rf and bhat are the precompensator's (precomp.<field>)
@@ -49,7 +29,7 @@ PRECOMP_COMPARED = ("rf", "bhat", "u")  # rf and bhat are the precompensator's (
 def emulated(exp: Experiment) -> tuple[str, str]:
     """What ``compare`` compares: ("precomp", arith) or ("controller", arith)."""
     pspec = exp.precomp_on
-    if pspec is not None and pspec.arith in PRECOMP_TWINS:
+    if pspec is not None and PRECOMPS[pspec.arith].twin is not None:
         return "precomp", pspec.arith
     return "controller", exp.controller.arith
 
@@ -62,16 +42,16 @@ def compare(exp: Experiment, progress: Callable[[int, int], None] | None = None
         pspec = exp.precomp_on
         assert pspec is not None
         emu = simulate(exp, progress=progress)
-        ref = simulate(exp, progress=progress, precomp=PRECOMP_TWINS[arith](exp, pspec.params))
+        ref = simulate(exp, progress=progress, precomp=precomp_twin(arith, pspec.params, exp.ts))
         compared, prefix = PRECOMP_COMPARED, "precomp."
     else:
-        twin = TWINS.get((spec.algorithm, spec.arith))
+        twin = controller_twin(spec.algorithm, spec.arith, exp.ts, spec.params)
         if twin is None:
-            have = ", ".join([f"{a}/{m}" for a, m in TWINS] + [f"precomp/{m}" for m in PRECOMP_TWINS])
+            have = ", ".join(emulated_paths())
             raise ValueError(f"{exp.path}: controller {spec.name!r} runs {spec.algorithm}/"
                              f"{spec.arith}; compare needs an emulated path ({have})")
         emu = simulate(exp, progress=progress)
-        ref = simulate(exp, progress=progress, controller=twin(exp, spec.params))
+        ref = simulate(exp, progress=progress, controller=twin)
         compared, prefix = COMPARED, ""
     stats = {}
     for f in compared:
@@ -111,7 +91,7 @@ def plot(emu: SimResult, ref: SimResult, arith: str, out: Path, title: str) -> N
 
 
 def main(exp: Experiment, args: argparse.Namespace) -> int:
-    from services.tools import progress_printer
+    from services.cliutil import progress_printer
 
     emu, ref, stats = compare(exp, progress_printer("compare"))
     what, arith = emulated(exp)

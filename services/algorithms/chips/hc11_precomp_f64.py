@@ -1,7 +1,7 @@
 """The 68HC11 precompensator program (Appendix A) transliterated to float64.
 
 Same ISR order, constants, units and converters as ``arith = "hc11"``
-(services/controller/precomp_hc11.py): read y (``ADR1 = adc_word(y, vref)``,
+(services/algorithms/chips/hc11_precomp.py): read y (``ADR1 = adc_word(y, vref)``,
 ``yy = 19 ADR1/256``); SBRBINV with the old b (``rf1 = level/b``, level 3 or 4 toggling every
 $0100 samples); SDA = rf1; SBRADAPTA ``b += gamma rfm (yy - rfm b)/(1 + rfm²)`` clamped to
 ``[$000C, $0200]/256``; SBRCorr (``rfm`` = rf1 of 4 samples ago); SBRDAOUT
@@ -14,10 +14,11 @@ the dead band, the ``1 + rfm²`` byte wrap, the bit-15 clamp test) is replaced b
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass
 from typing import Any, NamedTuple
 
-from services.controller.precomp_hc11 import CHIP_GAIN, HALF_PERIOD, LEVELS, M
+from services.algorithms.chips.hc11_precomp import CHIP_GAIN, HALF_PERIOD, LEVELS, M
+from services.algorithms.shapes import Params
 from services.kernels import hc11
 
 
@@ -31,7 +32,9 @@ class TwinState(NamedTuple):
 
 
 @dataclass(frozen=True)
-class Hc11PrecompF64:
+class Hc11PrecompF64(Params):
+    NOT_PARAMS = ("arith",)
+
     gamma_mag: int = 0x0019
     parb0: int = 0x0100
     vref: float = 5.0
@@ -81,8 +84,4 @@ class Hc11PrecompF64:
         }
         return TwinState(b, line, cont, ban, cmin, cmax), out
 
-    def with_params(self, **changes: Any) -> Hc11PrecompF64:
-        return replace(self, **changes)
 
-    def params(self) -> dict[str, Any]:
-        return {f.name: getattr(self, f.name) for f in fields(self) if f.name != "arith"}

@@ -1,0 +1,1 @@
+"""Pure algorithms: controllers, plants, references, precompensators, emulated chips; no I/O."""

@@ -1,0 +1,1 @@
+"""Controllers: the Controller shape of services/algorithms/shapes.py."""

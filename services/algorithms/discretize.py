@@ -1,0 +1,23 @@
+"""Exact zero-order-hold sampling, shared by the plants and the controllers' reference models."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy import signal
+
+
+def zoh_first_order(a: float, b: float, ts: float) -> tuple[float, float]:
+    """Exact ZOH of ``b/(s+a)``: ``y+ = φ y + Γ u`` (closed form; equals scipy's cont2discrete)."""
+    if a == 0.0:
+        return 1.0, b * ts
+    return math.exp(-a * ts), -b / a * math.expm1(-a * ts)
+
+
+def zoh_first_order_scipy(a: float, b: float, ts: float) -> tuple[float, float]:
+    """The same through ``scipy.signal.cont2discrete`` (what the LTI plant uses once)."""
+    ad, bd, _, _, _ = signal.cont2discrete(
+        (np.array([[-a]]), np.array([[b]]), np.eye(1), np.zeros((1, 1))), ts, method="zoh"
+    )
+    return float(ad[0, 0]), float(bd[0, 0])

@@ -1,0 +1,1 @@
+"""Plant models: the PlantModel shape of services/algorithms/shapes.py."""

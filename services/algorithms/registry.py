@@ -1,0 +1,163 @@
+"""The one registry: every controller, plant model and precompensator by name and arithmetic.
+
+The experiment loader, ``simulate``, ``compare`` and the services find algorithms only here, so
+adding one touches this file plus its own. A controller or precompensator that ran on a chip
+the C kernels emulate (``arith`` other than float64) names its float64 twin: the same program,
+same constants and units, in IEEE double, which ``adaptlab compare`` runs beside it. Builders
+import lazily: the chips need the compiled kernels, the loader only the names.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+Builder = Callable[[float, dict[str, Any]], Any]  # (ts, params) -> algorithm object
+
+
+@dataclass(frozen=True)
+class Entry:
+    build: Builder
+    twin: Builder | None = None  # the float64 twin of an emulated program (compare)
+    about: str = ""
+
+
+def _mrac(ts: float, p: dict[str, Any]) -> Any:
+    from services.algorithms.controllers.mrac import MracParams, bounds_as_tuples
+
+    return MracParams(ts=ts, **bounds_as_tuples(p))
+
+
+def _p(ts: float, p: dict[str, Any]) -> Any:
+    from services.algorithms.controllers.pid import PController
+
+    return PController(ts=ts, **p)
+
+
+def _pi(ts: float, p: dict[str, Any]) -> Any:
+    from services.algorithms.controllers.pid import PiController
+
+    return PiController(ts=ts, **p)
+
+
+def _mrac_c31(ts: float, p: dict[str, Any]) -> Any:
+    from services.algorithms.chips.c31_mrac import C31MracController
+
+    return C31MracController(ts=ts, **p)
+
+
+def _mrac_c31_twin(ts: float, p: dict[str, Any]) -> Any:
+    from services.algorithms.chips.c31_mrac_f64 import MracListingF64
+
+    # the twin holds the listing's constants only, not the chip's cycle model
+    keep = set(MracListingF64.__dataclass_fields__) - {"ts", "algorithm", "arith"}
+    return MracListingF64(ts=ts, **{k: v for k, v in p.items() if k in keep})
+
+
+# (algorithm, arith) -> Entry
+CONTROLLERS: dict[tuple[str, str], Entry] = {
+    ("mrac", "float64"): Entry(_mrac, about="MIT-rule MRAC, plain or normalized (paper eqs. 9-26)"),
+    ("p", "float64"): Entry(_p, about="proportional controller (thesis ch. IV's existing loop)"),
+    ("pi", "float64"): Entry(_pi, about="PI with clamping anti-windup"),
+    ("mrac", "c31"): Entry(_mrac_c31, twin=_mrac_c31_twin,
+                           about="the paper's DSP listing on an emulated TMS320C31"),
+}
+
+
+def _plant(module: str, cls: str) -> Builder:
+    def build(ts: float, p: dict[str, Any]) -> Any:
+        from importlib import import_module
+
+        return getattr(import_module(f"services.algorithms.plants.{module}"), cls)(ts=ts, **p)
+
+    return build
+
+
+PLANTS: dict[str, Entry] = {
+    "first_order": Entry(_plant("first_order", "FirstOrderPlant"),
+                         about="b/(s+a), optional operating-point nonlinearity (paper eqs. 1, 4-5)"),
+    "fopdt": Entry(_plant("fopdt", "FopdtPlant"), about="K e^{-τs}/(Ts+1), fractional dead time"),
+    "pt326": Entry(_plant("pt326", "Pt326Plant"),
+                   about="Feedback PT326 thermal process with throttle (thesis 3.4, docs/pt326.md)"),
+}
+
+
+def _precomp_float(ts: float, p: dict[str, Any]) -> Any:
+    from services.algorithms.precomp.static_gain import Precompensator
+
+    return Precompensator(**p)
+
+
+def _precomp_hc11(ts: float, p: dict[str, Any]) -> Any:
+    from services.algorithms.chips.hc11_precomp import Hc11PrecompAlgo
+
+    return Hc11PrecompAlgo(**p)
+
+
+def _precomp_hc11_twin(ts: float, p: dict[str, Any]) -> Any:
+    from services.algorithms.chips.hc11_precomp_f64 import Hc11PrecompF64
+
+    return Hc11PrecompF64(**p)
+
+
+# arith -> Entry
+PRECOMPS: dict[str, Entry] = {
+    "float64": Entry(_precomp_float, about="normalized-gradient b̂, rf = r_{t+m}/b̂ (thesis eqs. 4.7-4.16)"),
+    "hc11": Entry(_precomp_hc11, twin=_precomp_hc11_twin,
+                  about="the thesis's Appendix A program on an emulated 68HC11"),
+}
+
+
+def controller_algorithms() -> list[str]:
+    return sorted({a for a, _ in CONTROLLERS})
+
+
+def controller_ariths() -> list[str]:
+    return sorted({m for _, m in CONTROLLERS})
+
+
+def _controller_entry(algorithm: str, arith: str) -> Entry:
+    if algorithm not in controller_algorithms():
+        raise ValueError(f"unknown controller algorithm {algorithm!r}; known: {controller_algorithms()}")
+    entry = CONTROLLERS.get((algorithm, arith))
+    if entry is None:
+        have = sorted(f"{a}/{m}" for a, m in CONTROLLERS)
+        raise ValueError(f"arith {arith!r} is not available for algorithm {algorithm!r} "
+                         f"(available: {', '.join(have)})")
+    return entry
+
+
+def build_controller(algorithm: str, ts: float, params: dict[str, Any], arith: str = "float64") -> Any:
+    return _controller_entry(algorithm, arith).build(ts, params)
+
+
+def controller_twin(algorithm: str, arith: str, ts: float, params: dict[str, Any]) -> Any | None:
+    """The float64 twin of an emulated controller, or None."""
+    twin = _controller_entry(algorithm, arith).twin
+    return None if twin is None else twin(ts, params)
+
+
+def build_plant(model: str, ts: float, params: dict[str, Any]) -> Any:
+    entry = PLANTS.get(model)
+    if entry is None:
+        raise ValueError(f"unknown plant model {model!r}; known: {sorted(PLANTS)}")
+    return entry.build(ts, params)
+
+
+def build_precomp(arith: str, params: dict[str, Any], ts: float = 0.0) -> Any:
+    entry = PRECOMPS.get(arith)
+    if entry is None:
+        raise ValueError(f"arith: expected one of {', '.join(sorted(PRECOMPS))}, got {arith!r}")
+    return entry.build(ts, params)
+
+
+def precomp_twin(arith: str, params: dict[str, Any], ts: float = 0.0) -> Any | None:
+    twin = PRECOMPS[arith].twin
+    return None if twin is None else twin(ts, params)
+
+
+def emulated_paths() -> list[str]:
+    """What ``compare`` can compare: algorithm/arith pairs with a twin."""
+    return ([f"{a}/{m}" for (a, m), e in CONTROLLERS.items() if e.twin]
+            + [f"precomp/{m}" for m, e in PRECOMPS.items() if e.twin])

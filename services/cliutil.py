@@ -1,0 +1,43 @@
+"""What the command line shares and nothing else imports from the CLI: KEY=VALUE parsing and progress."""
+
+from __future__ import annotations
+
+import sys
+import tomllib
+from typing import Any
+
+
+def parse_value(text: str) -> Any:
+    """``1.5`` -> float, ``true`` -> bool, ``[1, 2]`` -> list, anything else -> the string."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def parse_assignments(items: list[str], what: str) -> dict[str, Any]:
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise SystemExit(f"adaptlab: {what}: expected KEY=VALUE, got {item!r}")
+        out[key.strip()] = parse_value(value.strip())
+    return out
+
+
+def progress_printer(label: str):
+    """Progress of a long one-process run on stderr: one updating line on a terminal, a line
+    every 10% otherwise (logs, CI)."""
+    last = [-1]
+    tty = sys.stderr.isatty()
+
+    def show(k: int, n: int) -> None:
+        pct = int(100 * k / max(n, 1))
+        if pct // 10 != last[0]:
+            last[0] = pct // 10
+            print(f"{chr(13) if tty else ''}{label}: {pct:3d}% ({k}/{n} ticks)",
+                  end="" if tty else "\n", file=sys.stderr, flush=True)
+        if k + 1000 >= n and tty:
+            print(file=sys.stderr)
+
+    return show

@@ -1,0 +1,65 @@
+"""The actuator arbiter: who drives, whose u is applied, what happens when nobody does. Pure.
+
+The plant owns the actuator (as a hardware interface does): it applies the ``u`` of the current
+owner and epoch only. A controller that does not own it still steps on every tick (shadow),
+with its algorithm's ``standby_step`` (MRAC: adaptation frozen); at the tick it takes over it
+``adopt``s the previous owner's outputs of the tick before, so u does not jump. When the owner
+leaves, the fallback policy decides: the first standby controller, hold the last u, or a safe
+value. The plant service, the controller service and ``simulate`` all decide through these
+functions (docs/architecture.md, docs/topics.md "owner/epoch").
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from services.algorithms.shapes import Controller
+
+FALLBACKS = ("standby", "hold", "safe")
+
+
+def shadow_step(ctrl: Controller, state: Any, r: float, y: float, active: bool) -> tuple[Any, dict]:
+    """One controller's step on a tick: a normal step when it drives, else its standby step."""
+    return ctrl.step(state, r, y) if active else ctrl.standby_step(state, r, y)
+
+
+def take_over(ctrl: Controller, state: Any, previous_owner_out: dict[str, Any] | None) -> Any:
+    """The state a new owner starts from: adopted from the previous owner's last outputs."""
+    return state if previous_owner_out is None else ctrl.adopt(state, previous_owner_out)
+
+
+def fallback_owner(policy: str, alive: set[str], leaving: str | None) -> str | None:
+    """Who drives after ``leaving`` left: the first standby alive (by name) or nobody."""
+    if policy == "standby":
+        standby = sorted(alive - {leaving})
+        return standby[0] if standby else None
+    return None
+
+
+def reject_u(controller: str, epoch: int, owner: str | None, current_epoch: int) -> str | None:
+    """Why a u is not applied (a reject reason), or None when it comes from the owner's epoch."""
+    if controller != owner:
+        return "not_owner"
+    if epoch != current_epoch:
+        return "stale_epoch"
+    return None
+
+
+def idle_u(policy: str, u_hold: float, safe_u: float) -> float:
+    """The u applied while nobody drives: the safe value, or the last u held."""
+    return safe_u if policy == "safe" else u_hold
+
+
+def applied_u(got: float | None, owner: str | None, policy: str, u_hold: float,
+              safe_u: float) -> tuple[float, bool]:
+    """Realtime: the u applied at a deadline, and whether it counts as late.
+
+    ``got`` is the owner's u for this tick if it came in time. Otherwise the last u is held and
+    counted late, except that with nobody driving under the ``safe`` policy the safe value is
+    applied (not a lateness: no u was expected).
+    """
+    if got is not None:
+        return got, False
+    if owner is None and policy == "safe":
+        return safe_u, False
+    return u_hold, True

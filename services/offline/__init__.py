@@ -1,0 +1,1 @@
+"""Offline tools: simulate, compare, sweeps, run analysis, summaries, plots, design."""

@@ -1,0 +1,162 @@
+"""A logged run as arrays: topics by field, loops in a file, one loop's signals aligned on ticks.
+
+The analysis view of an MCAP log (the file format itself is services/logger/mcap_io.py).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from services.logger.mcap_io import read_mcap
+from services.offline.metrics import forward_fill, loop_static_gain
+
+
+def topic_arrays(
+    messages: Iterable[Mapping[str, Any]], field: str, dtype: Any = float
+) -> np.ndarray:
+    """Column ``field`` of ``messages`` as an array.
+
+    With a float dtype, missing fields, ``None`` (non-finite on disk) and non-numeric values
+    become ``nan``; with ``dtype=object`` the raw values are returned (missing -> None).
+    """
+    if np.dtype(dtype) == np.dtype(object):
+        return np.array([m.get(field) for m in messages], dtype=object)
+    vals = []
+    for m in messages:
+        v = m.get(field)
+        ok = isinstance(v, int | float) and not isinstance(v, bool)
+        vals.append(v if ok else math.nan)
+    return np.asarray(vals, dtype=dtype)
+
+
+def split_key(key: str) -> tuple[str, str] | None:
+    """``adaptlab/<loop>/<rest>`` -> (loop, rest); None for keys outside adaptlab."""
+    parts = key.split("/", 2)
+    if len(parts) < 3 or parts[0] != "adaptlab":
+        return None
+    return parts[1], parts[2]
+
+
+# aligned-array name -> (topic suffix, field); "*" matches one path segment (the name)
+_SOURCES: dict[str, tuple[str, str]] = {
+    "y": ("plant/y", "y"),
+    "u": ("plant/u", "u"),
+    "u_applied": ("plant/applied", "u"),
+    "r": ("reference/r", "r"),
+    "ym": ("controller/*/state", "ym"),
+    "e": ("controller/*/state", "e"),
+    "theta1": ("controller/*/state", "theta1"),
+    "theta2": ("controller/*/state", "theta2"),
+    "bhat": ("precomp/*/state", "bhat"),
+    "rf": ("precomp/*/state", "rf"),
+    "static_gain": ("plant/truth", "static_gain"),
+    "dc_gain": ("controller/*/state", "dc_gain"),
+}
+
+
+def _pick_topic(
+    log: dict[str, list[dict[str, Any]]], loop: str, pattern: str, name: str | None
+) -> str | None:
+    head, _, tail = pattern.partition("/*/")
+    if not tail:
+        key = f"adaptlab/{loop}/{pattern}"
+        return key if log.get(key) else None
+    if name is not None:
+        key = f"adaptlab/{loop}/{head}/{name}/{tail}"
+        return key if log.get(key) else None
+    for key, msgs in log.items():  # first such topic in the file
+        s = split_key(key)
+        if s and s[0] == loop and msgs:
+            seg = s[1].split("/")
+            if len(seg) == 3 and seg[0] == head and seg[2] == tail:
+                return key
+    return None
+
+
+def loops(log: Mapping[str, Any]) -> list[str]:
+    """Loop names present in a log, in first-seen order."""
+    seen: dict[str, None] = {}
+    for key in log:
+        s = split_key(key)
+        if s:
+            seen.setdefault(s[0], None)
+    return list(seen)
+
+
+def loop_arrays(
+    path: str | Path | dict[str, list[dict[str, Any]]],
+    loop: str | None = None,
+    controller: str | None = None,
+    precomp: str | None = None,
+) -> dict[str, np.ndarray]:
+    """Arrays aligned on the sorted union of ticks ``k`` of one loop.
+
+    Always returns ``k`` (int64) and ``t`` (float64, from plant/y, filled from other topics
+    at ticks it lacks); plus, for whatever exists, ``y u u_applied r ym e theta1 theta2 bhat
+    rf static_gain`` (float64, ``nan`` where that topic has no message at a tick). Duplicate
+    ticks: the last message wins. ``loop`` defaults to the first loop in the file;
+    ``controller``/``precomp`` to the controller named in plant/u, else the first one found.
+    """
+    log = read_mcap(path) if not isinstance(path, dict) else path
+    if loop is None:
+        names = loops(log)
+        if not names:
+            return {"k": np.zeros(0, np.int64), "t": np.zeros(0)}
+        loop = names[0]
+    if controller is None:
+        u_msgs = log.get(f"adaptlab/{loop}/plant/u", [])
+        named = [m.get("controller") for m in u_msgs if isinstance(m.get("controller"), str)]
+        if named and log.get(f"adaptlab/{loop}/controller/{named[-1]}/state"):
+            controller = named[-1]
+    chosen: dict[str, tuple[str, str]] = {}
+    for out, (pattern, field) in _SOURCES.items():
+        name = precomp if pattern.startswith("precomp") else controller
+        key = _pick_topic(log, loop, pattern, name)
+        if key and any(field in m for m in log[key]):
+            chosen[out] = (key, field)
+    used = {key for key, _ in chosen.values()} | {f"adaptlab/{loop}/plant/y"}
+    ks = sorted({m["k"] for key in used for m in log.get(key, []) if _is_int(m.get("k"))})
+    k = np.asarray(ks, dtype=np.int64)
+    index = {kk: i for i, kk in enumerate(ks)}
+    res: dict[str, np.ndarray] = {"k": k, "t": np.full(len(k), np.nan)}
+    # t: plant/y first (the plant's clock), then other topics fill ticks it lacks
+    t_order = [f"adaptlab/{loop}/plant/y"] + sorted(used - {f"adaptlab/{loop}/plant/y"})
+    for key in t_order:
+        _scatter(res["t"], log.get(key, []), "t", index, only_nan=True)
+    for out, (key, field) in chosen.items():
+        arr = np.full(len(k), np.nan)
+        _scatter(arr, log[key], field, index)
+        if key.endswith("/plant/truth"):  # published on change: holds until the next message
+            arr = forward_fill(arr)
+        res[out] = arr
+    if "static_gain" in res and "dc_gain" in res:
+        # the static gain a precompensator estimates: the closed loop's, b* = GK/(1 + GK)
+        res["bstar"] = loop_static_gain(res["dc_gain"], res["static_gain"])
+    return res
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _scatter(
+    arr: np.ndarray,
+    msgs: list[dict[str, Any]],
+    field: str,
+    index: dict[int, int],
+    only_nan: bool = False,
+) -> None:
+    for m in msgs:
+        kk = m.get("k")
+        i = index.get(kk) if _is_int(kk) else None
+        v = m.get(field)
+        if i is None or not isinstance(v, int | float) or isinstance(v, bool):
+            continue
+        if only_nan and not math.isnan(arr[i]):
+            continue
+        arr[i] = v
