@@ -246,7 +246,9 @@ def _watch(exp: Experiment, kids: Children, endpoint: str, keys: Keys,
                 print(f"adaptlab: the plant exited with {dead['plant']}:\n{kids.tail('plant')}",
                       file=sys.stderr)
                 return 1
-            others = {n: c for n, c in dead.items() if n != "plant"}
+            # a precompensator that left on schedule ([precomp].leave_t) exits 0 mid-run
+            others = {n: c for n, c in dead.items()
+                      if n != "plant" and not (n.startswith("precomp/") and c == 0)}
             if others:
                 n, c = next(iter(others.items()))
                 print(f"adaptlab: {n} exited early with code {c}:\n{kids.tail(n)}", file=sys.stderr)

@@ -156,3 +156,31 @@ def test_bad_precomp_parameters_exit_2_naming_the_field(capsys):
         args = [a for key, v in sets.items() for a in ("--set", f"{key}={v}")]
         assert cli_main(["simulate", exp, *args]) == 2
         assert field in capsys.readouterr().err
+
+
+def test_a_scheduled_leave_equals_simulate_bit_for_bit(tmp_path: Path):
+    """[precomp].leave_t: the precompensator stops at 35 s; the controller ramps its set-point from
+    the last rf back to r over [precomp].ramp (transitions.setpoint), on the bus as in simulate."""
+    exp_path = EXPERIMENTS / "precomp_sim.toml"
+    out = tmp_path / "leave.mcap"
+    adaptlab("up", str(exp_path), "--port", "0", "--out", str(out), "--set", "precomp.leave_t=35.0")
+    log = read_mcap(out)
+    exp = load(exp_path, {"precomp.leave_t": 35.0})
+    sim = simulate(exp)
+    n, leave = exp.ticks, 700  # mid-plateau: r holds over the ramp
+    u, y = series(log, "plant/u", "u"), series(log, "plant/y", "y")
+    rf = series(log, "precomp/precomp/rf", "rf")
+    assert sorted(rf) == list(range(leave))  # served up to the leave, not after
+    assert np.array_equal(arr(u, range(n)), sim.u)
+    # the set-point after the leave, from u = kp (sp - y): r plus the last offset, linearly to 0
+    sp = arr(u, range(n)) / KP + arr(y, range(n))
+    r = series(log, "reference/r", "r")
+    ramp_n = round(exp.precomp.ramp / exp.ts)
+    offset = rf[leave - 1] - r[leave - 1]
+    assert abs(offset) > 0.1  # there is something to ramp
+    for j in range(ramp_n + 5):
+        k = leave + j
+        want = r[k] + offset * max(ramp_n - 1 - j, 0) / ramp_n
+        assert sp[k] == pytest.approx(want, abs=1e-9)
+    steps = np.abs(np.diff(sp[leave - 1 : leave + ramp_n]))
+    assert steps.max() < abs(offset) / ramp_n + 1e-9  # no step larger than one ramp increment

@@ -13,13 +13,13 @@ come, the raw ``r_k``. When rf stops, the last offset ``rf - r`` is ramped to 0 
 from __future__ import annotations
 
 import argparse
-import math
-import threading
 from typing import Any
 
 import zenoh
 
+from services.algorithms.precomp.transitions import RAMP_S, Ramp, ramp_ticks, setpoint
 from services.algorithms.registry import build_controller
+from services.controller.inbox import ReferenceBuffer, SetpointBuffer, StateBuffer
 from services.core import bus, codec, messages
 from services.core.arbiter import shadow_step, take_over
 from services.core.experiment import ControllerSpec, Experiment
@@ -28,128 +28,6 @@ from services.core.runtime import ConfigEndpoint, Stop, declare_alive, setup_log
 
 R_WAIT_S = 5.0  # how long a y_k waits for its r_k before the tick is reported stuck
 HANDOVER_WAIT_S = 1.0  # how long a new owner waits for its predecessor's last state
-RF_CAP = 4096  # rf ticks buffered at most (only a rogue publisher without a token fills it)
-
-
-class ReferenceBuffer:
-    """r values by tick, filled from Zenoh's thread, read by the loop."""
-
-    def __init__(self, keys: Keys, rejects: codec.Rejects, key: str | None = None,
-                 fields: codec.Fields = codec.R_FIELDS, field: str = "r") -> None:
-        self._r: dict[int, float] = {}
-        self._cv = threading.Condition()
-        self._key = key or keys.r
-        self._fields = fields
-        self._field = field
-        self._rejects = rejects
-        self.floor = 0  # ticks below this are no longer needed
-        self.first: int | None = None  # the first tick received: earlier ones were never ours
-
-    def on_sample(self, sample: zenoh.Sample) -> None:
-        try:
-            msg = codec.decode(sample.payload.to_bytes(), self._fields)
-        except codec.Reject as r:
-            self._rejects.add(self._key, r.reason, str(r))
-            return
-        with self._cv:
-            if msg["k"] < self.floor:
-                self._rejects.add(self._key, "stale_tick", str(msg["k"]))
-                return
-            if msg["k"] in self._r:
-                self._rejects.add(self._key, "duplicate_tick", str(msg["k"]))
-                return
-            if len(self._r) >= RF_CAP and self._field != "r":
-                self._rejects.add(self._key, "overflow", str(msg["k"]))
-                return
-            self._r[msg["k"]] = msg[self._field]
-            if self.first is None:
-                self.first = msg["k"]
-            self._cv.notify_all()
-
-    # a missed r_k may still come late and is kept; a missed rf_k is abandoned (the controller
-    # has fallen back to r for that tick)
-    forget_missed = False
-
-    def _gave_up(self) -> bool:
-        """While waiting: stop early (no sender is left)."""
-        return False
-
-    def get(self, k: int, timeout: float) -> float | None:
-        with self._cv:
-            if self.first is not None and k < self.first:
-                return None  # published before we subscribed (we joined a running loop)
-            if k not in self._r:
-                self._cv.wait_for(lambda: k in self._r or self._gave_up(), timeout)
-            v = self._r.get(k)
-            if v is not None or self.forget_missed:
-                self.floor = k
-                for old in [j for j in self._r if j < k]:
-                    del self._r[old]
-            return v
-
-
-class SetpointBuffer(ReferenceBuffer):
-    """rf_k from precompensators; knows which are alive, and a wait ends when the last leaves."""
-
-    def __init__(self, keys: Keys, rejects: codec.Rejects) -> None:
-        super().__init__(keys, rejects, keys.rf(), codec.RF_FIELDS, "rf")
-        self.alive: set[str] = set()
-
-    def on_alive(self, sample: zenoh.Sample) -> None:
-        with self._cv:
-            if sample.kind == zenoh.SampleKind.PUT:
-                self.alive.add(str(sample.key_expr))
-            else:
-                self.alive.discard(str(sample.key_expr))
-            self._cv.notify_all()
-
-    forget_missed = True
-
-    def _gave_up(self) -> bool:
-        return not self.alive
-
-
-class StateBuffer:
-    """The last few ticks of the other controllers' published states, by name and tick. Only the
-    experiment's controllers are kept; a state with a non-finite number is refused (a handover
-    would adopt it)."""
-
-    KEEP = 8
-
-    def __init__(self, me: str, peers: set[str], rejects: codec.Rejects) -> None:
-        self._me = me
-        self._peers = peers - {me}
-        self._rejects = rejects
-        self._s: dict[str, dict[int, dict[str, Any]]] = {}
-        self._cv = threading.Condition()
-
-    def on_sample(self, sample: zenoh.Sample) -> None:
-        key = str(sample.key_expr)
-        name = key.rsplit("/", 2)[-2]
-        if name == self._me:
-            return
-        if name not in self._peers:
-            self._rejects.add(key, "unknown_controller", name)
-            return
-        try:
-            msg = codec.decode_any(sample.payload.to_bytes())
-            k = codec.validate(msg, {"k": "int", "t": "num"})["k"]
-            if any(isinstance(v, float) and not math.isfinite(v) for v in msg.values()):
-                raise codec.Reject("non_finite")
-        except codec.Reject as r:
-            self._rejects.add(key, r.reason, str(r))
-            return
-        with self._cv:
-            ticks = self._s.setdefault(name, {})
-            ticks[k] = msg
-            for old in [j for j in ticks if j <= k - self.KEEP]:
-                del ticks[old]
-            self._cv.notify_all()
-
-    def get(self, name: str, k: int, timeout: float) -> dict[str, Any] | None:
-        with self._cv:
-            self._cv.wait_for(lambda: k in self._s.get(name, {}), timeout)
-            return self._s.get(name, {}).get(k)
 
 
 class ControllerService:
@@ -173,9 +51,10 @@ class ControllerService:
                                                          history=True)
         self.rf_wait = args.rf_wait if args.rf_wait is not None else (
             0.2 if exp.mode == "lockstep" else exp.ts / 4)
-        self.ramp_n = max(0, round(args.rf_ramp / exp.ts))
-        self.ramp_left = 0  # fallback ticks still ramping the last offset rf - r to 0
-        self.offset = 0.0
+        ramp_s = args.rf_ramp if args.rf_ramp is not None else (
+            exp.precomp.ramp if exp.precomp is not None else RAMP_S)
+        self.ramp_n = ramp_ticks(ramp_s, exp.ts)
+        self.ramp = Ramp()  # the set-point's way back from rf to r (transitions.py)
         self.config = ConfigEndpoint(s, k.config(f"controller/{spec.name}"),
                                      self.ctrl.params, self._validate, self.log)
         # other controllers' states: a handover adopts the previous owner's (handover.py)
@@ -191,16 +70,10 @@ class ControllerService:
         """rf_k if a live precompensator sends it in time; else r_k plus the ramping offset."""
         alive = bool(self.rfs.alive)
         rf = self.rfs.get(k, self.rf_wait) if alive else None
-        if rf is not None:
-            self.offset = rf - r
-            self.ramp_left = self.ramp_n
-            return rf
-        if alive and self.rfs.alive:
+        if rf is None and alive and self.rfs.alive:
             self.rejects.add(self.keys.rf(), "no_rf", f"rf_{k} not within {self.rf_wait} s")
-        if self.ramp_left:
-            self.ramp_left -= 1
-            return r + self.offset * self.ramp_left / self.ramp_n
-        return r
+        self.ramp, sp = setpoint(self.ramp, r, rf, self.ramp_n)
+        return sp
 
     def run(self) -> int:
         state = self.ctrl.initial_state()
@@ -252,7 +125,7 @@ class ControllerService:
                     self.rejects.add(key_y, "before_join" if joining else "no_reference",
                                      f"r_{k} {'was published before we joined' if joining else 'never came'}")
                     continue
-                if self.rfs.alive or self.ramp_left:  # two attribute reads without a precomp
+                if self.rfs.alive or self.ramp.left:  # two attribute reads without a precomp
                     r = self._setpoint(k, r)
                 for ch in self.config.take():
                     self.ctrl = self.ctrl.with_params(**ch)
@@ -289,8 +162,9 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rf-wait", type=float, default=None, metavar="S",
                    help="with a precompensator alive, wait S s for rf_k before using r_k "
                         "(default 0.2 in lockstep, ts/4 in realtime)")
-    p.add_argument("--rf-ramp", type=float, default=2.0, metavar="S",
-                   help="when rf stops, ramp the set-point from rf back to r over S s (default 2)")
+    p.add_argument("--rf-ramp", type=float, default=None, metavar="S",
+                   help="when rf stops, ramp the set-point from rf back to r over S s "
+                        "(default: the experiment's [precomp].ramp, 2 s)")
 
 
 def main(exp: Experiment, args: argparse.Namespace) -> int:

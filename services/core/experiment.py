@@ -14,6 +14,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from services.algorithms.precomp.transitions import RAMP_S
+from services.algorithms.references.signals import Reference
+
 
 class ExperimentError(ValueError):
     """Invalid experiment file; the CLI prints it and exits with code 2."""
@@ -45,6 +48,8 @@ class PrecompSpec:
     enabled: bool  # whether ``up`` and ``simulate`` include it; ``adaptlab precomp`` runs it anyway
     params: dict[str, Any]  # float64: gamma, b0, bmin, bmax, m; hc11: gamma_mag, parb0, vref
     arith: str = "float64"  # "hc11": the 68HC11 program (services/algorithms/chips/hc11_precomp.py)
+    leave_t: float | None = None  # stop serving at this time: the controller ramps back to r
+    ramp: float = RAMP_S  # seconds of the controller's ramp from the last rf back to r
 
 
 @dataclass(frozen=True)
@@ -81,6 +86,11 @@ class Experiment:
 
     def event_tick(self, ev: Event) -> int:
         return int(round(ev.t / self.ts))
+
+    def reference_signal(self) -> Reference:
+        """The reference by tick, with its scheduled changes (services/algorithms/references)."""
+        return Reference(list(self.reference), self.ts,
+                         [(self.event_tick(e), e.set["signal"]) for e in self.reference_events])
 
 
 class _Checker:
@@ -254,7 +264,9 @@ def _precomp(ck: _Checker, doc: dict[str, Any]) -> PrecompSpec | None:
     if not isinstance(enabled, bool):
         raise ck.fail("[precomp].enabled", "true or false", enabled)
     arith = ck.string(t, "arith", "[precomp]", "float64", tuple(sorted(PRECOMPS)))
-    params = {k: v for k, v in t.items() if k not in ("name", "enabled", "arith")}
+    leave_t = ck.number(t, "leave_t", "[precomp]", nonneg=True) if "leave_t" in t else None
+    ramp = ck.number(t, "ramp", "[precomp]", RAMP_S, nonneg=True)
+    params = {k: v for k, v in t.items() if k not in ("name", "enabled", "arith", "leave_t", "ramp")}
     m = params.get("m", 0)
     if arith == "float64":
         for key in PRECOMP_NUMBERS:
@@ -262,7 +274,7 @@ def _precomp(ck: _Checker, doc: dict[str, Any]) -> PrecompSpec | None:
                 ck.number(params, key, "[precomp]")
         if isinstance(m, bool) or not isinstance(m, int):
             raise ck.fail("[precomp].m", "a whole number of samples >= 0", m)
-    spec = PrecompSpec(name, enabled, params, arith)
+    spec = PrecompSpec(name, enabled, params, arith, leave_t, ramp)
     try:
         m = build_precomp(spec.arith, spec.params).m  # hc11: m = 4, the program's SBRCorr
     except TypeError as exc:

@@ -2,8 +2,9 @@
 
 Words are plain ints: single precision 32 bits, extended (register) 40 bits. Every operation
 returns ``(word, flags)`` where flags has ``FLAG_V`` (exponent overflow, saturated) and
-``FLAG_UF`` (underflow, flushed to 0). NaN and inf are rejected with ValueError before they reach
-a kernel. See docs/kernels.md for the reading of the TI manual behind each operation.
+``FLAG_UF`` (underflow, flushed to 0); a conversion from IEEE that lost bits also sets
+``lib.C31_FLAG_INEXACT``. NaN and inf are rejected with ValueError before they reach a kernel.
+See docs/kernels.md for the reading of the TI manual behind each operation.
 """
 
 from __future__ import annotations
@@ -18,7 +19,6 @@ from services.kernels._ckernels import ffi, lib
 
 FLAG_V: int = lib.C31_FLAG_V
 FLAG_UF: int = lib.C31_FLAG_UF
-FLAG_INEXACT: int = lib.C31_FLAG_INEXACT
 C31_50_CYCLE_S = 40e-9  # TMS320C31-50: 50 MHz CLKIN, H1 = CLKIN/2, one instruction per H1
 
 _OPS = {"mpyf": lib.C31_OP_MPYF, "addf": lib.C31_OP_ADDF, "subf": lib.C31_OP_SUBF,
@@ -130,7 +130,7 @@ def batch(op: str, a: np.ndarray, b: np.ndarray | None = None) -> tuple[np.ndarr
 @dataclass(frozen=True, slots=True)
 class C31MracParams:
     """The listing's constants (assembled to single precision, rounded to nearest) and the cycle
-    model. Defaults are the paper's printed values (SPEC §1: they are rounded or wrong; the C31
+    model. Defaults are the paper's printed values (paper eqs. 20-26 print them rounded or wrong; the C31
     path mirrors them on purpose)."""
 
     gama: float = 3e-14

@@ -85,7 +85,7 @@ def trace_plateaus(trace: Mapping[str, np.ndarray], tail: float = 1.0) -> list[d
 # Section 4.4 (eqs. 4.17-4.20). The square's period is not given in the thesis: we take 20 s
 # (10 s plateaus, high first like the reference service's square), so the gain drop at 25 s falls
 # mid-plateau and every plateau after it outlasts the adaptation's ringing (docs/precomp.md);
-# m = τ/Ts = 2 as in SPEC §4.
+# m = τ/Ts = 2 (thesis eq. 4.7).
 SECTION_4_4: dict[str, Any] = {
     "ts": 0.05,
     "K_before": 2.0,

@@ -8,6 +8,7 @@ builds the same payloads, so a lockstep log must equal a simulation log to the l
 
 from __future__ import annotations
 
+import math
 import time
 from collections import defaultdict
 from collections.abc import Callable
@@ -17,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from services.algorithms.references.signals import Reference
+from services.algorithms.precomp.transitions import Ramp, ramp_ticks, setpoint
 from services.algorithms.registry import build_controller, build_plant, build_precomp
 from services.core import messages
 from services.core.arbiter import shadow_step, take_over
@@ -53,8 +54,7 @@ def simulate(exp: Experiment, log: Callable[[str, dict[str, Any]], None] | None 
              for c in exp.controllers}
     if controller is not None:
         ctrls[owner] = controller
-    ref = Reference(list(exp.reference), exp.ts,
-                    [(exp.event_tick(e), e.set["signal"]) for e in exp.reference_events])
+    ref = exp.reference_signal()
     events: dict[int, list[dict[str, Any]]] = defaultdict(list)
     for ev in exp.plant_events:
         events[exp.event_tick(ev)].append(ev.set)
@@ -68,6 +68,9 @@ def simulate(exp: Experiment, log: Callable[[str, dict[str, Any]], None] | None 
     # ``precomp`` replaces the experiment's precompensator (``adaptlab compare``, the hc11 twin)
     pre = (precomp or build_precomp(pspec.arith, pspec.params, exp.ts)) if pspec is not None else None
     qs = pre.initial_state() if pre is not None else None  # from rest: rf_{-1..-m} = 0, b̂ = b0
+    leave_k = n if pspec is None or pspec.leave_t is None else round(pspec.leave_t / exp.ts)
+    ramp, ramp_n = Ramp(), ramp_ticks(pspec.ramp, exp.ts) if pspec is not None else 0
+    qfields: tuple[str, ...] = ()
     prev_owner, prev_outs = owner, {}
     last_truth = None
     for k in range(n):
@@ -83,14 +86,19 @@ def simulate(exp: Experiment, log: Callable[[str, dict[str, Any]], None] | None 
         r = ref.at(k)
         truth = plant.truth(ps)
         sp = r
-        if pre is not None:
+        if pre is not None and k < leave_k:
             qs, qout = pre.step(qs, ref.at(k + pre.m), y)
-            sp = qout["rf"]
+            ramp, sp = setpoint(ramp, r, qout["rf"], ramp_n)
             if log is not None:
                 log(keys.rf(pspec.name), messages.rf_msg(k, t, sp))
                 log(keys.precomp_state(pspec.name), messages.state_msg(k, t, qout))
+            qfields = tuple(qout)
             for f, v in qout.items():
                 outs[f"precomp.{f}"].append(v)
+        elif pre is not None:  # it left: the set-point ramps back to r, as in the controller
+            ramp, sp = setpoint(ramp, r, None, ramp_n)
+            for f in qfields:
+                outs[f"precomp.{f}"].append(math.nan)
         if owner != prev_owner and prev_outs:  # handover: take the last owner's adapted state
             cstates[owner] = take_over(ctrls[owner], cstates[owner], prev_outs.get(prev_owner))
         step_outs = {}
@@ -135,8 +143,7 @@ def _batch(exp: Experiment) -> SimResult | None:
 
     plant = build_plant(exp.plant_model, exp.ts, pp)
     ctrl = build_controller(spec.algorithm, exp.ts, spec.params)
-    ref = Reference(list(exp.reference), exp.ts,
-                    [(exp.event_tick(e), e.set["signal"]) for e in exp.reference_events])
+    ref = exp.reference_signal()
     n = exp.ticks
     r = np.array([ref.at(k) for k in range(n)])
     o = mrac_loop(ctrl, plant.phi, plant.gam, plant.load, plant.y0, r)

@@ -29,18 +29,15 @@ from typing import Any
 
 import zenoh
 
-from services.algorithms.precomp.static_gain import PrecompState
+from services.algorithms.precomp.transitions import JOIN_HOLD_TICKS
 from services.algorithms.registry import build_precomp
-from services.controller.service import ReferenceBuffer
+from services.controller.inbox import ReferenceBuffer
 from services.core import bus, codec, messages
 from services.core.experiment import NAME_RE, Experiment, ExperimentError, PrecompSpec
 from services.core.keys import Keys
 from services.core.runtime import ConfigEndpoint, Stop, alive_names, declare_alive, setup_logging, wait_alive
 
 R_WAIT_S = 5.0  # how long y_k waits for r_{k+m} before the tick is reported stuck
-# Joining live, b̂ is held at b0 for this many ticks: the controller notices the new token a tick
-# or two late, and an rf it never used must not have moved b̂ (measured: a doubled first step).
-HANDOVER_TICKS = 3
 
 
 class PrecompService:
@@ -65,6 +62,7 @@ class PrecompService:
         self.token: zenoh.LivelinessToken | None = None
         self.handover = 0  # ticks left holding b̂ = b0 after a live join
         self.warmup = 0  # ticks seen but not served while joining (their r was published before us)
+        self.leave_k = None if spec.leave_t is None else round(spec.leave_t / exp.ts)
         self.joined_live = "plant" in alive_names(s, k.alive(), f"{k.root}/alive/")
         if not self.joined_live:
             self.token = declare_alive(s, k.alive(f"precomp/{spec.name}"))
@@ -99,17 +97,8 @@ class PrecompService:
             self.warmup += 1
             return None
         if self.spec.arith == "float64":  # the chip ignores r and rf0: nothing to hand over
-            self.handover = HANDOVER_TICKS
+            self.handover = JOIN_HOLD_TICKS
         return self.pre.initial_state(rf0=r_last)
-
-    def _hold(self, state: PrecompState, r_ahead: float, y: float) -> tuple[PrecompState, dict]:
-        """A step without adaptation: rf = r_{k+m}/b̂, same outputs as ``Precompensator.step``."""
-        reg = state.rf_past[self.pre.lag - 1]
-        yhat = state.bhat * reg
-        rf = r_ahead / state.bhat
-        nxt = replace(state, rf_past=(rf, *state.rf_past)[: self.pre.lag], k=state.k + 1)
-        return nxt, {"rf": rf, "bhat": state.bhat, "yhat": yhat, "e": yhat - y, "regressor": reg,
-                     "clamped": 0, "bound": 0, "clamp_count": state.clamps}
 
     def run(self) -> int:
         state: Any = None  # PrecompState, or the hc11 chip's bytes snapshot
@@ -134,6 +123,9 @@ class PrecompService:
                     if k < last_k:
                         self.rejects.add(key_y, "stale_tick", f"got {k} after {last_k}")
                     continue
+                if self.leave_k is not None and k >= self.leave_k:
+                    self.log.info("tick %d: leaving as scheduled ([precomp].leave_t)", k)
+                    break
                 if state is None:
                     state = self._start(k)
                     if state is None:
@@ -149,7 +141,7 @@ class PrecompService:
                     self.log.info("tick %d: parameters changed: %s", k, ch)
                 if self.handover:
                     self.handover -= 1
-                    state, out = self._hold(state, r_ahead, msg["y"])
+                    state, out = self.pre.hold_step(state, r_ahead, msg["y"])
                 else:
                     state, out = self.pre.step(state, r_ahead, msg["y"])
                 bhat = out["bhat"]
@@ -163,14 +155,15 @@ class PrecompService:
                 if steps % 1000 == 0 and self.rejects.total:
                     self._publish_rejects(k)
         except Stop:
-            self.log.info("leaving after %d steps (last tick %d, b̂ = %s, %d rejected)", steps,
-                          last_k, f"{bhat:.6g}" if state is not None else "-", self.rejects.total)
-            return 0
+            pass
         finally:
             if self.token is not None:
                 self.token.undeclare()  # the controller sees it go and ramps back to r
             self._publish_rejects(last_k)
             time.sleep(0.05)  # let the token's withdrawal and the last messages leave
+        self.log.info("leaving after %d steps (last tick %d, b̂ = %s, %d rejected)", steps,
+                      last_k, f"{bhat:.6g}" if state is not None else "-", self.rejects.total)
+        return 0
 
     def _publish_rejects(self, k: int) -> None:
         self.pub_rejects.put(codec.encode({"k": max(k, 0), "t": max(k, 0) * self.exp.ts,

@@ -14,7 +14,7 @@ from typing import Any
 
 import zenoh
 
-from services.algorithms.references.signals import DEFAULT_WINDOW, Reference, validate_components
+from services.algorithms.references.signals import DEFAULT_WINDOW, validate_components
 from services.core import bus, codec, messages
 from services.core.experiment import Experiment
 from services.core.keys import Keys
@@ -29,8 +29,7 @@ class ReferenceService:
         self.log = setup_logging("reference", args.verbose)
         self.keys = k = Keys(exp.loop)
         self.window = args.window
-        self.ref = Reference(list(exp.reference), exp.ts,
-                             [(exp.event_tick(e), e.set["signal"]) for e in exp.reference_events])
+        self.ref = exp.reference_signal()
         self.rejects = codec.Rejects(self.log)
         self.next_k = 0
         self.pub_r = bus.publisher(s, k.r)

@@ -5,7 +5,7 @@ Units: the DSP worked in integers. ``units_per_volt`` (default 10000, so the lis
 ``ent = 10000`` is a 1 V reference) converts: ``ent = r * units_per_volt``; the ADC word is
 ``round(y * units_per_volt / adc_scale)`` (so ``fix(word * adc_scale)`` is y in DSP units);
 ``u [V] = u_int / units_per_volt``. The listing's constants are the printed ones (a model of
-time constant 1.0 s and DC gain 1.0 at T = 100 µs, see SPEC §1), so this path is meant for
+time constant 1.0 s and DC gain 1.0 at T = 100 µs, docs/kernels.md), so this path is meant for
 ``ts = 1e-4``; the cycle count of each sample is published with the share of ``ts`` it uses on
 a TMS320C31-50.
 

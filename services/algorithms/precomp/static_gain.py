@@ -1,4 +1,4 @@
-"""Adaptive static-gain precompensator (thesis ch. IV, eqs. 4.7-4.16; typos resolved in SPEC §4).
+"""Adaptive static-gain precompensator (thesis ch. IV, eqs. 4.7-4.16; typos resolved in docs/precomp.md).
 
 An existing stable loop behaves at steady state like ``y_t = b* rf_{t-m}`` (4.3-4.5). The
 precompensator estimates ``b*`` by normalized gradient and feeds the loop the inverse::
@@ -25,7 +25,7 @@ with 0 outside ``[bmin, bmax]`` (rf divides by b̂), ``bmin <= b0 <= bmax``, ``m
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from services.algorithms.shapes import Params
 
@@ -70,6 +70,16 @@ class Precompensator(Params):
     def initial_state(self, rf0: float = 0.0) -> PrecompState:
         """``rf0``: what the loop was fed before (0 from rest; the raw r if inserted live)."""
         return PrecompState(bhat=float(self.b0), rf_past=(float(rf0),) * self.lag)
+
+    def hold_step(self, state: PrecompState, r_ahead: float, y: float) -> tuple[PrecompState, dict]:
+        """A step without adaptation (b̂ held; services/algorithms/precomp/transitions.py): rf =
+        r_{t+m}/b̂, the same outputs as ``step``."""
+        reg = state.rf_past[self.lag - 1]
+        yhat = state.bhat * reg
+        rf = r_ahead / state.bhat
+        nxt = replace(state, rf_past=(rf, *state.rf_past)[: self.lag], k=state.k + 1)
+        return nxt, {"rf": rf, "bhat": state.bhat, "yhat": yhat, "e": yhat - y, "regressor": reg,
+                     "clamped": 0, "bound": 0, "clamp_count": state.clamps}
 
     def step(self, state: PrecompState, r_ahead: float, y: float) -> tuple[PrecompState, dict]:
         """One sample: ``r_ahead = r_{t+m}``, ``y = y_t`` -> next state, outputs (``rf`` = rf_t)."""

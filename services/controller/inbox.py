@@ -1,0 +1,139 @@
+"""What the controller and precompensator services receive, by tick: r, rf and peers' states.
+
+Filled from Zenoh's threads, read by the service loop; everything arriving is decoded and
+validated here (services/core/codec.py), and refusals are counted per key and reason.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from typing import Any
+
+import zenoh
+
+from services.core import codec
+from services.core.keys import Keys
+
+RF_CAP = 4096  # rf ticks buffered at most (only a rogue publisher without a token fills it)
+
+
+class ReferenceBuffer:
+    """r values by tick, filled from Zenoh's thread, read by the loop."""
+
+    def __init__(self, keys: Keys, rejects: codec.Rejects, key: str | None = None,
+                 fields: codec.Fields = codec.R_FIELDS, field: str = "r") -> None:
+        self._r: dict[int, float] = {}
+        self._cv = threading.Condition()
+        self._key = key or keys.r
+        self._fields = fields
+        self._field = field
+        self._rejects = rejects
+        self.floor = 0  # ticks below this are no longer needed
+        self.first: int | None = None  # the first tick received: earlier ones were never ours
+
+    def on_sample(self, sample: zenoh.Sample) -> None:
+        try:
+            msg = codec.decode(sample.payload.to_bytes(), self._fields)
+        except codec.Reject as r:
+            self._rejects.add(self._key, r.reason, str(r))
+            return
+        with self._cv:
+            if msg["k"] < self.floor:
+                self._rejects.add(self._key, "stale_tick", str(msg["k"]))
+                return
+            if msg["k"] in self._r:
+                self._rejects.add(self._key, "duplicate_tick", str(msg["k"]))
+                return
+            if len(self._r) >= RF_CAP and self._field != "r":
+                self._rejects.add(self._key, "overflow", str(msg["k"]))
+                return
+            self._r[msg["k"]] = msg[self._field]
+            if self.first is None:
+                self.first = msg["k"]
+            self._cv.notify_all()
+
+    # a missed r_k may still come late and is kept; a missed rf_k is abandoned (the controller
+    # has fallen back to r for that tick)
+    forget_missed = False
+
+    def _gave_up(self) -> bool:
+        """While waiting: stop early (no sender is left)."""
+        return False
+
+    def get(self, k: int, timeout: float) -> float | None:
+        with self._cv:
+            if self.first is not None and k < self.first:
+                return None  # published before we subscribed (we joined a running loop)
+            if k not in self._r:
+                self._cv.wait_for(lambda: k in self._r or self._gave_up(), timeout)
+            v = self._r.get(k)
+            if v is not None or self.forget_missed:
+                self.floor = k
+                for old in [j for j in self._r if j < k]:
+                    del self._r[old]
+            return v
+
+
+class SetpointBuffer(ReferenceBuffer):
+    """rf_k from precompensators; knows which are alive, and a wait ends when the last leaves."""
+
+    def __init__(self, keys: Keys, rejects: codec.Rejects) -> None:
+        super().__init__(keys, rejects, keys.rf(), codec.RF_FIELDS, "rf")
+        self.alive: set[str] = set()
+
+    def on_alive(self, sample: zenoh.Sample) -> None:
+        with self._cv:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self.alive.add(str(sample.key_expr))
+            else:
+                self.alive.discard(str(sample.key_expr))
+            self._cv.notify_all()
+
+    forget_missed = True
+
+    def _gave_up(self) -> bool:
+        return not self.alive
+
+
+class StateBuffer:
+    """The last few ticks of the other controllers' published states, by name and tick. Only the
+    experiment's controllers are kept; a state with a non-finite number is refused (a handover
+    would adopt it)."""
+
+    KEEP = 8
+
+    def __init__(self, me: str, peers: set[str], rejects: codec.Rejects) -> None:
+        self._me = me
+        self._peers = peers - {me}
+        self._rejects = rejects
+        self._s: dict[str, dict[int, dict[str, Any]]] = {}
+        self._cv = threading.Condition()
+
+    def on_sample(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        name = key.rsplit("/", 2)[-2]
+        if name == self._me:
+            return
+        if name not in self._peers:
+            self._rejects.add(key, "unknown_controller", name)
+            return
+        try:
+            msg = codec.decode_any(sample.payload.to_bytes())
+            k = codec.validate(msg, {"k": "int", "t": "num"})["k"]
+            if any(isinstance(v, float) and not math.isfinite(v) for v in msg.values()):
+                raise codec.Reject("non_finite")
+        except codec.Reject as r:
+            self._rejects.add(key, r.reason, str(r))
+            return
+        with self._cv:
+            ticks = self._s.setdefault(name, {})
+            ticks[k] = msg
+            for old in [j for j in ticks if j <= k - self.KEEP]:
+                del ticks[old]
+            self._cv.notify_all()
+
+    def get(self, name: str, k: int, timeout: float) -> dict[str, Any] | None:
+        with self._cv:
+            self._cv.wait_for(lambda: k in self._s.get(name, {}), timeout)
+            return self._s.get(name, {}).get(k)
