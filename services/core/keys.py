@@ -4,6 +4,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+# keys (after ``adaptlab/<loop>/``) that carry k but are not published once per tick: tick-gap
+# counts (logger, summary) skip them, and every ``rejects/...`` key
+SPARSE = ("plant/truth", "plant/clock", "plant/timing", "run/status")
+
+
+def is_per_tick(rest: str) -> bool:
+    """Whether the key ``adaptlab/<loop>/<rest>`` is published once per tick."""
+    return rest not in SPARSE and not rest.startswith("rejects/")
+
 
 @dataclass(frozen=True)
 class Keys:

@@ -17,7 +17,7 @@ import zenoh
 
 from services.core import bus, codec
 from services.core.experiment import Experiment
-from services.core.keys import Keys
+from services.core.keys import Keys, is_per_tick
 from services.core.runtime import Stop, declare_alive, setup_logging
 from services.logger.mcap_io import McapLog
 
@@ -25,7 +25,6 @@ QUEUE = 16384  # messages; a full queue back-pressures the bus instead of droppi
 QUIET_S = 0.2  # at stop: the bus is drained once nothing came for this long
 BATCH_BYTES = 8192  # Zenoh batch size of the logger's link (our messages are < 1 KiB)
 # keys that are not one message per tick (no gap bookkeeping)
-SPARSE = ("/plant/truth", "/plant/clock", "/plant/timing", "/run/status")
 
 
 class Ticks:
@@ -84,7 +83,7 @@ class LoggerService:
             self.mcap.write(f"_malformed/{key}", {"reason": r.reason, "raw_hex": raw[:4096].hex()}, now)
             return
         self.counts[key] += 1
-        if not key.endswith(SPARSE) and "/rejects/" not in key:
+        if is_per_tick(key.split("/", 2)[-1]):
             self.ticks.add(key, msg.get("k"))
         self.mcap.write(key, msg, now)
 

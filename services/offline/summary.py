@@ -9,12 +9,11 @@ from typing import Any
 
 import numpy as np
 
+from services.core.keys import is_per_tick
 from services.logger.mcap_io import read_mcap
 from services.offline.metrics import Step, iae, plateaus, step_overshoots
 from services.offline.runs import loop_arrays, loops, split_key
 
-# topics that carry k but are not published once per tick
-_NOT_TICK_KEYED = ("run/status", "plant/truth", "plant/clock", "plant/timing")
 _MAX_LISTED = 1000  # cap on listed missing ticks so a dead topic cannot bloat the summary
 
 
@@ -114,7 +113,7 @@ def summarize(path: str | Path, loop: str | None = None) -> dict[str, Any]:
     out["gaps"] = {}
     for key, msgs in log.items():
         s = split_key(key)
-        if not msgs or (s and s[1] in _NOT_TICK_KEYED) or (s and s[1].startswith("rejects/")):
+        if not msgs or (s and not is_per_tick(s[1])):
             continue
         ks = [m.get("k") for m in msgs]
         if all(isinstance(k, int) and not isinstance(k, bool) for k in ks):
