@@ -4,7 +4,8 @@ In one run, alternating (ABC ABC ...) so machine noise hits every kind alike:
   A  bare ping-pong: two client processes through the embedded router, express publishers,
      ``recv()`` loops; round trips per second (median of a few repetitions);
   B  ``adaptlab up`` lockstep loop with the logger; cycles per second from the plant's own
-     timing (``wall_s`` of its final ``run/status``), cross-checked with the logger's log times;
+     timing (``wall_s`` of its final ``run/status``, read from the bus, docs/topics.md),
+     cross-checked with the logger's log times;
   C  the same loop without the logger.
 Then the realtime loop at 1 kHz (overruns, late samples, period jitter from the final status).
 
@@ -15,15 +16,16 @@ This is a benchmark, not a test: numbers depend on the machine and on what else 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import datetime
 import json
 import os
-import re
 import statistics
 import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -33,10 +35,12 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))  # run from a checkout without installing
 
 from services.core import bus, codec  # noqa: E402
+from services.core.experiment import load  # noqa: E402
+from services.core.keys import Keys  # noqa: E402
 from services.launcher import free_port  # noqa: E402
 
 EXP = REPO / "experiments" / "mrac_demo.toml"
-DONE = re.compile(r"adaptlab: run done in [0-9.]+ s\s+(\{.*\})")
+STATUS_WAIT_S = 10.0  # after `up` returned, how long the plant's final status may still take
 
 
 def log(msg: str) -> None:
@@ -112,58 +116,93 @@ def _me(*args: str) -> list[str]:
     return [sys.executable, str(Path(__file__).resolve()), *args]
 
 
+@contextlib.contextmanager
+def router() -> Iterator[str]:
+    """The services' router (deploy/router.json5, as ``up`` starts it) on a free loopback port;
+    yields its endpoint."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    p = subprocess.Popen(
+        [sys.executable, "-m", "services", "router", "-c", str(bus.REPO_DEPLOY / "router.json5"),
+         "-l", endpoint], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    try:
+        line = p.stdout.readline().decode() if p.stdout else ""
+        if not line.startswith("READY"):
+            raise RuntimeError(f"router did not start on {endpoint}")
+        yield endpoint
+    finally:
+        if p.poll() is None:
+            p.terminate()
+            p.wait(10)
+
+
 def pingpong(n: int, reps: int, peer: bool = False, batched: bool = False) -> float:
     """Router + pong + ping, as separate processes; median round trips per second. ``peer``:
     both in peer mode, finding each other through the router and then talking directly."""
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    router = subprocess.Popen(
-        [sys.executable, "-m", "services", "router", "-c", str(bus.REPO_DEPLOY / "router.json5"),
-         "-l", endpoint], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=env)
-    pong = None
-    try:
-        line = router.stdout.readline().decode() if router.stdout else ""
-        if not line.startswith("READY"):
-            raise RuntimeError(f"router did not start on {endpoint}")
+    with router() as endpoint:
         pm = (["--peer"] if peer else []) + (["--batched"] if batched else [])
         pong = subprocess.Popen(_me("--role", "pong", "--endpoint", endpoint, *pm), cwd=REPO, env=env)
-        out = subprocess.run(_me("--role", "ping", "--endpoint", endpoint, "--n", str(n),
-                                 "--reps", str(reps), *pm), cwd=REPO, env=env, capture_output=True,
-                             text=True, timeout=120 + n * reps * 0.01)
-        if out.returncode != 0:
-            raise RuntimeError(f"ping failed:\n{out.stderr[-2000:]}")
-        rates = json.loads(out.stdout.strip().splitlines()[-1])["rates"]
-        pong.wait(10)
-        return float(statistics.median(rates))
-    finally:
-        for p in (pong, router):
-            if p is not None and p.poll() is None:
-                p.terminate()
-                p.wait(10)
+        try:
+            out = subprocess.run(_me("--role", "ping", "--endpoint", endpoint, "--n", str(n),
+                                     "--reps", str(reps), *pm), cwd=REPO, env=env,
+                                 capture_output=True, text=True, timeout=120 + n * reps * 0.01)
+            if out.returncode != 0:
+                raise RuntimeError(f"ping failed:\n{out.stderr[-2000:]}")
+            rates = json.loads(out.stdout.strip().splitlines()[-1])["rates"]
+            pong.wait(10)
+            return float(statistics.median(rates))
+        finally:
+            if pong.poll() is None:
+                pong.terminate()
+                pong.wait(10)
 
 
 # ---------------------------------------------------------------- the real loop
 def run_up(sets: list[str], out: Path, *, logger: bool, mode: str = "lockstep",
            peer: bool = False) -> dict[str, Any]:
-    """``adaptlab up``; returns the plant's final status (``wall_s``, ``rate_hz``, timing stats)."""
-    argv = [sys.executable, "-m", "services", "up", str(EXP), "--port", "0", "--out", str(out),
-            "--mode", mode, "--timeout", "600"]
-    for s in sets:
-        argv += ["--set", s]
-    if not logger:
-        argv.append("--no-logger")
-    if peer:
-        argv.append("--peer")
-    p = subprocess.run(argv, cwd=REPO, capture_output=True, text=True, timeout=900)
-    m = DONE.search(p.stderr)
-    if p.returncode != 0 or m is None:
-        raise RuntimeError(f"`up` failed ({p.returncode}):\n{p.stderr[-3000:]}")
-    st: dict[str, Any] = json.loads(m.group(1))
+    """``adaptlab up`` on a router of ours; returns the plant's final status (``wall_s``,
+    ``rate_hz``, timing stats), the ``done`` message on the loop's ``run/status`` (docs/topics.md)
+    as this process received it from the bus."""
+    with router() as endpoint, bus.session(bus.make_config(connect=[endpoint]), "loop_rate",
+                                           10.0) as s:
+        sub = s.declare_subscriber(Keys(load(EXP).loop).status)
+        argv = [sys.executable, "-m", "services", "up", str(EXP), "--router", endpoint,
+                "--out", str(out), "--mode", mode, "--timeout", "600"]
+        for a in sets:
+            argv += ["--set", a]
+        if not logger:
+            argv.append("--no-logger")
+        if peer:
+            argv.append("--peer")
+        p = subprocess.run(argv, cwd=REPO, capture_output=True, text=True, timeout=900)
+        if p.returncode != 0:
+            raise RuntimeError(f"`up` failed ({p.returncode}):\n{p.stderr[-3000:]}")
+        done = final_status(sub, time.monotonic() + STATUS_WAIT_S)
+    if done is None:
+        raise RuntimeError(f"no `done` status from the plant on the bus:\n{p.stderr[-3000:]}")
+    st = {k: v for k, v in done.items() if k not in ("state", "k", "service", "ticks")}
     if "wall_s" not in st:
         raise RuntimeError("the plant's final status has no wall_s (services/plant/service.py)")
     if logger:
         st["logger_rate_hz"] = logger_rate(out)
     return st
+
+
+def final_status(sub: Any, deadline: float) -> dict[str, Any] | None:
+    """The plant's ``run/status`` with state ``done`` among what ``sub`` received (waiting for
+    it until ``deadline``), or None."""
+    while True:
+        while (sample := sub.try_recv()) is not None:
+            try:
+                st = codec.decode_any(sample.payload.to_bytes())
+            except codec.Reject:
+                continue
+            if st.get("service") == "plant" and st.get("state") == "done":
+                return st
+        if time.monotonic() > deadline:
+            return None
+        time.sleep(0.01)
 
 
 def logger_rate(path: Path) -> float:

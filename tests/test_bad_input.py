@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import subprocess
 import time
+from collections import Counter
 from pathlib import Path
 
 import msgpack
@@ -49,7 +50,7 @@ def test_garbage_on_every_key_changes_no_number(tmp_path: Path, short_exp, route
     plant_log = tmp_path / "bad.logs" / "plant.log"
     wait_until(lambda: plant_log.exists() and "running" in plant_log.read_text(), 30, "plant running")
     root = "adaptlab/mrac"
-    sent = 0
+    sent: Counter[str] = Counter()  # payloads put, by key
     config_errors = 0
     with client_session(router) as s:
         # A well-formed y_0 that came before the plant's own would be indistinguishable from it,
@@ -65,10 +66,11 @@ def test_garbage_on_every_key_changes_no_number(tmp_path: Path, short_exp, route
                                       (f"{root}/controller/intruder/state", "theta1", {})):
                 for raw in GARBAGE + [msgpack.packb(m) for m in bad_maps(field, extra)]:
                     s.put(key, raw)
-                    sent += 1
+                    sent[key] += 1
             # a u from somebody who does not own the actuator
             s.put(f"{root}/plant/u", msgpack.packb({"k": 5, "t": 0.05, "u": 99.0,
                                                    "controller": "intruder", "epoch": 0}))
+            sent[f"{root}/plant/u"] += 1
             for svc in ("plant", "reference", "controller/mrac"):
                 for payload in (b"\xc1", msgpack.packb({"nope": 1}), msgpack.packb({"b": math.nan}),
                                 msgpack.packb({"gamma": "fast"}), msgpack.packb([1])):
@@ -90,25 +92,45 @@ def test_garbage_on_every_key_changes_no_number(tmp_path: Path, short_exp, route
     assert np.array_equal([state[k]["theta1"] for k in range(n)], sim.outputs["theta1"])
     assert np.array_equal([state[k]["e"] for k in range(n)], sim.outputs["e"])
 
-    rejects = {}
+    # each service's final count, by the key it was refused on and the reason
+    rejects: dict[str, Counter[tuple[str, str]]] = {}
     for key, msgs in log.items():
         if "/rejects/" in key:
-            rejects[key.rsplit("rejects/", 1)[1]] = {k: v for k, v in msgs[-1].items()
-                                                    if k not in ("k", "t")}
-    plant_rej = sum(rejects["plant"].values())
-    ctrl_rej = sum(rejects["controller/mrac"].values())
-    ref_rej = sum(rejects["reference"].values())
-    assert plant_rej >= 3 * (len(GARBAGE) + 7 + 1), rejects["plant"]
-    assert any("not_owner" in k for k in rejects["plant"])
-    assert any("non_finite" in k for k in rejects["plant"])
-    assert ctrl_rej >= 3 * (3 * len(GARBAGE) + 7), rejects["controller/mrac"]
-    assert any("precomp/*/rf" in k for k in rejects["controller/mrac"])  # counted on its key expr
-    assert any("unknown_controller" in k for k in rejects["controller/mrac"])
-    assert ref_rej >= 3 * (len(GARBAGE) + 8), rejects["reference"]  # every clock garbage
-    # the logger kept the undecodable payloads instead of dropping them
-    malformed = sum(len(v) for k, v in log.items() if k.startswith("_malformed/"))
-    assert malformed >= 3 * 3 * 6  # three undecodable kinds on six keys, three rounds
-    assert sent > 0
+            rejects[key.rsplit("rejects/", 1)[1]] = Counter(
+                {tuple(kr.rsplit(":", 1)): c for kr, c in msgs[-1].items() if kr not in ("k", "t")})
+    assert set(rejects) == {"plant", "controller/mrac", "reference"}
+    by_key: dict[str, Counter[str]] = {svc: Counter() for svc in rejects}
+    for svc, counts in rejects.items():
+        for (key, _), c in counts.items():
+            by_key[svc][key] += c
+    u, y, clock = f"{root}/plant/u", f"{root}/plant/y", f"{root}/plant/clock"
+    r, rf, intruder = f"{root}/reference/r", f"{root}/precomp/p/rf", f"{root}/controller/intruder/state"
+    per_round = len(GARBAGE) + len(bad_maps("x", {}))
+    assert sent == {u: 3 * (per_round + 1), y: 3 * per_round, clock: 3 * per_round,
+                    r: 3 * per_round, rf: 3 * per_round, intruder: 3 * per_round}
+    # A y_k the plant re-published (its --resend, when u_k was slow) is answered with u_k again:
+    # the extra u_k reaches the plant after it moved on, a stale tick (none for the last tick:
+    # the plant is gone by then). Those are the only rejections the loop's own traffic makes.
+    plant_y = [m["k"] for m in log[y] if isinstance(m, dict) and "owner" in m]
+    resent = len(plant_y) - len(set(plant_y)) - (plant_y.count(n - 1) - 1)
+    # Every payload sent is counted exactly once, on the key it came on, by the service that
+    # subscribes to it: decode errors, a stale k = 0, the intruder's u (not the owner), a state of
+    # a controller not in the experiment. Only rf differs by one: with no precompensator on the
+    # bus nobody asks for rf, so the first well-formed rf_0 is buffered (never applied) and its
+    # two repeats are counted as duplicates.
+    assert by_key["plant"] == {u: sent[u] + resent}, rejects["plant"]
+    assert by_key["reference"] == {clock: sent[clock]}, rejects["reference"]  # every clock garbage
+    assert by_key["controller/mrac"] == {y: sent[y], r: sent[r], f"{root}/precomp/*/rf": sent[rf] - 1,
+                                         intruder: sent[intruder]}, rejects["controller/mrac"]
+    assert rejects["plant"][(u, "not_owner")] == 3
+    assert rejects["plant"][(u, "stale_tick")] == 3 + resent
+    assert rejects["plant"][(u, "non_finite")] == 3 * 2  # u = nan, u = inf
+    assert rejects["controller/mrac"][(f"{root}/precomp/*/rf", "duplicate_tick")] == 2
+    assert rejects["controller/mrac"][(intruder, "unknown_controller")] == sent[intruder]
+    # the logger kept the undecodable payloads instead of dropping them: the three that are no
+    # msgpack and the array ([1, 2, 3], no map) on each of the six keys, three rounds
+    malformed = {k: len(v) for k, v in log.items() if k.startswith("_malformed/")}
+    assert malformed == {f"_malformed/{key}": 3 * 4 for key in sent}
 
 
 def test_invalid_experiment_exits_2_naming_file_and_field(tmp_path: Path):

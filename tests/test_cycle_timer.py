@@ -14,17 +14,31 @@ import pytest
 from services.kernels.timer import CycleTimer
 
 
+def passed(t: CycleTimer, when: float, first: int) -> int:
+    """How many deadlines t0 + j T, j >= first, lie before the instant ``when``."""
+    return max(0, math.ceil((when - t.t0) / t.period_s) - first)
+
+
 def test_wakes_on_the_grid_never_early() -> None:
     period = 2e-3
     t = CycleTimer(period)
     ks = []
-    for _ in range(50):
+    due = 1  # the index of the next deadline: 1 after the reset
+    for i in range(50):
+        if i % 10 == 9:
+            time.sleep(2.5 * period)  # a stalled caller: at least two deadlines pass
+        before = CycleTimer.now()
         k, late, skipped = t.wait()
         now = CycleTimer.now()
         assert now >= t.t0 + k * period - 1e-9  # absolute deadline: never before it
         assert late >= 0
-        assert skipped >= 0
+        # every deadline already passed when wait() was called is skipped, none replayed
+        # (1 ns of slack for the float seconds)
+        assert skipped >= passed(t, before - 1e-9, due), (i, k, due)
+        if i % 10 == 9:
+            assert skipped >= 2
         ks.append((k, skipped))
+        due = k + 1
     # consecutive indices, except where whole periods were skipped (and then exactly those)
     for (k0, _), (k1, s1) in zip(ks, ks[1:], strict=False):
         assert k1 - k0 == 1 + s1
@@ -58,9 +72,18 @@ def test_rate_follows_the_period() -> None:
 
 
 def test_spin_mode_and_batch_run() -> None:
-    t = CycleTimer(1e-3, spin_s=2e-4)
+    period = 1e-3
+    t = CycleTimer(period, spin_s=2e-4)
+    time.sleep(3.5 * period)  # deadlines 1..3 pass before the run starts
+    before = CycleTimer.now()
     late, skipped = t.run(100)
-    assert late.min() >= 0 and len(late) == 100 and skipped >= 0
+    assert late.min() >= 0 and len(late) == 100
+    # the run's first wait skips the deadlines passed before it (at least 3), and the run's count
+    # is the sum over its waits: the grid index after it is 1 + 100 waits + every skipped period
+    assert skipped >= passed(t, before - 1e-9, 1) >= 3
+    k, _, s_next = t.wait()
+    assert k == 1 + 100 + skipped + s_next
+    assert t.skipped == skipped + s_next
 
 
 def test_wait_releases_the_gil() -> None:

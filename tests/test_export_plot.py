@@ -1,14 +1,18 @@
-"""CSV export equals what was written; plots are real PNGs and tolerate missing topics."""
+"""CSV export equals what was written; plots show the logged signals (each line's data, the axis
+labels, the legend entries) and tolerate missing topics."""
 
 from __future__ import annotations
 
 import csv
 import json
 import math
-import struct
 from pathlib import Path
 
+import numpy as np
 import pytest
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
 
 from services.logger.export import csv_name, export_csv
 from services.logger.mcap_io import McapLog
@@ -18,11 +22,34 @@ B = "adaptlab/l1/"
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
-def _png_size(path: Path) -> tuple[int, int]:
-    data = path.read_bytes()
-    assert data[:8] == PNG_MAGIC and data[12:16] == b"IHDR"
-    w, h = struct.unpack(">II", data[16:24])
-    return w, h
+def _is_png(path: Path) -> bool:
+    return path.read_bytes()[:8] == PNG_MAGIC
+
+
+@pytest.fixture
+def figures(monkeypatch: pytest.MonkeyPatch) -> list[Figure]:
+    """The Figures the plot functions save, in order (each still written to its PNG)."""
+    saved: list[Figure] = []
+    real = Figure.savefig
+
+    def savefig(self: Figure, *args: object, **kwargs: object) -> None:
+        saved.append(self)
+        real(self, *args, **kwargs)
+
+    monkeypatch.setattr(Figure, "savefig", savefig)
+    return saved
+
+
+def _lines(ax: Axes) -> dict[str, Line2D]:
+    """An axis's lines by label, checked to be the legend's entries in drawing order."""
+    lines = {ln.get_label(): ln for ln in ax.get_lines()}
+    legend = ax.get_legend()
+    assert legend is not None and [t.get_text() for t in legend.get_texts()] == list(lines)
+    return lines
+
+
+def _data(ln: Line2D) -> tuple[np.ndarray, np.ndarray]:
+    return np.asarray(ln.get_xdata(), float), np.asarray(ln.get_ydata(), float)
 
 
 def test_export_csv_round_trip(tmp_path: Path) -> None:
@@ -64,55 +91,130 @@ def test_csv_name_is_a_plain_file_name() -> None:
     assert "/" not in csv_name("_malformed/adaptlab/x y/*") and " " not in csv_name("a b")
 
 
-def _write_run(p: Path, *, precomp: bool = False, n: int = 300) -> None:
+def _signals(n: int = 300, speed: float = 1.0) -> dict[str, list[float]]:
+    """What _write_run logs, per tick: a ±1 square r, y approaching it at rate ``speed``."""
+    sig: dict[str, list[float]] = {name: [] for name in ("t", "r", "y", "theta1", "bhat")}
+    for k in range(n):
+        t = 0.01 * k
+        r = 1.0 if k < n // 2 else -1.0
+        for name, v in (("t", t), ("r", r), ("y", r * (1 - math.exp(-speed * t))),
+                        ("theta1", speed * (1 - 1 / (k + 1))), ("bhat", 2.0 - 1 / (k + 1))):
+            sig[name].append(v)
+    return sig
+
+
+def _write_run(p: Path, *, precomp: bool = False, n: int = 300, speed: float = 1.0) -> None:
+    sig = _signals(n, speed)
     with McapLog(p) as log:
         for k in range(n):
-            t = 0.01 * k
-            r = 1.0 if k < n // 2 else -1.0
-            log.write(B + "plant/y", {"k": k, "t": t, "y": r * (1 - math.exp(-t))}, k)
+            t, r = sig["t"][k], sig["r"][k]
+            log.write(B + "plant/y", {"k": k, "t": t, "y": sig["y"][k]}, k)
             log.write(B + "reference/r", {"k": k, "t": t, "r": r}, k)
             log.write(B + "plant/u", {"k": k, "t": t, "u": r, "controller": "mit",
                                       "epoch": 0}, k)
-            log.write(B + "plant/applied", {"k": k, "t": t, "u": r, "source": "mit"}, k)
-            th1 = 1 - 1 / (k + 1)
-            st = {"k": k, "t": t, "u": r, "theta1": th1, "theta2": 0.2, "ym": r, "e": 0.0,
-                  "clamps": 0}
+            log.write(B + "plant/applied", {"k": k, "t": t, "u": -r, "source": "mit"}, k)
+            st = {"k": k, "t": t, "u": r, "theta1": sig["theta1"][k], "theta2": 0.2, "ym": r / 2,
+                  "e": 0.0, "clamps": 0}
             log.write(B + "controller/mit/state", st, k)
             if precomp:
-                bhat = 2.0 - 1 / (k + 1)
-                pc = {"k": k, "t": t, "rf": r, "bhat": bhat, "e": 0.0}
+                pc = {"k": k, "t": t, "rf": r, "bhat": sig["bhat"][k], "e": 0.0}
                 log.write(B + "precomp/pc/state", pc, k)
-                log.write(B + "plant/truth", {"k": k, "t": t, "a": 1.0, "b": 2.0,
-                                              "static_gain": 2.0}, k)
+                if k % 100 == 0:  # the truth is published on change: held until the next one
+                    log.write(B + "plant/truth", {"k": k, "t": t, "a": 1.0, "b": 2.0,
+                                                  "static_gain": 2.0 + k / 100}, k)
 
 
-def test_plot_run_png_and_panel_skipping(tmp_path: Path) -> None:
+def _shows(lines: dict[str, Line2D], label: str, x: list[float], y: list[float]) -> None:
+    xs, ys = _data(lines[label])
+    assert np.array_equal(xs, x) and np.array_equal(ys, y), label
+
+
+def test_plot_run_shows_the_logged_signals_and_skips_absent_panels(tmp_path: Path,
+                                                                   figures: list[Figure]) -> None:
     full = tmp_path / "full.mcap"
     _write_run(full, precomp=True)
+    sig = _signals()
+    t, r = sig["t"], sig["r"]
     out = plot_run(full, tmp_path / "figs" / "full.png", title="MRAC γ=1")
-    w, h_full = _png_size(out)
-    assert out.stat().st_size > 10_000 and w == 9 * 120
-    assert h_full == round((1.2 + 4 * 2.3) * 120)  # output, control, θ, b̂ panels
+    assert _is_png(out)
+    (fig,) = figures
+    assert fig.get_suptitle() == "MRAC γ=1"
+    axes = fig.axes
+    assert [ax.get_ylabel() for ax in axes] == [
+        "output [V]", "control $u$ [V]", r"parameters $\theta$ [-]", "static gain [V/V]"]
+    assert axes[-1].get_xlabel() == "time $t$ [s]"
+    out_l, ctl_l, par_l, gain_l = (_lines(ax) for ax in axes)
+    assert list(out_l) == ["reference $r$", "reference model $y_m$", "plant output $y$"]
+    _shows(out_l, "reference $r$", t, r)
+    assert out_l["reference $r$"].get_drawstyle() == "steps-post"  # held between ticks
+    _shows(out_l, "reference model $y_m$", t, [v / 2 for v in r])
+    _shows(out_l, "plant output $y$", t, sig["y"])
+    assert list(ctl_l) == ["commanded $u$", "applied $u$"]
+    _shows(ctl_l, "commanded $u$", t, r)
+    _shows(ctl_l, "applied $u$", t, [-v for v in r])
+    assert list(par_l) == [r"$\theta_1$", r"$\theta_2$"]
+    _shows(par_l, r"$\theta_1$", t, sig["theta1"])
+    _shows(par_l, r"$\theta_2$", t, [0.2] * len(t))
+    # no controller dc_gain in this log, so no b* of the loop: the estimate and the plant's gain
+    assert list(gain_l) == [r"estimate $\hat b$", "plant static gain"]
+    _shows(gain_l, r"estimate $\hat b$", t, sig["bhat"])
+    _shows(gain_l, "plant static gain", t, [2.0 + k // 100 for k in range(len(t))])
 
     only_y = tmp_path / "y.mcap"
     with McapLog(only_y) as log:
         for k in range(50):
             log.write(B + "plant/y", {"k": k, "t": 0.01 * k, "y": float(k)}, k)
-    assert _png_size(plot_run(only_y, tmp_path / "y.png"))[1] == round((1.2 + 2.3) * 120)
+    assert _is_png(plot_run(only_y, tmp_path / "y.png"))
+    (ax,) = figures[1].axes
+    assert figures[1].get_suptitle() == "y" and ax.get_ylabel() == "output [V]"
+    lines = _lines(ax)
+    assert list(lines) == ["plant output $y$"]
+    _shows(lines, "plant output $y$", [0.01 * k for k in range(50)], [float(k) for k in range(50)])
 
     no_loop = tmp_path / "status.mcap"
     with McapLog(no_loop) as log:  # nothing plottable: still a (placeholder) PNG
         log.write(B + "run/status", {"state": "idle", "k": 0}, 0)
         log.write("other/key", {"x": 1}, 1)
-    assert _png_size(plot_run(no_loop, tmp_path / "none.png"))[0] == 9 * 120
+    assert _is_png(plot_run(no_loop, tmp_path / "none.png"))
+    (ax,) = figures[2].axes
+    assert not ax.get_lines() and not ax.axison
+    assert [tx.get_text() for tx in ax.texts] == ["no plottable loop topics in this log"]
 
 
-def test_plot_compare(tmp_path: Path) -> None:
+def test_plot_compare_overlays_each_run(tmp_path: Path, figures: list[Figure]) -> None:
     runs = [tmp_path / "g1.mcap", tmp_path / "g2.mcap"]
     _write_run(runs[0])
-    _write_run(runs[1], precomp=True)
-    out = plot_compare(runs, ["γ=1", "γ=2"], tmp_path / "cmp.png")
-    assert _png_size(out) == (9 * 120, round(6.5 * 120))
-    assert _png_size(plot_compare(runs, None, tmp_path / "cmp2.png"))[0] == 9 * 120
+    _write_run(runs[1], precomp=True, speed=2.0)
+    s1, s2 = _signals(), _signals(speed=2.0)
+    t = s1["t"]
+    assert _is_png(plot_compare(runs, ["γ=1", "γ=2"], tmp_path / "cmp.png"))
+    (fig,) = figures
+    assert fig.get_suptitle() == "run comparison"
+    ax_y, ax_p = fig.axes
+    assert (ax_y.get_ylabel(), ax_p.get_ylabel()) == ("output [V]", "parameters [-]")
+    assert ax_p.get_xlabel() == "time $t$ [s]"
+    ys = _lines(ax_y)
+    # r and y_m once (the first run's), then y of every run
+    assert list(ys) == ["reference $r$", "$y_m$", "$y$ γ=1", "$y$ γ=2"]
+    _shows(ys, "reference $r$", t, s1["r"])
+    _shows(ys, "$y_m$", t, [v / 2 for v in s1["r"]])
+    _shows(ys, "$y$ γ=1", t, s1["y"])
+    _shows(ys, "$y$ γ=2", t, s2["y"])
+    ps = _lines(ax_p)
+    # θ of each run (solid θ1, dashed θ2) even where a run also has a b̂
+    assert list(ps) == [r"$\theta_1$ γ=1", r"$\theta_2$ γ=1", r"$\theta_1$ γ=2", r"$\theta_2$ γ=2"]
+    _shows(ps, r"$\theta_1$ γ=1", t, s1["theta1"])
+    _shows(ps, r"$\theta_1$ γ=2", t, s2["theta1"])
+    _shows(ps, r"$\theta_2$ γ=2", t, [0.2] * len(t))
+    assert [ps[f"$\\theta_{i}$ γ=1"].get_linestyle() for i in (1, 2)] == ["-", "--"]
+    # one colour per run, shared by its y and its θ
+    for run in ("γ=1", "γ=2"):
+        colours = {ys[f"$y$ {run}"].get_color(), ps[rf"$\theta_1$ {run}"].get_color(),
+                   ps[rf"$\theta_2$ {run}"].get_color()}
+        assert len(colours) == 1, run
+    assert ys["$y$ γ=1"].get_color() != ys["$y$ γ=2"].get_color()
+
+    plot_compare(runs, None, tmp_path / "cmp2.png")  # labels default to the file names
+    assert [ln.get_label() for ln in figures[1].axes[0].get_lines()][2:] == ["$y$ g1", "$y$ g2"]
     with pytest.raises(ValueError):
         plot_compare(runs, ["only one"], tmp_path / "bad.png")

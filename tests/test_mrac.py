@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
 
@@ -51,13 +49,32 @@ def test_discrete_ideal_parameters_give_perfect_following():
 
 
 def test_continuous_ideal_is_close_to_discrete_by_order_ts():
+    """Plant b/(s + a), model bm/(s + am), both sampled with a ZOH: φ = e^(-aT),
+    Γ = (b/a)(1 - e^(-aT)), p = e^(-am T), km = (bm/am)(1 - e^(-am T)). Taylor in T:
+
+        θ1 = km/Γ       = (bm/b)   [1 - (am - a) T/2 + ((am - a)²/8 + (am² - a²)/24) T² + O(T³)]
+        θ2 = (φ - p)/Γ  = (am - a)/b - (am - a) am T/(2b) + c2 T² + O(T³),
+        c2 = [(am - a) a²/12 - (am² - a²) a/4 + (am³ - a³)/6]/b.
+
+    With a = 1, b = 2, am = 3, bm = 4 the gaps to the continuous design (bm/b, (am - a)/b) are
+    -2T + (5/3)T² and -1.5T + 1.25T²: first order in T, so T/10 shrinks them tenfold, up to the
+    T² term, which makes the factor from T = 0.01 to 0.001 10 (1 - 5/6 0.01)/(1 - 5/6 0.001)
+    = 9.925 for both."""
+    a, b, am, bm = 1.0, 2.0, 3.0, 4.0
+    c = mrac.continuous_ideal(a, b, am, bm)
+    assert c == (2.0, 1.0)
+    gap = {}
     for ts in (0.01, 0.001):
-        p = mrac.MracParams(ts=ts, am=3.0, bm=4.0)
-        c = mrac.continuous_ideal(1.0, 2.0, 3.0, 4.0)
-        d = mrac.discrete_ideal(1.0, 2.0, p)
-        # θ2: (φ - p)/Γ = (am - a)/b + O(T); the O(T) term shrinks tenfold with T
-        assert abs(d[1] - c[1]) < 2 * ts
-        assert abs(d[0] - c[0]) < 2 * ts
+        d = mrac.discrete_ideal(a, b, mrac.MracParams(ts=ts, am=am, bm=bm))
+        gap[ts] = (d[0] - c[0], d[1] - c[1])
+        # the series to second order; the O(T³) rest is about -T³ and -0.75 T³ here
+        assert gap[ts][0] == pytest.approx(-2 * ts + 5 / 3 * ts**2, abs=2 * ts**3)
+        assert gap[ts][1] == pytest.approx(-1.5 * ts + 1.25 * ts**2, abs=2 * ts**3)
+    factor = 10 * (1 - 5 / 6 * 0.01) / (1 - 5 / 6 * 0.001)
+    for i in (0, 1):
+        shrink = gap[0.01][i] / gap[0.001][i]
+        assert shrink == pytest.approx(factor, rel=2e-4)  # 9.925: tenfold, less the T² term
+        assert shrink == pytest.approx(10, rel=0.01)
 
 
 @pytest.mark.parametrize("normalized", [False, True])
@@ -115,4 +132,5 @@ def test_normalized_rule_removes_the_amplitude_dependence():
     plain = rel_error(False, 0.3), rel_error(False, 3.0)
     norm = rel_error(True, 0.3), rel_error(True, 3.0)
     assert max(norm) / min(norm) < 1.5
-    assert max(plain) / min(plain) > 2.0 or not all(map(math.isfinite, plain))
+    # plain MIT adapts ~100 times slower at 0.3 than at 3.0 (γ r²): the small step follows worse
+    assert plain[0] > 2.0 * plain[1]

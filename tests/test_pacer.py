@@ -26,7 +26,30 @@ def test_deadlines_are_absolute_and_overruns_skip_whole_periods(timer: str):
     assert time.monotonic() >= p.start + p.k * period
     assert min(p.lateness) >= 0
     st = p.stats()
-    assert st["skipped"] == p.skipped >= 3 and st["jitter_p99_us"] >= st["jitter_p50_us"] >= 0
+    assert st["skipped"] == p.skipped >= 3 and st["overruns"] == p.overruns
+    # the whole run fits in the window: the running maxima equal those of the kept samples
+    lat = [x * 1e6 for x in p.lateness]
+    assert st["lateness_max_us"] == pytest.approx(max(lat))
+    assert st["jitter_max_us"] == pytest.approx(max(abs(b - a) for a, b in zip(lat, lat[1:],
+                                                                             strict=False)))
+
+
+def test_statistics_are_the_percentiles_of_lateness_and_of_its_differences():
+    """Lateness T_k = k(k+1)/2 µs for k = 0..100: the period jitter |T_k - T_(k-1)| is k, so
+    every percentile is known by hand (numpy's default, linear between order statistics)."""
+    p = Pacer(0.01, "sleep")
+    for k in range(101):
+        p._record(k * (k + 1) / 2 * 1e-6)
+    st = p.stats()
+    # lateness: 101 sorted samples, the q-th percentile is the one of rank q
+    assert st["lateness_p50_us"] == pytest.approx(50 * 51 / 2)
+    assert st["lateness_p99_us"] == pytest.approx(99 * 100 / 2)
+    assert st["lateness_max_us"] == pytest.approx(100 * 101 / 2)
+    # jitter 1..100 µs: rank 0.5 * 99 = 49.5 -> 50.5, rank 0.99 * 99 = 98.01 -> 99.01
+    assert st["jitter_p50_us"] == pytest.approx(50.5)
+    assert st["jitter_p99_us"] == pytest.approx(99.01)
+    assert st["jitter_max_us"] == pytest.approx(100)
+    assert st["overruns"] == 0 and st["skipped"] == 0
 
 
 def test_unknown_timer_is_refused():

@@ -22,9 +22,6 @@ PARB_MIN: int = lib.HC11_PARBMIN
 PARB_MAX: int = lib.HC11_PARBMAX
 AD_FACTOR: int = lib.HC11_AD_FACTOR
 DA_FACTOR: int = lib.HC11_DA_FACTOR
-# The ISR also prints ParB and yy through BUFFALO (.outlbyt x4, " ", CR LF): 11 characters of
-# 10 bits at 9600 baud, CPU-idle SCI waiting that the cycle count leaves out.
-MONITOR_OUTPUT_S = 11 * 10 / 9600
 
 ADDR = {"rf1": lib.HC11_RF1, "rf2": lib.HC11_RF2, "rf3": lib.HC11_RF3, "rf4": lib.HC11_RF4,
         "rfm": lib.HC11_RFM, "gamma": lib.HC11_GAMMA, "aux": lib.HC11_AUX, "AA": lib.HC11_AA,

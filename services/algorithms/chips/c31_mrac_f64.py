@@ -4,7 +4,7 @@ Same constants, same units, same operation order, same FIX (floor) to integers a
 program; only the arithmetic differs (IEEE double instead of the C3x's truncating 32/40-bit
 floats). ``adaptlab compare`` runs it next to ``arith = "c31"`` so the difference it shows is the
 chip's arithmetic alone, not the printed constants (those differ from the exact design in
-services/controller/mrac.py, which ``compare`` shows separately).
+services/algorithms/controllers/mrac.py, which ``compare`` shows separately).
 """
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 from services.algorithms.shapes import ControllerBase
+from services.kernels.c31 import C31MracParams
 
 INT32 = (-(2**31), 2**31 - 1)
 
@@ -31,18 +32,22 @@ def _fix(x: float) -> int:
     return int(min(max(math.floor(x), INT32[0]), INT32[1]))
 
 
+# The printed constants have one home, the kernel's C31MracParams (services/kernels/c31.py)
+_PRINTED = C31MracParams()
+
+
 @dataclass(frozen=True)
 class ListingConstants(ControllerBase):
     """What the paper's DSP program holds in its data memory (printed values), and our units."""
 
     ts: float
-    gama: float = 3e-14
-    units_per_volt: float = 10000.0  # ent = 10000 is a 1 V reference
-    const1: float = 0.0001
-    const2: float = 0.9999
-    cam1: float = 0.0007143
-    cam2: float = 0.9999
-    adc_scale: float = 0.0000154958
+    gama: float = _PRINTED.gama
+    units_per_volt: float = _PRINTED.ent  # the listing's reference ent = 10000 is 1 V
+    const1: float = _PRINTED.const1
+    const2: float = _PRINTED.const2
+    cam1: float = _PRINTED.cam1
+    cam2: float = _PRINTED.cam2
+    adc_scale: float = _PRINTED.adc_scale
 
     def adc_word(self, y: float) -> int:
         """The ADC word whose scaled FIX is y in DSP units, saturated to 32 bits."""

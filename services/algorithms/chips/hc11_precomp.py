@@ -8,8 +8,7 @@ It has the shape of ``Precompensator`` (``initial_state``, ``step(state, r_ahead
 - **The chip makes its own reference.** SBRBINV computes ``rf1 = level/ParB`` with a square
   ``level`` of 3 and 4 in 8.8 units, toggling every $0100 samples (3 for samples 0..254, then
   256 samples of 4, 256 of 3, ...). ``r_ahead`` is ignored: this is the thesis's experiment 4.6,
-  where "the microcontroller generated the square reference". ``chip_reference_volts`` gives the
-  same square in volts (what the loop settles to when b̂ is right), for the controller's fallback.
+  where "the microcontroller generated the square reference".
 - **Units are the converters'.** ``y`` [V] enters as ``ADR1 = adc_word(y, vref)``
   (``floor(256 y/vref)``, saturating to 0..255); SBRADIN makes ``yy = 19 ADR1/256`` (``$13``).
   SBRDAOUT writes ``PORTC = floor(24.25 rf1)`` (``$1840/256``) and the D/A gives
@@ -48,16 +47,6 @@ CHIP_GAIN = (hc11.DA_FACTOR / 256) * (hc11.AD_FACTOR / 256)
 LEVELS = (3.0, 4.0)  # SBRBINV's square, 8.8 units (Ban = 0, 1)
 HALF_PERIOD = lib.HC11_HALF_PERIOD  # samples per level ($0100)
 COUNTERS = ("mult_sat", "div_sat", "clamp_min", "clamp_max", "inc_wrap", "div_zero", "fdiv_ovf")
-
-
-def chip_reference_volts(level: float, vref: float = 5.0) -> float:
-    """The output y [V] at which the chip's A/D reads ``yy = level``: ``level vref/19``."""
-    return level * vref / hc11.AD_FACTOR
-
-
-def chip_level(k: int) -> float:
-    """SBRBINV's level at sample k (0-based): Cont counts 1.. and toggles Ban at $0100."""
-    return LEVELS[((k + 1) // HALF_PERIOD) % 2]
 
 
 @dataclass(frozen=True)
