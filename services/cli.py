@@ -108,6 +108,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("summary", help="IAE, overshoot, final θ and per-topic counts of a log")
     p.add_argument("mcap", metavar="RUN.mcap")
+
+    # its own parser, like sweep: the design library needs scipy, which every other command
+    # (and every service process) would otherwise import at start-up
+    p = sub.add_parser("design", help="controller design: the Lagrange interpolation controller "
+                                      "(thesis ch. II); adaptlab design lagrange --help", add_help=False)
+    p.add_argument("rest", nargs=argparse.REMAINDER)
     return ap
 
 
@@ -116,6 +122,9 @@ def main(argv: list[str] | None = None) -> int:
     if argv[:1] == ["sweep"]:  # its own parser, with its own --help
         from services.offline import sweeps
         return sweeps.main(argv[1:])
+    if argv[:1] == ["design"]:
+        from services.offline import design
+        return design.main(argv[1:])
     args = build_parser().parse_args(argv)
     try:
         return _dispatch(args)

@@ -41,6 +41,12 @@ def _pi(ts: float, p: dict[str, Any]) -> Any:
     return PiController(ts=ts, **p)
 
 
+def _lagrange(ts: float, p: dict[str, Any]) -> Any:
+    from services.algorithms.controllers.lagrange import LagrangeController
+
+    return LagrangeController.from_params(ts, p)
+
+
 def _mrac_c31(ts: float, p: dict[str, Any]) -> Any:
     from services.algorithms.chips.c31_mrac import C31MracController
 
@@ -60,6 +66,7 @@ CONTROLLERS: dict[tuple[str, str], Entry] = {
     ("mrac", "float64"): Entry(_mrac, about="MIT-rule MRAC, plain or normalized (paper eqs. 9-26)"),
     ("p", "float64"): Entry(_p, about="proportional controller (thesis ch. IV's existing loop)"),
     ("pi", "float64"): Entry(_pi, about="PI with clamping anti-windup"),
+    ("lagrange", "float64"): Entry(_lagrange, about="Lagrange interpolation controller (thesis eq. 2.55)"),
     ("mrac", "c31"): Entry(_mrac_c31, twin=_mrac_c31_twin,
                            about="the paper's DSP listing on an emulated TMS320C31"),
 }

@@ -119,15 +119,28 @@ def simulate(exp: Experiment, log: Callable[[str, dict[str, Any]], None] | None 
             log(keys.applied, messages.applied_msg(k, t, u, owner))
         ps = plant.step(ps, u, k)
         ys[k], us[k], rs[k] = y, u, r
-        for f, v in out.items():
-            outs[f].append(v)
-        for f, v in truth.items():
-            truths[f].append(v)
+        _record(outs, out, k)  # the owner's outputs: after a swap to another algorithm, other fields
+        _record(truths, truth, k)
         if progress is not None and k % 1000 == 0:
             progress(k, n)
+    for cols in (outs, truths):
+        for col in cols.values():
+            col.extend([math.nan] * (n - len(col)))
     return SimResult(np.arange(n) * exp.ts, ys, us, rs,
                      {f: np.asarray(v) for f, v in outs.items()},
                      {f: np.asarray(v) for f, v in truths.items()})
+
+
+def _record(cols: dict[str, list], row: dict[str, Any], k: int) -> None:
+    """Append tick k's ``row`` to per-field columns; a field missing at a tick is nan there."""
+    for f, v in row.items():
+        col = cols[f]
+        if len(col) < k:
+            col.extend([math.nan] * (k - len(col)))
+        col.append(v)
+    for f, col in cols.items():
+        if len(col) == k and not f.startswith("precomp.") and f not in row:
+            col.append(math.nan)
 
 
 def _batch(exp: Experiment) -> SimResult | None:

@@ -1,0 +1,1 @@
+"""Controller design from plant models and specifications: pure functions, no I/O."""

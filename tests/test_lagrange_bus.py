@@ -1,0 +1,66 @@
+"""The Lagrange controller on the bus (thesis ch. II) and the PT326: real router and processes.
+
+(a) Lockstep equals simulate bit for bit with the Lagrange controller in standby, then driving;
+(b) the swap MRAC -> Lagrange on the PT326 at 70 s is bumpless: the step in u at the handover
+    is a small fraction of u's ordinary tick-to-tick change (the Lagrange controller adopts the
+    MRAC's last u as a decaying offset; without it the step is the two controllers' difference).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import EXPERIMENTS, adaptlab
+
+from services.core.experiment import load
+from services.logger.mcap_io import read_mcap
+from services.offline.simulate import simulate
+
+pytestmark = pytest.mark.bus
+ROOT = "adaptlab/pt326_swap"
+K_SWAP = 280  # 70 s / 0.25 s
+
+
+def test_mrac_to_lagrange_on_the_pt326_equals_simulate_and_is_bumpless(tmp_path: Path):
+    exp_path = EXPERIMENTS / "pt326_swap.toml"
+    out = tmp_path / "swap.mcap"
+    adaptlab("up", str(exp_path), "--port", "0", "--out", str(out))
+    log = read_mcap(out)
+    exp = load(exp_path)
+    sim = simulate(exp)
+    n = exp.ticks
+    applied = {m["k"]: m for m in log[f"{ROOT}/plant/applied"]}
+    u = np.array([applied[k]["u"] for k in range(n)])
+    assert np.array_equal(u, sim.u)
+    assert {applied[k]["source"] for k in range(K_SWAP)} == {"mrac"}
+    assert {applied[k]["source"] for k in range(K_SWAP, n)} == {"lagrange"}
+    lag = {m["k"]: m for m in log[f"{ROOT}/controller/lagrange/state"]}
+    assert [lag[k]["active"] for k in (0, K_SWAP - 1, K_SWAP, n - 1)] == [0, 0, 1, 1]
+
+    bump = abs(u[K_SWAP] - u[K_SWAP - 1])
+    calm = np.percentile(np.abs(np.diff(u[K_SWAP - 80 : K_SWAP - 1])), 99)
+    # what the step would be without the adopted offset: the two controllers' u at the swap
+    own = lag[K_SWAP - 1]["u"]
+    gap = abs(u[K_SWAP - 1] - own)
+    print(f"bump {bump:.4f} V, calm p99 |du| {calm:.4f} V, controllers' gap {gap:.4f} V")
+    assert gap > 5 * bump  # the adopt hook is what removes the step
+    assert bump < 0.25 * calm
+
+
+def test_a_design_unstable_for_the_plant_is_refused_at_load(tmp_path: Path):
+    """Thesis Corollary 2.1: a sparse low-frequency set on this plant gives an unstable loop; the
+    experiment is refused with exit 2 and the reason, unless it asks to see the instability."""
+    exp_path = EXPERIMENTS / "lagrange_2_3_5.toml"
+    bad = ["--set", "controller.params.omega=[0.0, 0.3]"]
+    r = adaptlab("simulate", str(exp_path), *bad, check=False)
+    assert r.returncode == 2 and "unstable" in r.stderr, r.stderr
+    ok = adaptlab("simulate", str(exp_path), *bad, "--set", "controller.params.allow_unstable=true",
+                  check=False)
+    assert ok.returncode == 0, ok.stderr
+    exp = load(exp_path, {"controller.params.omega": [0.0, 0.3],
+                          "controller.params.allow_unstable": True})
+    y = simulate(replace(exp, duration=200.0)).y
+    assert np.max(np.abs(y[-40:])) > 10 * np.max(np.abs(y[:200]))  # it does diverge
