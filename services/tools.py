@@ -92,7 +92,9 @@ def format_summary(s: dict[str, Any]) -> str:
              f"  IAE of y - y_m      {num(s.get('iae'), ' V·s')}",
              f"  overshoot y / y_m   {num(s.get('overshoot_y_pct'), ' %')} / "
              f"{num(s.get('overshoot_ym_pct'), ' %')}  (largest over {len(s.get('steps', []))} "
-             "reference steps)"]
+             "reference steps)",
+             f"  settling y / y_m    {num(s.get('settling_y_s'), ' s')} / "
+             f"{num(s.get('settling_ym_s'), ' s')}  (2 % of each move, longest)"]
     final = s.get("final", {})
     if final:
         lines.append("  final               " + ", ".join(f"{k} = {num(v)}" for k, v in final.items()))

@@ -178,3 +178,18 @@ def test_summarize_synthetic_log(tmp_path: Path) -> None:
     assert gaps[base + "controller/c/diag"]["stride"] == 10
     assert gaps[base + "controller/c/diag"]["missing"] == 1
     assert base + "run/status" not in gaps and base + "rejects/controller" not in gaps
+
+
+def test_settling_time_of_a_first_order_step_is_tau_ln_50() -> None:
+    """y = 1 - e^{-t/τ} enters the 2 % band for good at t = τ ln 50 (= 3.912 τ); with a dead time
+    θ that moves by θ. Sampled at dt, the first sample inside: within one dt."""
+    from services.offline.metrics import settling_time
+
+    tau, theta, dt = 1.5, 0.7, 1e-3
+    t = np.arange(0.0, 20.0, dt)
+    y = np.where(t < theta, 0.0, 1.0 - np.exp(-(t - theta) / tau))
+    assert settling_time(t, y, 0.0, 1.0) == pytest.approx(theta + tau * math.log(50), abs=dt)
+    assert settling_time(t, 3.0 * y - 1.0, -1.0, 2.0) == pytest.approx(theta + tau * math.log(50), abs=dt)
+    assert math.isnan(settling_time(t, np.zeros_like(t), 0.0, 0.0))  # no move, no settling
+    ring = 1.0 - np.exp(-t) * np.cos(3 * t)  # still outside at the end of a short window: nan
+    assert math.isnan(settling_time(t[:200], ring[:200], 0.0, 1.0))

@@ -17,6 +17,10 @@ class Step(TypedDict):
     r_from: float
     r_to: float
     overshoot_pct: float
+    settling_s: float  # from t until y stays within SETTLE_BAND of its move around its settled value
+
+
+SETTLE_BAND = 0.02  # the textbook 2 % band, of the response's own move
 
 
 def forward_fill(a: np.ndarray) -> np.ndarray:
@@ -84,6 +88,21 @@ def step_windows(r: np.ndarray, min_hold: int = 3, initial_from: float | None = 
     return out
 
 
+def settling_time(t: np.ndarray, y: np.ndarray, y_from: float, y_to: float,
+                  band: float = SETTLE_BAND) -> float:
+    """Time from ``t[0]`` to the first sample after which ``y`` stays within ``band`` of the move
+    ``y_to - y_from`` around ``y_to``; nan when ``y`` does not move or is never inside."""
+    t, y = np.asarray(t, dtype=float), np.asarray(y, dtype=float)
+    size = abs(y_to - y_from)
+    if size == 0 or y.size == 0:
+        return math.nan
+    outside = np.flatnonzero(~(np.abs(y - y_to) <= band * size))  # nan counts as outside
+    if outside.size == 0:
+        return 0.0
+    last = int(outside[-1])
+    return math.nan if last + 1 >= y.size else float(t[last + 1] - t[0])
+
+
 def step_overshoots(t: np.ndarray, y: np.ndarray, r: np.ndarray, initial_from: float | None = None,
                     min_hold: int = 3) -> list[Step]:
     """Overshoot of ``y`` after every step of ``r`` (``step_windows``), past its own settled value.
@@ -92,7 +111,7 @@ def step_overshoots(t: np.ndarray, y: np.ndarray, r: np.ndarray, initial_from: f
     settles at within the window (its last finite sample), relative to how far it moved (from
     its value just before the step). A model with DC gain 1.414 answering a unit step settles at
     1.414, not at 1, so comparing with the reference would call a gain an overshoot. nan where
-    ``y`` did not move.
+    ``y`` did not move. ``settling_s``: the 2 % settling time of the same move (``settling_time``).
     """
     t, y = np.asarray(t, dtype=float), np.asarray(y, dtype=float)
     rf = forward_fill(r)
@@ -102,10 +121,12 @@ def step_overshoots(t: np.ndarray, y: np.ndarray, r: np.ndarray, initial_from: f
         fin = win[np.isfinite(win)]
         y_from = float(y[i - 1]) if i > 0 and np.isfinite(y[i - 1]) else r_from
         if fin.size == 0 or fin[-1] == y_from:
-            pct = math.nan
+            pct = settle = math.nan
         else:
             pct = overshoot(win, y_from, float(fin[-1]))
-        out.append(Step(t=float(t[i]), r_from=r_from, r_to=float(rf[i]), overshoot_pct=pct))
+            settle = settling_time(t[i:end], win, y_from, float(fin[-1]))
+        out.append(Step(t=float(t[i]), r_from=r_from, r_to=float(rf[i]), overshoot_pct=pct,
+                        settling_s=settle))
     return out
 
 

@@ -64,6 +64,11 @@ def _max_overshoot(steps: list[Step]) -> float | None:
     return max(vals) if vals else None
 
 
+def _max_of(vals: Any) -> float | None:
+    got = [v for v in vals if v is not None]
+    return max(got) if got else None
+
+
 def _initial_step(resp: np.ndarray, r: np.ndarray) -> float | None:
     """Start value of the response when it starts away from r (>1% of max |r|)."""
     fy, fr = resp[np.isfinite(resp)], r[np.isfinite(r)]
@@ -77,9 +82,10 @@ def summarize(path: str | Path, loop: str | None = None) -> dict[str, Any]:
     """JSON-ready summary of one loop of a log (all values None when not computable).
 
     Keys: loop, n_ticks, duration_s, iae (of y - ym, trapezoid, V*s), overshoot_y_pct,
-    overshoot_ym_pct (max over reference steps), steps (per step: t, r_from, r_to,
-    overshoot_y_pct, overshoot_ym_pct), final (theta1, theta2, bhat, static_gain), counts
-    (messages per topic, whole file) and gaps (tick_gaps per tick-keyed topic).
+    overshoot_ym_pct, settling_y_s, settling_ym_s (max over reference steps), steps (per step: t,
+    r_from, r_to, overshoot_y_pct, overshoot_ym_pct, settling_y_s, settling_ym_s), final (theta1,
+    theta2, bhat, static_gain), counts (messages per topic, whole file) and gaps (tick_gaps per
+    tick-keyed topic).
     """
     log = read_mcap(path)
     a = loop_arrays(log, loop=loop)
@@ -99,10 +105,15 @@ def summarize(path: str | Path, loop: str | None = None) -> dict[str, Any]:
     out["overshoot_y_pct"] = _max_overshoot(steps_y)
     out["overshoot_ym_pct"] = _max_overshoot(steps_m)
     by_t = {(s["t"], s["r_to"]): s["overshoot_pct"] for s in steps_m}
+    settle_m = {(s["t"], s["r_to"]): s["settling_s"] for s in steps_m}
     out["steps"] = [{"t": s["t"], "r_from": s["r_from"], "r_to": s["r_to"],
                      "overshoot_y_pct": _num(s["overshoot_pct"]),
-                     "overshoot_ym_pct": _num(by_t.get((s["t"], s["r_to"]), math.nan))}
+                     "overshoot_ym_pct": _num(by_t.get((s["t"], s["r_to"]), math.nan)),
+                     "settling_y_s": _num(s["settling_s"]),
+                     "settling_ym_s": _num(settle_m.get((s["t"], s["r_to"]), math.nan))}
                     for s in steps_y]
+    out["settling_y_s"] = _max_of(s["settling_y_s"] for s in out["steps"])
+    out["settling_ym_s"] = _max_of(s["settling_ym_s"] for s in out["steps"])
     out["plateaus"] = plateaus(t, y, r) if r is not None and y is not None else []
     out["final"] = {name: _last_finite(a.get(name))
                     for name in ("theta1", "theta2", "bhat", "bstar", "static_gain") if name in a}
