@@ -47,6 +47,12 @@ def _lagrange(ts: float, p: dict[str, Any]) -> Any:
     return LagrangeController.from_params(ts, p)
 
 
+def _open(ts: float, p: dict[str, Any]) -> Any:
+    from services.algorithms.controllers.open_loop import OpenLoop
+
+    return OpenLoop(ts=ts, **p)
+
+
 def _mrac_c31(ts: float, p: dict[str, Any]) -> Any:
     from services.algorithms.chips.c31_mrac import C31MracController
 
@@ -67,6 +73,7 @@ CONTROLLERS: dict[tuple[str, str], Entry] = {
     ("p", "float64"): Entry(_p, about="proportional controller (thesis ch. IV's existing loop)"),
     ("pi", "float64"): Entry(_pi, about="PI with clamping anti-windup"),
     ("lagrange", "float64"): Entry(_lagrange, about="Lagrange interpolation controller (thesis eq. 2.55)"),
+    ("open", "float64"): Entry(_open, about="open loop, u = r (identification runs, thesis 3.4.1)"),
     ("mrac", "c31"): Entry(_mrac_c31, twin=_mrac_c31_twin,
                            about="the paper's DSP listing on an emulated TMS320C31"),
 }
