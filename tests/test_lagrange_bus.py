@@ -8,12 +8,15 @@
 
 from __future__ import annotations
 
+import signal
+import subprocess
+import tomllib
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import EXPERIMENTS, adaptlab
+from conftest import EXPERIMENTS, _dump, adaptlab, client_session, spawn, wait_past_tick
 
 from services.core.experiment import load
 from services.logger.mcap_io import read_mcap
@@ -64,3 +67,37 @@ def test_a_design_unstable_for_the_plant_is_refused_at_load(tmp_path: Path):
                           "controller.params.allow_unstable": True})
     y = simulate(replace(exp, duration=200.0)).y
     assert np.max(np.abs(y[-40:])) > 10 * np.max(np.abs(y[:200]))  # it does diverge
+
+
+def test_live_swap_mrac_to_lagrange_on_the_running_pt326_in_realtime(tmp_path: Path, router: str):
+    """`adaptlab set pt326_swap plant owner=lagrange` while a realtime run goes (4 Hz: the
+    thesis's Ts); stopped by Ctrl-C once the switch is done. The step in u at the switch is a
+    fraction of the gap between the two controllers' own u, which the adopted offset closes."""
+    doc = tomllib.loads((EXPERIMENTS / "pt326_swap.toml").read_text())
+    doc["loop"].update(mode="realtime", duration=600.0)
+    doc["plant"].pop("events")
+    exp_path = tmp_path / "pt326_live.toml"
+    exp_path.write_text(_dump(doc))
+    out = tmp_path / "live.mcap"
+    up = spawn("up", str(exp_path), "--router", router, "--out", str(out),
+               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        with client_session(router) as s:
+            wait_past_tick(s, ROOT, 20, 120)  # 5 s in: the MRAC still far from the Lagrange's u
+            adaptlab("set", "pt326_swap", "plant", "owner=lagrange", "-e", router)
+            wait_past_tick(s, ROOT, 32, 120)  # a few ticks past the switch
+    finally:
+        up.send_signal(signal.SIGINT)
+        _, err = up.communicate(timeout=60)
+    assert up.returncode == 130, err
+    log = read_mcap(out)
+    applied = {m["k"]: m for m in log[f"{ROOT}/plant/applied"]}
+    ks = sorted(applied)
+    first = next(k for k in ks if applied[k]["source"] == "lagrange")
+    assert {applied[k]["source"] for k in ks if k < first} == {"mrac"}
+    assert {applied[k]["source"] for k in ks if k >= first} == {"lagrange"}
+    lag = {m["k"]: m for m in log[f"{ROOT}/controller/lagrange/state"]}
+    bump = abs(applied[first]["u"] - applied[first - 1]["u"])
+    gap = abs(applied[first - 1]["u"] - lag[first - 1]["u_own"])
+    print(f"live switch at tick {first}: bump {bump:.4f} V, controllers' gap {gap:.4f} V")
+    assert gap > 0.5 and bump < 0.1 * gap
