@@ -90,6 +90,9 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("service", help="plant | reference | controller/<name> | precomp/<name>")
         if name == "set":
             p.add_argument("assign", nargs="+", metavar="KEY=VALUE")
+        else:
+            p.add_argument("--json", action="store_true",
+                           help="print {key: parameters} as JSON (numbers stay numbers)")
         from services.core import bus
         bus.add_bus_flags(p)
 
@@ -114,6 +117,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("design", help="controller design: the Lagrange interpolation controller "
                                       "(thesis ch. II); adaptlab design lagrange --help", add_help=False)
     p.add_argument("rest", nargs=argparse.REMAINDER)
+
     return ap
 
 

@@ -37,6 +37,12 @@ def simulate_cmd(exp: Experiment, args: argparse.Namespace) -> int:
 
 
 def config_cmd(args: argparse.Namespace) -> int:
+    """``get``/``set``: one reply per answering service, each on its own key; ``--json`` prints
+    ``{key: reply}`` with the msgpack types kept (a value read can be written back)."""
+    import json
+
+    import zenoh
+
     from services.cliutil import parse_assignments
     from services.core import bus, codec
     from services.core.keys import Keys
@@ -44,20 +50,29 @@ def config_cmd(args: argparse.Namespace) -> int:
     key = Keys(args.loop).config(args.service)
     payload = codec.encode(parse_assignments(args.assign, "set")) if args.command == "set" else None
     conf = bus.config_from_args(args)
+    got: dict[str, Any] = {}
     status = 1
     with bus.session(conf, "adaptlab " + args.command, args.connect_timeout) as s:
-        for reply in s.get(key, payload=payload, timeout=5.0):
+        for reply in s.get(key, payload=payload, timeout=5.0, target=zenoh.QueryTarget.ALL):
             if reply.ok is not None:
-                print(_fmt(codec.decode_any(reply.ok.payload.to_bytes())))
-                status = 0
-            else:
-                err = reply.err.payload.to_bytes()
-                try:
-                    print(f"adaptlab {args.command}: {codec.decode_any(err).get('error')}",
-                          file=sys.stderr)
-                except codec.Reject:
-                    print(f"adaptlab {args.command}: {err!r}", file=sys.stderr)
-                status = 2
+                got[str(reply.ok.key_expr)] = codec.decode_any(reply.ok.payload.to_bytes())
+                status = 0 if status != 2 else 2
+                continue
+            err = reply.err.payload.to_bytes()
+            try:
+                msg = codec.decode_any(err)
+                print(f"adaptlab {args.command}: {msg.get('key', key)}: {msg.get('error')}",
+                      file=sys.stderr)
+            except codec.Reject:
+                print(f"adaptlab {args.command}: {err!r}", file=sys.stderr)
+            status = 2
+    if getattr(args, "json", False):
+        print(json.dumps(got, allow_nan=False))
+    elif len(got) == 1 and "*" not in key:
+        print(_fmt(next(iter(got.values()))))
+    else:
+        for k, v in got.items():
+            print(f"{k}:\n{_fmt(v, '  ')}")
     if status == 1:
         print(f"adaptlab {args.command}: no service answered on {key}", file=sys.stderr)
     return status

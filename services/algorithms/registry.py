@@ -21,6 +21,9 @@ class Entry:
     build: Builder
     twin: Builder | None = None  # the float64 twin of an emulated program (compare)
     about: str = ""
+    # what it publishes besides the topic's own fields (services/core/topics.py): a controller's
+    # or precompensator's step outputs, a plant's truth; tests/test_topics.py checks them
+    fields: tuple[str, ...] = ()
 
 
 def _mrac(ts: float, p: dict[str, Any]) -> Any:
@@ -69,13 +72,20 @@ def _mrac_c31_twin(ts: float, p: dict[str, Any]) -> Any:
 
 # (algorithm, arith) -> Entry
 CONTROLLERS: dict[tuple[str, str], Entry] = {
-    ("mrac", "float64"): Entry(_mrac, about="MIT-rule MRAC, plain or normalized (paper eqs. 9-26)"),
-    ("p", "float64"): Entry(_p, about="proportional controller (thesis ch. IV's existing loop)"),
-    ("pi", "float64"): Entry(_pi, about="PI with clamping anti-windup"),
-    ("lagrange", "float64"): Entry(_lagrange, about="Lagrange interpolation controller (thesis eq. 2.55)"),
-    ("open", "float64"): Entry(_open, about="open loop, u = r (identification runs, thesis 3.4.1)"),
+    ("mrac", "float64"): Entry(_mrac, about="MIT-rule MRAC, plain or normalized (paper eqs. 9-26)",
+                                fields=("theta1", "theta2", "ym", "e", "clamps")),
+    ("p", "float64"): Entry(_p, about="proportional controller (thesis ch. IV's existing loop)",
+                          fields=("e", "saturated", "sat_count", "dc_gain")),
+    ("pi", "float64"): Entry(_pi, about="PI with clamping anti-windup",
+                           fields=("e", "i", "saturated", "sat_count")),
+    ("lagrange", "float64"): Entry(_lagrange, about="Lagrange interpolation controller (thesis eq. 2.55)",
+                                 fields=("e", "ym", "u_own", "offset", "saturated", "sat_count", "dc_gain")),
+    ("open", "float64"): Entry(_open, about="open loop, u = r (identification runs, thesis 3.4.1)",
+                             fields=("e",)),
     ("mrac", "c31"): Entry(_mrac_c31, twin=_mrac_c31_twin,
-                           about="the paper's DSP listing on an emulated TMS320C31"),
+                           about="the paper's DSP listing on an emulated TMS320C31",
+                           fields=("theta1", "theta2", "ym", "e", "u_int", "cycles", "utilization",
+                                   "overflows", "underflows", "fix_saturations", "adc_saturated")),
 }
 
 
@@ -90,10 +100,13 @@ def _plant(module: str, cls: str) -> Builder:
 
 PLANTS: dict[str, Entry] = {
     "first_order": Entry(_plant("first_order", "FirstOrderPlant"),
-                         about="b/(s+a), optional operating-point nonlinearity (paper eqs. 1, 4-5)"),
-    "fopdt": Entry(_plant("fopdt", "FopdtPlant"), about="K e^{-τs}/(Ts+1), fractional dead time"),
+                         about="b/(s+a), optional operating-point nonlinearity (paper eqs. 1, 4-5)",
+                         fields=("a", "b", "load", "static_gain")),
+    "fopdt": Entry(_plant("fopdt", "FopdtPlant"), about="K e^{-τs}/(Ts+1), fractional dead time",
+                   fields=("K", "T", "tau", "load", "static_gain")),
     "pt326": Entry(_plant("pt326", "Pt326Plant"),
-                   about="Feedback PT326 thermal process with throttle (thesis 3.4, docs/pt326.md)"),
+                   about="Feedback PT326 thermal process with throttle (thesis 3.4, docs/pt326.md)",
+                   fields=("throttle", "flow", "K", "T", "tau", "static_gain", "temperature", "u_eq")),
 }
 
 
@@ -117,9 +130,13 @@ def _precomp_hc11_twin(ts: float, p: dict[str, Any]) -> Any:
 
 # arith -> Entry
 PRECOMPS: dict[str, Entry] = {
-    "float64": Entry(_precomp_float, about="normalized-gradient b̂, rf = r_{t+m}/b̂ (thesis eqs. 4.7-4.16)"),
+    "float64": Entry(_precomp_float, about="normalized-gradient b̂, rf = r_{t+m}/b̂ (thesis eqs. 4.7-4.16)",
+                     fields=("bhat", "yhat", "e", "regressor", "clamped", "bound", "clamp_count")),
     "hc11": Entry(_precomp_hc11, twin=_precomp_hc11_twin,
-                  about="the thesis's Appendix A program on an emulated 68HC11"),
+                  about="the thesis's Appendix A program on an emulated 68HC11",
+                  fields=("bhat", "e", "b_chip", "parb", "level", "rf1", "yy", "adr1", "portc", "cycles",
+                          "utilization", "mult_sat", "div_sat", "div_zero", "fdiv_ovf", "inc_wrap",
+                          "clamp_min", "clamp_max", "adc_saturated")),
 }
 
 
@@ -175,3 +192,15 @@ def emulated_paths() -> list[str]:
     """What ``compare`` can compare: algorithm/arith pairs with a twin."""
     return ([f"{a}/{m}" for (a, m), e in CONTROLLERS.items() if e.twin]
             + [f"precomp/{m}" for m, e in PRECOMPS.items() if e.twin])
+
+
+def markdown_fields() -> str:
+    """The per-algorithm fields table of docs/topics.md (between its fields:begin/end markers)."""
+    rows = ["| topic | algorithm | arith | fields besides the topic's own |", "| --- | --- | --- | --- |"]
+    for (a, m), e in CONTROLLERS.items():
+        rows.append(f"| `controller/<name>/state` | `{a}` | {m} | {', '.join(f'`{f}`' for f in e.fields)} |")
+    for m, e in PRECOMPS.items():
+        rows.append(f"| `precomp/<name>/state` | precomp | {m} | {', '.join(f'`{f}`' for f in e.fields)} |")
+    for name, e in PLANTS.items():
+        rows.append(f"| `plant/truth` | `{name}` | | {', '.join(f'`{f}`' for f in e.fields)} |")
+    return "\n".join(rows)

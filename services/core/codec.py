@@ -15,17 +15,20 @@ from typing import Any
 
 import msgpack
 
+from services.core.topics import BY_KEY
+
 ENCODING = "application/msgpack"
 
 # field kinds: "int" (not bool), "num" (finite int or float, returned as float), "str", "bool"
 Fields = dict[str, str]
 
-Y_FIELDS: Fields = {"k": "int", "t": "num", "y": "num"}
-Y_OWNER: Fields = {"owner": "str", "epoch": "int"}  # who drives the actuator at this tick
-U_FIELDS: Fields = {"k": "int", "t": "num", "u": "num", "controller": "str", "epoch": "int"}
-R_FIELDS: Fields = {"k": "int", "t": "num", "r": "num"}
-CLOCK_FIELDS: Fields = {"k": "int", "t": "num", "every": "int"}
-RF_FIELDS: Fields = {"k": "int", "t": "num", "rf": "num"}
+# the fields each received topic must have (services/core/topics.py declares them)
+Y_FIELDS: Fields = BY_KEY["plant/y"].kinds()
+Y_OWNER: Fields = BY_KEY["plant/y"].kinds(optional=True)  # who drives the actuator at this tick
+U_FIELDS: Fields = BY_KEY["plant/u"].kinds()
+R_FIELDS: Fields = BY_KEY["reference/r"].kinds()
+CLOCK_FIELDS: Fields = BY_KEY["plant/clock"].kinds()
+RF_FIELDS: Fields = BY_KEY["precomp/*/rf"].kinds()
 
 
 class Reject(ValueError):

@@ -83,12 +83,14 @@ class ConfigEndpoint:
         self._lock = threading.Lock()
         self._pending: list[dict[str, Any]] = []
         self.rejected = 0
+        self._key = key
         self._q = s.declare_queryable(key, self._on_query)
 
     def _on_query(self, query: zenoh.Query) -> None:
         try:
+            # replies on our own key: a wildcard get must tell the services apart
             if query.payload is None or len(query.payload.to_bytes()) == 0:
-                query.reply(query.key_expr, codec.encode(_plain(self._current())),
+                query.reply(self._key, codec.encode(plain(self._current())),
                             encoding=zenoh.Encoding(codec.ENCODING))
                 return
             changes = codec.decode_any(query.payload.to_bytes())
@@ -97,12 +99,13 @@ class ConfigEndpoint:
             with self._lock:
                 self._pending.append(changes)
             self._log.info("config change accepted: %s", changes)
-            query.reply(query.key_expr, codec.encode({"accepted": changes, "params": _plain(new)}),
+            query.reply(self._key, codec.encode({"accepted": changes, "params": plain(new)}),
                         encoding=zenoh.Encoding(codec.ENCODING))
         except Exception as exc:  # never let a bad request kill the service
             self.rejected += 1
             self._log.warning("config change rejected: %s", exc)
-            query.reply_err(codec.encode({"error": str(exc)}))
+            query.reply_err(codec.encode({"error": str(exc), "key": self._key}),
+                            encoding=zenoh.Encoding(codec.ENCODING))
 
     def take(self) -> list[dict[str, Any]]:
         if not self._pending:  # cheap check on the hot path; the lock guards the swap
@@ -137,17 +140,19 @@ def check_changes(current: dict[str, Any], changes: dict[str, Any]) -> None:
             raise ValueError(f"{key}: expected a {_kind(current[key])}, got {v!r}")
 
 
-def _plain(d: dict[str, Any]) -> dict[str, Any]:
-    """msgpack-safe copy (tuples -> lists, inf -> string)."""
+def plain(d: dict[str, Any]) -> dict[str, Any]:
+    """msgpack-safe copy that keeps the types: tuples become lists, and a non-finite number
+    (an unbounded limit) becomes nil, which the parameters read back as unbounded, so a value
+    read with ``get`` can be written back with ``set``."""
     out: dict[str, Any] = {}
     for k, v in d.items():
-        if isinstance(v, tuple):
+        if isinstance(v, tuple | list):
             v = [_num(x) for x in v]
         out[k] = _num(v)
     return out
 
 
 def _num(v: Any) -> Any:
-    if isinstance(v, float) and v != v * 0:  # inf or nan
-        return str(v)
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
     return v

@@ -2,9 +2,10 @@
 
 Encoding contract (what readers of our files can rely on):
 
-* every channel has ``message_encoding="json"`` and a ``jsonschema`` schema inferred from
-  the first message seen on that key; later messages are written even when their fields
-  differ (the schema describes, it does not filter);
+* every channel has ``message_encoding="json"`` and a ``jsonschema`` schema: the topic's
+  declared fields (services/core/topics.py, ``required`` listed, numbers nullable) plus, for
+  topics open to algorithm-specific fields, those of its first message; messages are written
+  whatever their fields (the schema describes, it does not filter);
 * JSON has no NaN/Infinity, so non-finite floats (anywhere, also nested) are written as
   ``null`` and read back as ``None`` (``topic_arrays`` turns them into ``nan``);
 * bytes are written as latin-1 strings, non-str map keys as their ``str()``;
@@ -28,6 +29,8 @@ from mcap.records import Channel, Message
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
+from services.core.topics import json_schema
+
 # what a file cut short (logger killed mid-chunk) raises while being read sequentially
 _TRUNCATED: tuple[type[Exception], ...] = (McapError, EOFError, struct.error)
 try:  # zstd is what Foxglove/Lichtblick handle best; fall back to raw if absent
@@ -40,36 +43,6 @@ except ImportError:  # pragma: no cover - depends on the environment
 
 _PROFILE = ""  # no ROS profile: plain JSON messages
 _LIBRARY = "adaptlab-logger"
-
-
-def _json_type(value: Any) -> str | None:
-    # bool before int: bool is a subclass of int in Python
-    if isinstance(value, bool):
-        return "boolean"
-    if isinstance(value, int):
-        return "integer"
-    if isinstance(value, float):
-        return "number"
-    if isinstance(value, str | bytes):
-        return "string"
-    if isinstance(value, Mapping):
-        return "object"
-    if isinstance(value, list | tuple):
-        return "array"
-    return None  # None / unknown: leave the property untyped
-
-
-def infer_schema(msg: Mapping[str, Any]) -> dict[str, Any]:
-    """JSON schema describing the top-level fields of ``msg`` (types from Python types)."""
-    props: dict[str, Any] = {}
-    for key, value in msg.items():
-        jtype = _json_type(value)
-        props[str(key)] = {"type": jtype} if jtype else {}
-    return {
-        "type": "object",
-        "properties": props,
-        "description": "adaptlab message; non-finite floats are written as null",
-    }
 
 
 def _sanitize(value: Any) -> Any:
@@ -113,7 +86,9 @@ class McapLog:
         self._closed = False
 
     def _channel(self, key: str, msg: Mapping[str, Any]) -> int:
-        schema = json.dumps(infer_schema(msg), separators=(",", ":")).encode()
+        parts = key.split("/", 2)
+        rest = parts[2] if len(parts) == 3 and parts[0] == "adaptlab" else key
+        schema = json.dumps(json_schema(rest, dict(msg)), separators=(",", ":")).encode()
         sid = self._writer.register_schema(name=key, encoding="jsonschema", data=schema)
         cid = self._writer.register_channel(topic=key, message_encoding="json", schema_id=sid)
         self._channels[key] = cid

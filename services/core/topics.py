@@ -1,0 +1,163 @@
+"""Every topic's fields, declared once: the codec's checks, the MCAP schemas and the table of
+docs/topics.md all come from here (tests/test_topics.py keeps the doc and the payloads in step).
+
+A topic is a key under ``adaptlab/<loop>/`` (``*`` stands for a controller's or precompensator's
+name). ``fields`` are required; ``optional`` may be present; an ``open`` topic also carries fields
+that depend on the algorithm (a controller's internals, a plant's true parameters), which the
+algorithms declare themselves (``OUTPUTS``, services/algorithms/registry.py).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+# field kinds: "int" (not bool), "num" (finite int or float), "str", "bool"
+
+
+@dataclass(frozen=True)
+class Field:
+    name: str
+    kind: str
+    doc: str = ""
+
+
+@dataclass(frozen=True)
+class Topic:
+    key: str  # relative to adaptlab/<loop>/
+    publisher: str
+    fields: tuple[Field, ...]
+    when: str
+    optional: tuple[Field, ...] = ()
+    open: str = ""  # what else it carries, when it is open to algorithm-specific fields
+
+    def kinds(self, optional: bool = False) -> dict[str, str]:
+        """name -> kind of the required (or the optional) fields, as ``codec.decode`` takes them."""
+        return {f.name: f.kind for f in (self.optional if optional else self.fields)}
+
+
+K = Field("k", "int", "tick, 0-based")
+T = Field("t", "num", "s, k·ts (virtual time in lockstep)")
+
+TOPICS: tuple[Topic, ...] = (
+    Topic("plant/y", "plant", (K, T, Field("y", "num", "V, measured (noise included)")),
+          "every tick, first",
+          optional=(Field("owner", "str", "the controller whose u_k will be applied; empty: none"),
+                    Field("epoch", "int", "incremented at every handover"))),
+    Topic("plant/u", "the controller that owns the actuator",
+          (K, T, Field("u", "num", "V"), Field("controller", "str", "its name"),
+           Field("epoch", "int", "the epoch of the y_k it answers")), "once per y_k"),
+    Topic("plant/applied", "plant",
+          (K, T, Field("u", "num", "V actually applied over [k, k+1)"),
+           Field("source", "str", "the owner it came from; empty: a fallback")), "every tick"),
+    Topic("plant/truth", "plant", (K, T), "at tick 0 and whenever a value changes (hold it)",
+          open="the model's true parameters (below)"),
+    Topic("plant/clock", "plant", (K, T, Field("every", "int", "ticks between clock messages")),
+          "every `every` ticks, before y_k: the reference paces itself on it"),
+    Topic("plant/timing", "plant (realtime)", (K, T),
+          "every 0.5 s and at the end",
+          optional=(Field("overruns", "int"), Field("skipped", "int"), Field("late", "int"),
+                    Field("rejected", "int"),
+                    *(Field(f"{w}_{p}_us", "num", "µs") for w in ("lateness", "jitter")
+                      for p in ("p50", "p99", "max")))),
+    Topic("reference/r", "reference", (K, T, Field("r", "num", "V")),
+          "in bursts on each plant/clock, up to the window ahead of the plant"),
+    Topic("controller/*/state", "controller <name>",
+          (K, T, Field("u", "num", "V, its own u (applied only while it owns the actuator)"),
+           Field("active", "int", "1 while it owns the actuator, 0 in standby")),
+          "once per step, before u", open="the algorithm's internals (below)"),
+    Topic("precomp/*/rf", "precompensator <name>",
+          (K, T, Field("rf", "num", "V, the set-point r_{k+m}/b̂ for the existing loop (eq. 4.7)")),
+          "once per y_k it serves"),
+    Topic("precomp/*/state", "precompensator <name>", (K, T, Field("rf", "num", "V")),
+          "once per rf", open="the algorithm's internals (below)"),
+    Topic("run/status", "plant",
+          (Field("state", "str", "running, switch, done, stopped"), Field("k", "int"),
+           Field("service", "str")),
+          "start, every 0.5 s, at a switch, at the end",
+          optional=(Field("ticks", "int"), Field("mode", "str", "lockstep or realtime"),
+                    Field("ts", "num", "s"), Field("owner", "str", "switch: the new owner"),
+                    Field("epoch", "int", "switch"), Field("why", "str", "switch"),
+                    Field("late", "int", "done"), Field("rejected", "int", "done"),
+                    Field("wall_s", "num", "done"), Field("rate_hz", "num", "done")),
+          open="at done, the realtime timing fields of plant/timing"),
+    Topic("rejects/*", "each service", (K, T), "periodically while there are any, and at the end",
+          open="one int per `<key>:<reason>` counted"),
+)
+
+BY_KEY = {t.key: t for t in TOPICS}
+
+
+def topic_of(rest: str) -> Topic | None:
+    """The definition of key ``adaptlab/<loop>/<rest>`` (names match ``*`` segments)."""
+    if rest in BY_KEY:
+        return BY_KEY[rest]
+    parts = rest.split("/")
+    for t in TOPICS:
+        tp = t.key.split("/")
+        if t.key == "rejects/*" and parts[0] == "rejects":
+            return t
+        if len(tp) == len(parts) and all(a in ("*", b) for a, b in zip(tp, parts, strict=True)):
+            return t
+    return None
+
+
+_JSON = {"int": "integer", "num": "number", "str": "string", "bool": "boolean"}
+
+
+def json_schema(rest: str, first: dict[str, Any]) -> dict[str, Any]:
+    """The MCAP channel schema of a key: its declared fields (``required`` ones listed), numbers
+    nullable (JSON has no NaN: non-finite values are written as null), and for an open topic or an
+    undeclared key the other fields of its first message."""
+    t = topic_of(rest)
+    props: dict[str, Any] = {}
+    required: list[str] = []
+    if t is not None:
+        for f in t.fields + t.optional:
+            props[f.name] = _prop(f.kind, f.doc)
+        required = [f.name for f in t.fields]
+    for name, v in first.items():
+        if str(name) not in props:
+            props[str(name)] = _prop(_kind_of(v), "")
+    return {"type": "object", "properties": props, "required": required,
+            "description": (f"adaptlab {t.key}: published by {t.publisher}, {t.when}"
+                            if t else "adaptlab message") + "; non-finite numbers are null"}
+
+
+def _prop(kind: str | None, doc: str) -> dict[str, Any]:
+    if kind is None:
+        return {}
+    jt = _JSON.get(kind, kind)
+    p: dict[str, Any] = {"type": [jt, "null"] if jt == "number" else jt}
+    if doc:
+        p["description"] = doc
+    return p
+
+
+def _kind_of(v: Any) -> str | None:
+    if isinstance(v, bool):
+        return "bool"
+    if isinstance(v, int):
+        return "int"
+    if isinstance(v, float):
+        return "num"
+    if isinstance(v, str | bytes):
+        return "str"
+    if isinstance(v, dict):
+        return "object"
+    if isinstance(v, list | tuple):
+        return "array"
+    return None
+
+
+def markdown_table() -> str:
+    """The table of docs/topics.md (between its topics:begin/end markers)."""
+    rows = ["| key | publisher | fields | optional fields | when |", "| --- | --- | --- | --- | --- |"]
+
+    def fmt(fs: tuple[Field, ...]) -> str:
+        return ", ".join(f"`{f.name}` {f.kind}" + (f" ({f.doc})" if f.doc else "") for f in fs)
+
+    for t in TOPICS:
+        opt = fmt(t.optional) + ("; " if t.optional and t.open else "") + (t.open if t.open else "")
+        rows.append(f"| `{t.key}` | {t.publisher} | {fmt(t.fields)} | {opt or '-'} | {t.when} |")
+    return "\n".join(rows)

@@ -1,0 +1,126 @@
+"""One definition per topic (services/core/topics.py) and per algorithm (registry ``fields``):
+the docs table, the payloads, the MCAP schemas and the config replies an outside client reads."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+from pathlib import Path
+
+import msgpack
+import pytest
+from conftest import EXPERIMENTS, adaptlab, client_session, spawn, wait_until
+from mcap.reader import make_reader
+
+from services.algorithms import registry
+from services.core import messages
+from services.core.experiment import load
+from services.core.topics import BY_KEY, topic_of
+from services.offline import topics_doc
+from services.offline.simulate import simulate_to_mcap
+
+LAGRANGE = {"plant_num": [0.1175], "plant_den": [1.0, -0.8825], "plant_delay": 5,
+            "desired_num": [0.1106], "desired_den": [1.0, -0.7788], "desired_delay": 5,
+            "omega": [0.0, 5.0265, 10.0531]}
+PARAMS = {"lagrange": LAGRANGE, "pi": {"ki": 0.5}}
+
+
+def test_the_docs_tables_are_the_code() -> None:
+    text = topics_doc.DOC.read_text()
+    assert topics_doc.render(text) == text, "run: python -m services.offline.topics_doc"
+
+
+@pytest.mark.parametrize("entry", list(registry.CONTROLLERS), ids=lambda e: "/".join(e))
+def test_every_controller_publishes_what_it_declares(entry: tuple[str, str]) -> None:
+    e = registry.CONTROLLERS[entry]
+    c = e.build(0.25, PARAMS.get(entry[0], {}))
+    st = c.initial_state()
+    for active in (True, False):  # standby publishes the same fields
+        _, out = (c.step if active else c.standby_step)(st, 1.0, 0.25)
+        declared = {f.name for f in BY_KEY["controller/*/state"].fields} - {"k", "t", "active"}
+        assert set(out) == declared | set(e.fields)
+
+
+@pytest.mark.parametrize("arith", list(registry.PRECOMPS))
+def test_every_precompensator_publishes_what_it_declares(arith: str) -> None:
+    e = registry.PRECOMPS[arith]
+    p = e.build(0.05, {})
+    _, out = p.step(p.initial_state(), 1.0, 0.5)
+    assert set(out) == {"rf"} | set(e.fields)
+
+
+@pytest.mark.parametrize("model", list(registry.PLANTS))
+def test_every_plant_tells_the_truth_it_declares(model: str) -> None:
+    e = registry.PLANTS[model]
+    p = e.build(0.25, {})
+    assert set(p.truth(p.initial_state())) == set(e.fields)
+
+
+def test_the_payload_builders_match_the_closed_topics() -> None:
+    built = {"plant/y": messages.y_msg(3, 0.03, 1.0, "mrac", 0),
+             "plant/u": messages.u_msg(3, 0.03, 1.0, "mrac", 0),
+             "plant/applied": messages.applied_msg(3, 0.03, 1.0, "mrac"),
+             "plant/clock": messages.clock_msg(10, 0.1, 10),
+             "reference/r": messages.r_msg(3, 0.03, 1.0),
+             "precomp/*/rf": messages.rf_msg(3, 0.03, 1.0)}
+    for key, msg in built.items():
+        t = BY_KEY[key]
+        assert set(msg) == {f.name for f in t.fields + t.optional}, key
+
+
+def test_mcap_schemas_list_required_fields_and_nullable_numbers(tmp_path: Path) -> None:
+    """Read with the mcap reader (not ours): every channel's schema names its required fields,
+    every message has them, and numbers may be null (non-finite values are written as null)."""
+    out = tmp_path / "s.mcap"
+    simulate_to_mcap(load(EXPERIMENTS / "mrac_demo.toml", {"loop.duration": 2.0}), out)
+    seen = set()
+    with out.open("rb") as f:
+        reader = make_reader(f)
+        for schema, channel, message in reader.iter_messages():
+            sch = json.loads(schema.data)
+            rest = channel.topic.split("/", 2)[2]
+            t = topic_of(rest)
+            assert t is not None, channel.topic
+            assert sch["required"] == [fd.name for fd in t.fields]
+            msg = json.loads(message.data)
+            assert set(sch["required"]) <= set(msg), channel.topic
+            for name, prop in sch["properties"].items():
+                if name in msg and isinstance(msg[name], float):
+                    assert "number" in prop["type"] and "null" in prop["type"], (channel.topic, name)
+            seen.add(t.key)
+    assert {"plant/y", "plant/u", "reference/r", "controller/*/state", "run/status"} <= seen
+
+
+@pytest.mark.bus
+def test_config_replies_keep_types_and_round_trip(tmp_path: Path, short_exp, router: str) -> None:
+    """`get --json` gives numbers as numbers; every parameter read (msgpack) can be written back
+    as read; a wildcard get answers once per service on its own key; errors are msgpack maps."""
+    exp_path = short_exp(loop={"duration": 600.0, "mode": "realtime"})
+    up = spawn("up", str(exp_path), "--router", router, "--out", str(tmp_path / "cfg.mcap"),
+               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    key = "adaptlab/mrac/controller/mrac/config"
+    try:
+        wait_until(lambda: adaptlab("get", "mrac", "controller/mrac", "-e", router,
+                                    check=False).returncode == 0, 60, "the controller on the bus")
+        got = json.loads(adaptlab("get", "mrac", "controller/mrac", "-e", router, "--json").stdout)
+        params = got[key]
+        assert isinstance(params["gamma"], float) and isinstance(params["ts"], float)
+        assert params["theta1_bounds"] == [None, None]  # unbounded, as nil
+        every = json.loads(adaptlab("get", "mrac", "*", "-e", router, "--json").stdout)
+        assert {"adaptlab/mrac/plant/config", "adaptlab/mrac/reference/config"} <= set(every)
+        assert every["adaptlab/mrac/plant/config"]["b"] == 1.01
+        with client_session(router) as s:
+            (r,) = list(s.get(key, timeout=5.0))
+            raw = msgpack.unpackb(r.ok.payload.to_bytes())
+            (back,) = list(s.get(key, payload=msgpack.packb(raw), timeout=5.0))  # write back as read
+            assert back.ok is not None, back.err and msgpack.unpackb(back.err.payload.to_bytes())
+            assert msgpack.unpackb(back.ok.payload.to_bytes())["params"] == raw
+            (bad,) = list(s.get("adaptlab/mrac/plant/config", payload=msgpack.packb({"b": "x"}),
+                                timeout=5.0))
+        assert bad.err is not None and str(bad.err.encoding).startswith("application/msgpack")
+        err = msgpack.unpackb(bad.err.payload.to_bytes())
+        assert err["key"] == "adaptlab/mrac/plant/config" and "b" in err["error"]
+    finally:
+        up.send_signal(signal.SIGINT)
+        up.communicate(timeout=60)
