@@ -124,3 +124,35 @@ def test_config_replies_keep_types_and_round_trip(tmp_path: Path, short_exp, rou
     finally:
         up.send_signal(signal.SIGINT)
         up.communicate(timeout=60)
+
+
+def _span_s(path: Path) -> tuple[float, float]:
+    """(message_end - message_start, publish span) in s, read with the mcap package's reader."""
+    with path.open("rb") as f:
+        reader = make_reader(f)
+        st = reader.get_summary().statistics
+        pubs = [m.publish_time for _, _, m in reader.iter_messages()]
+    return (st.message_end_time - st.message_start_time) / 1e9, (max(pubs) - min(pubs)) / 1e9
+
+
+def test_a_simulate_file_spans_the_run_in_a_viewer(tmp_path: Path) -> None:
+    """log_time is the loop's time: a 20 s run spans 20 s (it ran in milliseconds)."""
+    exp = load(EXPERIMENTS / "mrac_demo.toml", {"loop.duration": 20.0})
+    out = tmp_path / "sim.mcap"
+    simulate_to_mcap(exp, out)
+    span, _ = _span_s(out)
+    assert span == pytest.approx(exp.duration, abs=1e-6)  # t = 0 .. the final status at t = 20 s
+
+
+@pytest.mark.bus
+def test_a_lockstep_log_spans_the_run_and_keeps_the_wall_clock(tmp_path: Path) -> None:
+    """In lockstep the loop runs faster than real time: log_time spans the loop's 20 s (plus the
+    reference's look-ahead), publish_time the wall clock of the run, which is shorter."""
+    exp = load(EXPERIMENTS / "mrac_demo.toml", {"loop.duration": 20.0})
+    out = tmp_path / "ls.mcap"
+    adaptlab("up", str(EXPERIMENTS / "mrac_demo.toml"), "--set", "loop.duration=20.0", "--port", "0",
+             "--out", str(out))
+    span, wall = _span_s(out)
+    ahead = 40 * exp.ts  # the reference publishes up to window + every ticks ahead
+    assert exp.duration - exp.ts <= span <= exp.duration + ahead
+    assert wall < span  # 2000 ticks at ~1-2 k ticks/s: a few seconds of wall clock

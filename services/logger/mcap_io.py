@@ -72,6 +72,33 @@ def encode(msg: Mapping[str, Any]) -> bytes:
         return json.dumps(_sanitize(msg), separators=(",", ":"), allow_nan=False).encode()
 
 
+class LoopTime:
+    """The log_time of a message: the loop's own time ``t`` (virtual in lockstep and simulate)
+    after a fixed base, so a viewer's timeline spans the run's duration in every mode; the
+    publish_time keeps the wall clock where there is one (docs/topics.md). A message without ``t``
+    takes ``k * ts``, else the last loop time logged; a ``t`` outside ``[0, horizon]`` (forged or
+    garbled) takes the last one too, so one message cannot stretch the timeline."""
+
+    def __init__(self, base_ns: int, ts: float, horizon_s: float) -> None:
+        self.base_ns = int(base_ns)
+        self.ts = ts
+        self.horizon_s = horizon_s
+        self.last_ns = self.base_ns
+
+    def of(self, msg: Mapping[str, Any]) -> int:
+        t = msg.get("t")
+        if not _real(t):
+            k = msg.get("k")
+            t = k * self.ts if isinstance(k, int) and not isinstance(k, bool) else None
+        if t is not None and 0.0 <= t <= self.horizon_s:
+            self.last_ns = self.base_ns + round(t * 1e9)
+        return self.last_ns
+
+
+def _real(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+
 class McapLog:
     """Append-only MCAP writer keyed by bus key. Thread-safe (one lock around each write)."""
 

@@ -19,7 +19,7 @@ from services.core import bus, codec
 from services.core.experiment import Experiment
 from services.core.keys import Keys, is_per_tick
 from services.core.runtime import Stop, declare_alive, setup_logging
-from services.logger.mcap_io import McapLog
+from services.logger.mcap_io import LoopTime, McapLog
 
 QUEUE = 16384  # messages; a full queue back-pressures the bus instead of dropping
 QUIET_S = 0.2  # at stop: the bus is drained once nothing came for this long
@@ -58,6 +58,8 @@ class LoggerService:
         self.out = out
         out.parent.mkdir(parents=True, exist_ok=True)
         self.mcap = McapLog(out)
+        # log_time = the loop's time (a 60 s run spans 60 s in a viewer); publish_time = wall clock
+        self.clock = LoopTime(time.time_ns(), exp.ts, exp.duration + 3600.0)
         self.counts: Counter[str] = Counter()
         self.malformed: Counter[str] = Counter()
         self.ticks = Ticks()
@@ -80,12 +82,13 @@ class LoggerService:
             msg = codec.decode_any(raw)
         except codec.Reject as r:
             self.malformed[key] += 1
-            self.mcap.write(f"_malformed/{key}", {"reason": r.reason, "raw_hex": raw[:4096].hex()}, now)
+            self.mcap.write(f"_malformed/{key}", {"reason": r.reason, "raw_hex": raw[:4096].hex()},
+                            self.clock.last_ns, now)
             return
         self.counts[key] += 1
         if is_per_tick(key.split("/", 2)[-1]):
             self.ticks.add(key, msg.get("k"))
-        self.mcap.write(key, msg, now)
+        self.mcap.write(key, msg, self.clock.of(msg), now)
 
     def run(self) -> int:
         self.log.info("logging %s to %s", self.keys.all, self.out)

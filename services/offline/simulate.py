@@ -168,18 +168,18 @@ def _batch(exp: Experiment) -> SimResult | None:
 
 def simulate_to_mcap(exp: Experiment, out: Path, progress: Callable[[int, int], None] | None = None
                      ) -> SimResult:
-    from services.logger.mcap_io import McapLog
+    """``simulate`` writing the log the bus run would: log_time is the loop's time after the
+    wall clock at the start (services/logger/mcap_io.LoopTime), as the logger writes it."""
+    from services.logger.mcap_io import LoopTime, McapLog
 
     out.parent.mkdir(parents=True, exist_ok=True)
-    t0 = time.time_ns()
+    clock = LoopTime(time.time_ns(), exp.ts, exp.duration + 3600.0)
     with McapLog(out) as m:
-        seq = [0]
 
         def log(key: str, msg: dict[str, Any]) -> None:
-            seq[0] += 1
-            m.write(key, msg, t0 + seq[0])
+            m.write(key, msg, clock.of(msg))
 
         res = simulate(exp, log, progress)
-        m.write(Keys(exp.loop).status, {"state": "done", "k": exp.ticks, "service": "simulate"},
-                t0 + seq[0] + 1)
+        done = {"state": "done", "k": exp.ticks, "service": "simulate"}
+        m.write(Keys(exp.loop).status, done, clock.of(done))
     return res
