@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from services.cliutil import parse_assignments
+from services.core.errors import NotALog
 from services.core.experiment import Experiment, ExperimentError, load
 
 DESCRIPTION = """\
@@ -138,6 +139,14 @@ def main(argv: list[str] | None = None) -> int:
     except ConnectionError as exc:
         print(f"adaptlab: {exc}", file=sys.stderr)
         return 3
+    except NotALog as exc:
+        print(f"adaptlab: {exc}", file=sys.stderr)
+        return 2
+    except BrokenPipeError:  # `adaptlab summary X | head`: the reader left; say nothing
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
     except KeyboardInterrupt:
         return 130
 

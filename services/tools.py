@@ -15,6 +15,10 @@ def simulate_cmd(exp: Experiment, args: argparse.Namespace) -> int:
     from services.offline.simulate import simulate, simulate_to_mcap
 
     show = progress_printer("simulate")
+    tmp = None
+    if args.plot and not args.out:  # the plot is drawn from a log: write one beside the figure
+        tmp = Path(args.plot).with_suffix(".mcap")
+        args.out = str(tmp)
     if args.out:
         res = simulate_to_mcap(exp, Path(args.out), show)
     else:

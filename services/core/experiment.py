@@ -7,6 +7,7 @@ endpoints), ``[plant]``, ``[reference]``, ``[controller]`` (or several ``[[contr
 
 from __future__ import annotations
 
+import difflib
 import math
 import re
 import tomllib
@@ -20,6 +21,15 @@ from services.algorithms.references.signals import Reference
 
 class ExperimentError(ValueError):
     """Invalid experiment file; the CLI prints it and exits with code 2."""
+
+
+def did_you_mean(word: str, known: Any) -> str:
+    close = difflib.get_close_matches(str(word), [str(k) for k in known], n=1, cutoff=0.6)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+TABLES = ("loop", "bus", "plant", "reference", "controller", "controllers", "logger", "precomp")
+LOOP_KEYS = ("name", "ts", "duration", "mode", "owner")
 
 
 MODES = ("lockstep", "realtime")
@@ -100,11 +110,23 @@ class _Checker:
     def fail(self, where: str, expected: str, got: Any) -> ExperimentError:
         return ExperimentError(f"{self.path}: {where}: expected {expected}, got {got!r}")
 
+    def missing(self, d: dict, key: str, where: str, expected: str) -> ExperimentError:
+        return ExperimentError(f"{self.path}: {where}.{key}: missing (expected {expected})"
+                               f"{did_you_mean(key, d)}")
+
+    def only(self, d: dict, known: Any, where: str) -> None:
+        """Unknown keys are mistakes (a typo would otherwise run the default silently)."""
+        for key in d:
+            if key not in known:
+                raise ExperimentError(f"{self.path}: {where}: unknown key {key!r}"
+                                      f"{did_you_mean(key, known)}; known: {', '.join(sorted(known))}")
+
     def table(self, d: dict, key: str, where: str, required: bool = True) -> dict:
         v = d.get(key)
         if v is None:
             if required:
-                raise self.fail(where, "a table", None)
+                raise ExperimentError(f"{self.path}: {where}: missing (expected a table)"
+                                      f"{did_you_mean(key, d)}")
             return {}
         if not isinstance(v, dict):
             raise self.fail(where, "a table", v)
@@ -112,6 +134,9 @@ class _Checker:
 
     def number(self, d: dict, key: str, where: str, default: float | None = None, *,
                positive: bool = False, nonneg: bool = False) -> float:
+        if key not in d and default is None:
+            form = "a positive number" if positive else "a number"
+            raise self.missing(d, key, where, form)
         v = d.get(key, default)
         ok = isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
         if ok and positive:
@@ -126,6 +151,9 @@ class _Checker:
 
     def string(self, d: dict, key: str, where: str, default: str | None = None,
                choices: tuple[str, ...] | None = None) -> str:
+        if key not in d and default is None:
+            raise self.missing(d, key, where, f"one of {', '.join(map(repr, choices))}" if choices
+                               else "a string")
         v = d.get(key, default)
         if not isinstance(v, str) or (choices and v not in choices):
             form = f"one of {', '.join(map(repr, choices))}" if choices else "a string"
@@ -147,6 +175,7 @@ class _Checker:
             w = f"{where}.events[{i}]"
             if not isinstance(ev, dict):
                 raise self.fail(w, "a table with t and set", ev)
+            self.only(ev, ("t", "set"), w)
             t = self.number(ev, "t", w, nonneg=True)
             s = self.table(ev, "set", f"{w}.set")
             out.append(Event(t, dict(s)))
@@ -169,7 +198,9 @@ def parse(doc: dict[str, Any], path: Path) -> Experiment:
     from services.algorithms.registry import PLANTS, controller_algorithms, controller_ariths
 
     ck = _Checker(path)
+    ck.only(doc, TABLES, "top level")
     loop = ck.table(doc, "loop", "[loop]")
+    ck.only(loop, LOOP_KEYS, "[loop]")
     name = ck.name(loop, "name", "[loop]")
     ts = ck.number(loop, "ts", "[loop]", positive=True)
     duration = ck.number(loop, "duration", "[loop]", positive=True)
@@ -178,6 +209,7 @@ def parse(doc: dict[str, Any], path: Path) -> Experiment:
     mode = ck.string(loop, "mode", "[loop]", "lockstep", MODES)
 
     bus = ck.table(doc, "bus", "[bus]", required=False)
+    ck.only(bus, ("connect", "listen", "mode"), "[bus]")
     for key in ("connect", "listen"):
         eps = bus.get(key, [])
         if not (isinstance(eps, list) and all(isinstance(e, str) and "/" in e for e in eps)):
@@ -192,6 +224,7 @@ def parse(doc: dict[str, Any], path: Path) -> Experiment:
     _check_values(ck, pparams, "[plant]")
 
     ref = ck.table(doc, "reference", "[reference]")
+    ck.only(ref, ("signal", "events"), "[reference]")
     comps = ref.get("signal")
     if not isinstance(comps, list) or not comps:
         raise ck.fail("[reference].signal", "one or more [[reference.signal]] tables", comps)
@@ -219,6 +252,7 @@ def parse(doc: dict[str, Any], path: Path) -> Experiment:
     for c, where in zip(raw_ctrls, wheres, strict=True):
         if not isinstance(c, dict):
             raise ck.fail(where, "a table", c)
+        ck.only(c, ("name", "algorithm", "arith", "params"), where)
         algorithm = ck.string(c, "algorithm", where, choices=tuple(controller_algorithms()))
         cname = ck.name(c, "name", where, algorithm)
         arith = ck.string(c, "arith", where, "float64", tuple(controller_ariths()))
@@ -233,6 +267,7 @@ def parse(doc: dict[str, Any], path: Path) -> Experiment:
         raise ck.fail("[loop].owner", f"one of the controller names {names}", owner)
 
     log = ck.table(doc, "logger", "[logger]", required=False)
+    ck.only(log, ("out",), "[logger]")
     out = log.get("out")
     if out is not None and not isinstance(out, str):
         raise ck.fail("[logger].out", "a file path string", out)
@@ -300,12 +335,26 @@ def _build_check(exp: Experiment, ck: _Checker) -> None:
                 raise ck.fail(f"[plant].events[{i}].set.owner", f"one of the controllers {names}", owner)
             plant = plant.with_params(**ch)
     except (TypeError, ValueError) as exc:
-        raise ExperimentError(f"{exp.path}: [plant]: {_clean(exc)}") from None
+        hint = _hint(exc, lambda p: build_plant(exp.plant_model, exp.ts, p), exp.plant_params)
+        raise ExperimentError(f"{exp.path}: [plant]: {_clean(exc)}{hint}") from None
     for c in exp.controllers:
         try:
             build_controller(c.algorithm, exp.ts, c.params, c.arith)
         except (TypeError, ValueError) as exc:
-            raise ExperimentError(f"{exp.path}: controller {c.name!r} params: {_clean(exc)}") from None
+            hint = _hint(exc, lambda p, c=c: build_controller(c.algorithm, exp.ts, p, c.arith), c.params)
+            raise ExperimentError(f"{exp.path}: controller {c.name!r} params: {_clean(exc)}{hint}") from None
+
+
+def _hint(exc: Exception, build: Any, params: dict[str, Any]) -> str:
+    """For an unknown parameter: the closest known name, from the object built without it."""
+    m = re.search(r"unexpected keyword argument '(\w+)'", str(exc))
+    if not m:
+        return ""
+    try:
+        known = build({k: v for k, v in params.items() if k != m.group(1)}).params()
+    except Exception:  # the rest is wrong too: the first error is enough
+        return ""
+    return f"{did_you_mean(m.group(1), known)}; known: {', '.join(sorted(known))}"
 
 
 def _clean(exc: Exception) -> str:

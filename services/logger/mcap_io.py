@@ -29,6 +29,7 @@ from mcap.records import Channel, Message
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
+from services.core.errors import NotALog
 from services.core.topics import json_schema
 
 # what a file cut short (logger killed mid-chunk) raises while being read sequentially
@@ -176,6 +177,9 @@ class McapLog:
         self.close()
 
 
+MAGIC = b"\x89MCAP0\r\n"
+
+
 def read_mcap(path: str | Path) -> dict[str, list[dict[str, Any]]]:
     """topic -> decoded messages, in file (= write) order.
 
@@ -184,6 +188,13 @@ def read_mcap(path: str | Path) -> dict[str, list[dict[str, Any]]]:
     """
     topics: dict[int, str] = {}
     out: dict[str, list[dict[str, Any]]] = {}
+    try:
+        with open(path, "rb") as f:
+            head = f.read(len(MAGIC))
+    except OSError as exc:
+        raise NotALog(f"{path}: cannot read: {exc.strerror}") from None
+    if head != MAGIC:
+        raise NotALog(f"{path}: not an MCAP file (it does not start with the MCAP magic bytes)")
     with open(path, "rb") as f:
         try:
             for record in StreamReader(f).records:

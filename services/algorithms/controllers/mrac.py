@@ -48,6 +48,23 @@ class MracParams(ControllerBase):
     algorithm = "mrac"
 
     def __post_init__(self) -> None:
+        for name in ("ts", "am", "bm", "gamma", "alpha", "theta1_0", "theta2_0"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                raise ValueError(f"{name}: expected a finite number, got {v!r}")
+        if self.ts <= 0 or self.am <= 0:
+            raise ValueError(f"{'ts' if self.ts <= 0 else 'am'}: expected a positive number "
+                             f"(am > 0: a stable reference model), got {min(self.ts, self.am)!r}")
+        if self.gamma < 0:
+            raise ValueError(f"gamma: expected >= 0 (the MIT rule's adaptation gain; 0 freezes "
+                             f"θ), got {self.gamma!r}")
+        if self.normalized and self.alpha <= 0:
+            raise ValueError(f"alpha: expected > 0 (the normalized rule divides by alpha + φᵀφ), "
+                             f"got {self.alpha!r}")
+        for name in ("theta1_bounds", "theta2_bounds"):
+            lo, hi = getattr(self, name)
+            if not lo <= hi:
+                raise ValueError(f"{name}: expected [low, high] with low <= high, got [{lo}, {hi}]")
         p, g = zoh_first_order(self.am, self.am, self.ts)
         object.__setattr__(self, "p", p)
         object.__setattr__(self, "g", g)
