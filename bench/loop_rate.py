@@ -168,7 +168,7 @@ def run_up(sets: list[str], out: Path, *, logger: bool, mode: str = "lockstep",
                                            10.0) as s:
         sub = s.declare_subscriber(Keys(load(EXP).loop).status)
         argv = [sys.executable, "-m", "services", "up", str(EXP), "--router", endpoint,
-                "--out", str(out), "--mode", mode, "--timeout", "600"]
+                "--out", str(out), "--timing", mode, "--timeout", "600"]
         for a in sets:
             argv += ["--set", a]
         if not logger:
@@ -289,7 +289,7 @@ def table(res: dict[str, Any], args: argparse.Namespace) -> str:
         n = rt["ticks"]
         lines += [
             "",
-            f"Realtime loop at 1 kHz (`--mode realtime --set loop.ts=0.001`, {n} ticks = "
+            f"Realtime loop at 1 kHz (`--timing realtime --set loop.ts=0.001`, {n} ticks = "
             f"{n / 1000:.0f} s, with the logger):",
             "",
             "| overruns | overrun rate | skipped periods | late u | lateness p50 / p99 / max (µs) "

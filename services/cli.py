@@ -81,6 +81,7 @@ def build_parser() -> argparse.ArgumentParser:
                        "emulated-arithmetic controller and its float64 twin side by side (no bus); "
                        "print max and RMS differences of u and of the adapted parameters.")
     _exp_args(p)
+    p.add_argument("--json", action="store_true", help="print the differences as one JSON object")
     p.add_argument("--plot", metavar="FIG.png", help="plot both runs and their difference")
 
     for name, helptext in (("set", "change parameters of a running service"),
@@ -112,6 +113,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("summary", help="IAE, overshoot, final θ and per-topic counts of a log")
     p.add_argument("mcap", metavar="RUN.mcap")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
 
     # its own parser, like sweep: the design library needs scipy, which every other command
     # (and every service process) would otherwise import at start-up
@@ -198,7 +200,7 @@ def _dispatch(args: argparse.Namespace) -> int:
         return 0
     if cmd == "summary":
         from services import tools
-        return tools.summary_cmd(Path(args.mcap))
+        return tools.summary_cmd(Path(args.mcap), args.json)
     raise AssertionError(cmd)
 
 

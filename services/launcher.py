@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import IO
 
 from services.core import bus, codec
-from services.core.experiment import Experiment
+from services.core.experiment import Experiment, ExperimentError
 from services.core.keys import Keys
 from services.core.runtime import Stop, alive_names, install_stop_handlers
 from services.logger.service import output_path
@@ -30,12 +30,21 @@ STOP_TIMEOUT_S = 10.0
 
 
 def add_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--mode", dest="run_mode", choices=("lockstep", "realtime"),
-                   help="override the experiment's [loop].mode")
+    p.add_argument("--timing", dest="run_mode", choices=("lockstep", "realtime"),
+                   help="override the experiment's loop timing ([loop].mode): lockstep (virtual "
+                        "time, as fast as the bus allows) or realtime (wall-clock deadlines)")
     p.add_argument("--out", metavar="RUN.mcap", help="log file (default [logger].out or runs/<loop>.mcap)")
     p.add_argument("--plot", metavar="FIG.png", help="plot the run at the end")
-    p.add_argument("--router", metavar="ENDPOINT",
+    g = p.add_argument_group("Zenoh (the same flags as every Zenoh tool and adaptlab service)")
+    g.add_argument("-e", "--connect", "--router", dest="router", metavar="ENDPOINT",
                    help="use a running router (e.g. tcp/127.0.0.1:7447) instead of starting one")
+    g.add_argument("-l", "--listen", dest="listen", metavar="ENDPOINT",
+                   help="the embedded router's endpoint (default tcp/127.0.0.1:<--port>)")
+    g.add_argument("-m", "--mode", dest="zmode", default="client",
+                   help="the services' Zenoh mode: client (through the router, default) or peer "
+                        "(same as --peer)")
+    g.add_argument("-c", "--config", dest="zconfig", metavar="FILE",
+                   help="the services' Zenoh json5 config (default deploy/service.json5)")
     p.add_argument("--port", type=int, default=None,
                    help="port of the embedded router on 127.0.0.1 (0 = pick a free one; "
                         "default: the experiment's [bus].listen, else 7447)")
@@ -127,12 +136,20 @@ def _progress(done: int, total: int, t0: float, last: list[float]) -> None:
 
 
 def main(exp: Experiment, args: argparse.Namespace) -> int:
+    if args.zmode in ("lockstep", "realtime"):
+        raise ExperimentError(f"up: -m/--mode is Zenoh's session mode (client or peer), as in "
+                              f"every Zenoh tool; the loop's timing is --timing {args.zmode}")
+    if args.zmode not in ("client", "peer"):
+        raise ExperimentError(f"up: -m/--mode: expected client or peer, got {args.zmode!r}")
+    args.peer = args.peer or args.zmode == "peer"
     install_stop_handlers()
     out = output_path(exp, args.out)
     logdir = out.with_suffix(".logs")
     kids = Children(logdir, args.verbose)
     exp_args = [str(exp.path)] + [a for s in (args.set or []) for a in ("--set", s)]
-    svc_conf = ["-c", str(DEPLOY / "service.json5")] if (DEPLOY / "service.json5").exists() else []
+    svc_file = args.zconfig or (str(DEPLOY / "service.json5") if (DEPLOY / "service.json5").exists()
+                                else None)
+    svc_conf = ["-c", svc_file] if svc_file else []
     keys = Keys(exp.loop)
     rc = 1
     try:
@@ -140,7 +157,7 @@ def main(exp: Experiment, args: argparse.Namespace) -> int:
             endpoint = args.router
         else:
             port = args.port if args.port is not None else _exp_port(exp)
-            endpoint = f"tcp/127.0.0.1:{port or free_port()}"
+            endpoint = args.listen or f"tcp/127.0.0.1:{port or free_port()}"
             rconf = ["-c", str(DEPLOY / "router.json5")] if (DEPLOY / "router.json5").exists() else []
             r = kids.start("router", ["router", *rconf, "-l", endpoint], stdout=subprocess.PIPE)
             line = r.stdout.readline().decode() if r.stdout else ""
@@ -166,7 +183,7 @@ def main(exp: Experiment, args: argparse.Namespace) -> int:
                 return kids.dead().get(f"precomp/{pre.name}") or 1  # 2: bad [precomp] for the bus
         plant_args = ["plant", *exp_args, *common]
         if args.run_mode:
-            plant_args += ["--run-mode", args.run_mode]
+            plant_args += ["--timing", args.run_mode]
         if not args.no_logger:
             plant_args.append("--wait-logger")
         plant_args += ["--timer", args.timer, "--spin-us", str(args.spin_us)]

@@ -93,10 +93,16 @@ def _fmt(d: dict[str, Any], indent: str = "") -> str:
     return "\n".join(lines)
 
 
-def summary_cmd(path: Path) -> int:
+def summary_cmd(path: Path, as_json: bool = False) -> int:
     from services.offline.summary import summarize
 
-    print(format_summary(summarize(path)))
+    s = summarize(path)
+    if as_json:
+        import json
+
+        print(json.dumps(s, allow_nan=False))
+    else:
+        print(format_summary(s))
     return 0
 
 

@@ -97,6 +97,12 @@ def main(exp: Experiment, args: argparse.Namespace) -> int:
     what, arith = emulated(exp)
     pspec = exp.precomp_on
     name = f"precomp {pspec.name}" if what == "precomp" and pspec else exp.controller.algorithm
+    if getattr(args, "json", False):
+        import json
+
+        print(json.dumps({"experiment": str(exp.path), "what": what, "name": name, "arith": arith,
+                          "ticks": exp.ticks, "stats": stats}))
+        return 0
     print(f"\n{exp.path}: {name}, {arith} against the same program in float64"
           f" ({exp.ticks} ticks of {exp.ts} s)")
     print(f"  {'signal':<8} {'max |diff|':>12} {'RMS diff':>12} {'max |float64|':>14}")

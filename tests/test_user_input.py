@@ -1,0 +1,74 @@
+"""What a user's mistakes get: exit 2 with the file, the field and the expected form (and the
+closest known name), never a traceback; a closed pipe is quiet; the Zenoh flags mean Zenoh's."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from conftest import EXPERIMENTS, REPO, adaptlab
+
+DEMO = str(EXPERIMENTS / "mrac_demo.toml")
+
+
+@pytest.mark.parametrize(("sets", "says"), [
+    (["loop.duraton=5"], "[loop]: unknown key 'duraton' (did you mean 'duration'?)"),
+    (["logger.colour=1"], "[logger]: unknown key 'colour'"),
+    (["extra.x=1"], "top level: unknown key 'extra'"),
+    (["controller.params.gama=3"], "unknown parameter 'gama' (did you mean 'gamma'?)"),
+    (["controller.params.gamma=-1"], "gamma: expected >= 0"),
+    (["plant.bb=2"], "unknown parameter 'bb' (did you mean 'b'?)"),
+    (["controller.params.theta1_bounds=[2.0, 1.0]"], "theta1_bounds: expected [low, high]"),
+])
+def test_mistakes_in_experiments_exit_2_naming_them(sets: list[str], says: str) -> None:
+    args = [a for s in sets for a in ("--set", s)]
+    r = adaptlab("simulate", DEMO, *args, check=False)
+    assert r.returncode == 2 and says in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
+def test_a_missing_key_says_missing(tmp_path: Path) -> None:
+    text = (EXPERIMENTS / "mrac_demo.toml").read_text().replace("duration = 60.0\n", "")
+    (tmp_path / "e.toml").write_text(text)
+    r = adaptlab("simulate", str(tmp_path / "e.toml"), check=False)
+    assert r.returncode == 2 and "[loop].duration: missing" in r.stderr, r.stderr
+
+
+@pytest.mark.parametrize("cmd", [["summary"], ["export", "--csv", "CSV"], ["plot", "-o", "P.png"]])
+def test_analysis_of_a_non_log_exits_2_in_one_line(tmp_path: Path, cmd: list[str]) -> None:
+    junk = tmp_path / "junk.mcap"
+    junk.write_text("not a log")
+    for path, says in ((junk, "not an MCAP file"), (tmp_path / "nope.mcap", "No such file")):
+        args = [a.replace("CSV", str(tmp_path / "csv")).replace("P.png", str(tmp_path / "p.png"))
+                for a in cmd]
+        r = adaptlab(args[0], str(path), *args[1:], check=False)
+        assert r.returncode == 2 and says in r.stderr, r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert not (tmp_path / "p.png").exists()
+
+
+def test_a_closed_pipe_is_quiet_and_json_is_json(tmp_path: Path) -> None:
+    out = tmp_path / "s.mcap"
+    adaptlab("simulate", DEMO, "--set", "loop.duration=2.0", "--out", str(out))
+    s = json.loads(adaptlab("summary", str(out), "--json").stdout)
+    assert s["n_ticks"] == 200 and s["iae"] > 0
+    p = subprocess.Popen([sys.executable, "-m", "services", "summary", str(out)], cwd=REPO,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    p.stdout.readline()
+    p.stdout.close()  # `| head -1`
+    _, err = p.communicate(timeout=60)
+    assert b"Broken pipe" not in err and b"Traceback" not in err, err
+
+
+def test_up_mode_is_zenohs_and_the_timing_has_its_own_flag() -> None:
+    r = adaptlab("up", DEMO, "--mode", "realtime", check=False)
+    assert r.returncode == 2 and "--timing realtime" in r.stderr, r.stderr
+    assert "--timing" in adaptlab("up", "--help").stdout
+
+
+def test_simulate_plot_without_out_still_plots(tmp_path: Path) -> None:
+    png = tmp_path / "fig.png"
+    adaptlab("simulate", DEMO, "--set", "loop.duration=2.0", "--plot", str(png))
+    assert png.stat().st_size > 10_000
