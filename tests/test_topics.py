@@ -19,6 +19,7 @@ from services.core.experiment import load
 from services.core.topics import BY_KEY, topic_of
 from services.offline import topics_doc
 from services.offline.simulate import simulate_to_mcap
+from services.offline.summary import summarize
 
 LAGRANGE = {"plant_num": [0.1175], "plant_den": [1.0, -0.8825], "plant_delay": 5,
             "desired_num": [0.1106], "desired_den": [1.0, -0.7788], "desired_delay": 5,
@@ -156,3 +157,9 @@ def test_a_lockstep_log_spans_the_run_and_keeps_the_wall_clock(tmp_path: Path) -
     ahead = 40 * exp.ts  # the reference publishes up to window + every ticks ahead
     assert exp.duration - exp.ts <= span <= exp.duration + ahead
     assert wall < span  # 2000 ticks at ~1-2 k ticks/s: a few seconds of wall clock
+    # and the summary counts the run's ticks and steps, not the reference's look-ahead
+    sim = tmp_path / "sim.mcap"
+    simulate_to_mcap(exp, sim)
+    bus_s, sim_s = summarize(out), summarize(sim)
+    assert bus_s["n_ticks"] == sim_s["n_ticks"] == exp.ticks
+    assert len(bus_s["steps"]) == len(sim_s["steps"]) and bus_s["iae"] == sim_s["iae"]

@@ -96,8 +96,9 @@ def loop_arrays(
 ) -> dict[str, np.ndarray]:
     """Arrays aligned on the sorted union of ticks ``k`` of one loop.
 
-    Always returns ``k`` (int64) and ``t`` (float64, from plant/y, filled from other topics
-    at ticks it lacks); plus, for whatever exists, ``y u u_applied r ym e theta1 theta2 bhat
+    The ticks are the plant's (those of plant/y; the union of the other topics' only in a log
+    without plant/y). Always returns ``k`` (int64) and ``t`` (float64, from plant/y, filled from
+    other topics at ticks it lacks); plus, for whatever exists, ``y u u_applied r ym e theta1 theta2 bhat
     rf static_gain`` (float64, ``nan`` where that topic has no message at a tick). Duplicate
     ticks: the last message wins. ``loop`` defaults to the first loop in the file;
     ``controller``/``precomp`` to the controller named in plant/u, else the first one found.
@@ -120,7 +121,10 @@ def loop_arrays(
         if key and any(field in m for m in log[key]):
             chosen[out] = (key, field)
     used = {key for key, _ in chosen.values()} | {f"adaptlab/{loop}/plant/y"}
-    ks = sorted({m["k"] for key in used for m in log.get(key, []) if _is_int(m.get("k"))})
+    # the loop's ticks are the plant's; the reference publishes ahead of it, so its last
+    # ticks (and anything else past the plant's last y) are not ticks of the run
+    plant_ks = {m["k"] for m in log.get(f"adaptlab/{loop}/plant/y", []) if _is_int(m.get("k"))}
+    ks = sorted(plant_ks or {m["k"] for key in used for m in log.get(key, []) if _is_int(m.get("k"))})
     k = np.asarray(ks, dtype=np.int64)
     index = {kk: i for i, kk in enumerate(ks)}
     res: dict[str, np.ndarray] = {"k": k, "t": np.full(len(k), np.nan)}
