@@ -121,6 +121,24 @@ def build_parser() -> argparse.ArgumentParser:
                                       "(thesis ch. II); adaptlab design lagrange --help", add_help=False)
     p.add_argument("rest", nargs=argparse.REMAINDER)
 
+    p = sub.add_parser("recover", help="a complete copy of a log its logger could not close: adaptlab "
+                                       "recover RUN.mcap -o OUT.mcap", add_help=False)
+    p.add_argument("rest", nargs=argparse.REMAINDER)
+
+    p = sub.add_parser("identify", help="frequency-response identification (thesis ch. III) of a "
+                                        "plant or a logged run; adaptlab identify --help", add_help=False)
+    p.add_argument("rest", nargs=argparse.REMAINDER)
+
+    for name, helptext in (("reproduce", "run every experiment that reproduces a seed figure or table; one "
+                                         "self-contained HTML page (adaptlab reproduce --help)"),
+                           ("report", "one self-contained HTML report of a logged run: adaptlab report "
+                                      "RUN.mcap -o R.html")):
+        p = sub.add_parser(name, help=helptext, add_help=False)  # their own parsers (plotly on demand)
+        p.add_argument("rest", nargs=argparse.REMAINDER)
+
+    p = sub.add_parser("foxglove", help="live view: bridge a running loop to Foxglove / Lichtblick "
+                                        "(WebSocket); adaptlab foxglove --help", add_help=False)
+    p.add_argument("rest", nargs=argparse.REMAINDER)
     return ap
 
 
@@ -132,23 +150,38 @@ def main(argv: list[str] | None = None) -> int:
     if argv[:1] == ["design"]:
         from services.offline import design
         return design.main(argv[1:])
+    if argv[:1] == ["recover"]:
+        from services.logger import recover
+        return recover.main(argv[1:])
+    if argv[:1] == ["identify"]:
+        from services.offline import identify
+        return identify.main(argv[1:])
+    if argv[:1] == ["reproduce"]:
+        from services.offline import reproduce
+        return reproduce.main(argv[1:])
+    if argv[:1] == ["report"]:
+        from services.offline import report
+        return report.main(argv[1:])
+    if argv[:1] == ["foxglove"]:
+        from services.foxglove import bridge
+        return bridge.main(argv[1:])
     args = build_parser().parse_args(argv)
     try:
         return _dispatch(args)
     except ExperimentError as exc:
         print(f"adaptlab: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # `summary X | head`: the reader left; quiet (before ConnectionError)
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
     except ConnectionError as exc:
         print(f"adaptlab: {exc}", file=sys.stderr)
         return 3
     except NotALog as exc:
         print(f"adaptlab: {exc}", file=sys.stderr)
         return 2
-    except BrokenPipeError:  # `adaptlab summary X | head`: the reader left; say nothing
-        import os
-
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        return 141
     except KeyboardInterrupt:
         return 130
 

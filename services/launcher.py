@@ -49,6 +49,9 @@ def add_args(p: argparse.ArgumentParser) -> None:
                    help="port of the embedded router on 127.0.0.1 (0 = pick a free one; "
                         "default: the experiment's [bus].listen, else 7447)")
     p.add_argument("--no-logger", action="store_true", help="run without the logger")
+    p.add_argument("--foxglove", nargs="?", type=int, const=8765, metavar="PORT",
+                   help="also start the live view, `adaptlab foxglove`, on ws://127.0.0.1:PORT "
+                        "(default 8765) for Foxglove or Lichtblick (docs/foxglove.md)")
     p.add_argument("--peer", action="store_true",
                    help="services in Zenoh peer mode: they find each other through the router "
                         "and then talk directly (lower latency; the router no longer sees the data)")
@@ -142,6 +145,10 @@ def main(exp: Experiment, args: argparse.Namespace) -> int:
     if args.zmode not in ("client", "peer"):
         raise ExperimentError(f"up: -m/--mode: expected client or peer, got {args.zmode!r}")
     args.peer = args.peer or args.zmode == "peer"
+    if args.foxglove is not None:
+        from services.foxglove.bridge import port_problem
+        if why := port_problem("127.0.0.1", args.foxglove):
+            raise ExperimentError(f"up --foxglove: {why}")
     install_stop_handlers()
     out = output_path(exp, args.out)
     logdir = out.with_suffix(".logs")
@@ -169,6 +176,9 @@ def main(exp: Experiment, args: argparse.Namespace) -> int:
         common = [*svc_conf, "-e", endpoint] + (["-m", "peer"] if args.peer else [])
         if not args.no_logger:
             kids.start("logger", ["logger", *exp_args, *common, "--out", str(out)])
+        if args.foxglove is not None:
+            kids.start("foxglove", ["foxglove", exp.loop, *common, "--port", str(args.foxglove),
+                                    "--wait", "120"])
         realtime = (args.run_mode or exp.mode) == "realtime"
         rf_wait = ["--rf-wait", str(exp.ts / 4)] if realtime else []
         for c in exp.controllers:
@@ -200,7 +210,7 @@ def main(exp: Experiment, args: argparse.Namespace) -> int:
         kids.stop(["plant"])
         kids.stop([n for n in kids.procs if n.startswith(("controller/", "precomp/"))] + ["reference"])
         time.sleep(0.2)  # let the last in-flight messages reach the logger before it drains
-        kids.stop(["logger"])
+        kids.stop(["logger", "foxglove"])
         kids.stop(["router"])
         kids.close()
         signal.signal(signal.SIGINT, signal.default_int_handler)

@@ -109,11 +109,14 @@ def summary_cmd(path: Path, as_json: bool = False) -> int:
 def format_summary(s: dict[str, Any]) -> str:
     """The launcher's end-of-run summary, from ``services.offline.summary.summarize``."""
 
-    def num(v: Any, unit: str = "") -> str:
-        return "n/a" if v is None else f"{v:.4g}{unit}"
+    def num(v: Any, unit: str = "") -> str:  # a forged timing field may be anything
+        ok = isinstance(v, int | float) and not isinstance(v, bool)
+        return f"{v:.4g}{unit}" if ok else "n/a" if v is None else repr(v)[:20]
 
     root = f"adaptlab/{s.get('loop')}/"
-    lines = [f"loop {s.get('loop')}: {s.get('n_ticks')} ticks over {num(s.get('duration_s'), ' s')}",
+    cut = s.get("truncated")
+    lines = [f"log {cut['note']}"] if cut else []
+    lines += [f"loop {s.get('loop')}: {s.get('n_ticks')} ticks over {num(s.get('duration_s'), ' s')}",
              f"  IAE of y - y_m      {num(s.get('iae'), ' V·s')}",
              f"  overshoot y / y_m   {num(s.get('overshoot_y_pct'), ' %')} / "
              f"{num(s.get('overshoot_ym_pct'), ' %')}  (largest over {len(s.get('steps', []))} "
@@ -136,6 +139,12 @@ def format_summary(s: dict[str, Any]) -> str:
         lines.append("  steady-state error r - y per reference plateau:")
         lines += [f"    {p['t_start']:7.2f} .. {p['t_end']:7.2f} s  r = {p['r']:<8.4g} "
                   f"e_ss = {p['e_ss']:+.4f}" for p in s["plateaus"]]
+    ignored = s.get("ignored", {})
+    if ignored:
+        lines.append(f"  ignored             {sum(sum(c.values()) for c in ignored.values())} messages "
+                     "whose tick is no tick of the run (forged or repeated; not read):")
+        lines += [f"    {key.removeprefix(root):<38} " + ", ".join(f"{n} {why}" for why, n in c.items())
+                  for key, c in ignored.items()]
     gaps = s.get("gaps", {})
     lines.append(f"  {'topic':<40} {'messages':>9} {'missing':>8}")
     for key, n in s.get("counts", {}).items():

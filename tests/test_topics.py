@@ -24,7 +24,7 @@ from services.offline.summary import summarize
 LAGRANGE = {"plant_num": [0.1175], "plant_den": [1.0, -0.8825], "plant_delay": 5,
             "desired_num": [0.1106], "desired_den": [1.0, -0.7788], "desired_delay": 5,
             "omega": [0.0, 5.0265, 10.0531]}
-PARAMS = {"lagrange": LAGRANGE, "pi": {"ki": 0.5}}
+PARAMS = {"lagrange": LAGRANGE, "afrc": LAGRANGE, "pi": {"ki": 0.5}}
 
 
 def test_the_docs_tables_are_the_code() -> None:
@@ -40,7 +40,8 @@ def test_every_controller_publishes_what_it_declares(entry: tuple[str, str]) -> 
     for active in (True, False):  # standby publishes the same fields
         _, out = (c.step if active else c.standby_step)(st, 1.0, 0.25)
         declared = {f.name for f in BY_KEY["controller/*/state"].fields} - {"k", "t", "active"}
-        assert set(out) == declared | set(e.fields)
+        bands = len(PARAMS.get(entry[0], {}).get("omega", []))
+        assert set(out) == declared | e.fields_for(bands)
 
 
 @pytest.mark.parametrize("arith", list(registry.PRECOMPS))
@@ -48,14 +49,14 @@ def test_every_precompensator_publishes_what_it_declares(arith: str) -> None:
     e = registry.PRECOMPS[arith]
     p = e.build(0.05, {})
     _, out = p.step(p.initial_state(), 1.0, 0.5)
-    assert set(out) == {"rf"} | set(e.fields)
+    assert set(out) == {"rf"} | e.fields_for()
 
 
 @pytest.mark.parametrize("model", list(registry.PLANTS))
 def test_every_plant_tells_the_truth_it_declares(model: str) -> None:
     e = registry.PLANTS[model]
     p = e.build(0.25, {})
-    assert set(p.truth(p.initial_state())) == set(e.fields)
+    assert set(p.truth(p.initial_state())) == e.fields_for()
 
 
 def test_the_payload_builders_match_the_closed_topics() -> None:
@@ -114,9 +115,12 @@ def test_config_replies_keep_types_and_round_trip(tmp_path: Path, short_exp, rou
         with client_session(router) as s:
             (r,) = list(s.get(key, timeout=5.0))
             raw = msgpack.unpackb(r.ok.payload.to_bytes())
-            (back,) = list(s.get(key, payload=msgpack.packb(raw), timeout=5.0))  # write back as read
+            tunable = {k: v for k, v in raw.items() if k != "ts"}  # ts is set at start only
+            (back,) = list(s.get(key, payload=msgpack.packb(tunable), timeout=5.0))  # as read
             assert back.ok is not None, back.err and msgpack.unpackb(back.err.payload.to_bytes())
             assert msgpack.unpackb(back.ok.payload.to_bytes())["params"] == raw
+            (ts,) = list(s.get(key, payload=msgpack.packb({"ts": raw["ts"]}), timeout=5.0))
+            assert ts.err is not None and b"cannot change while running" in ts.err.payload.to_bytes()
             (bad,) = list(s.get("adaptlab/mrac/plant/config", payload=msgpack.packb({"b": "x"}),
                                 timeout=5.0))
         assert bad.err is not None and str(bad.err.encoding).startswith("application/msgpack")

@@ -22,8 +22,12 @@ class Entry:
     twin: Builder | None = None  # the float64 twin of an emulated program (compare)
     about: str = ""
     # what it publishes besides the topic's own fields (services/core/topics.py): a controller's
-    # or precompensator's step outputs, a plant's truth; tests/test_topics.py checks them
+    # or precompensator's step outputs, a plant's truth ("{k}": one per design band k = 0..L);
+    # tests/test_topics.py checks them
     fields: tuple[str, ...] = ()
+
+    def fields_for(self, bands: int = 0) -> set[str]:
+        return {f.format(k=k) for f in self.fields for k in (range(bands) if "{k}" in f else (0,))}
 
 
 def _mrac(ts: float, p: dict[str, Any]) -> Any:
@@ -48,6 +52,12 @@ def _lagrange(ts: float, p: dict[str, Any]) -> Any:
     from services.algorithms.controllers.lagrange import LagrangeController
 
     return LagrangeController.from_params(ts, p)
+
+
+def _afrc(ts: float, p: dict[str, Any]) -> Any:
+    from services.algorithms.controllers.afrc import AfrcController
+
+    return AfrcController.from_params(ts, p)
 
 
 def _open(ts: float, p: dict[str, Any]) -> Any:
@@ -80,6 +90,11 @@ CONTROLLERS: dict[tuple[str, str], Entry] = {
                            fields=("e", "i", "saturated", "sat_count")),
     ("lagrange", "float64"): Entry(_lagrange, about="Lagrange interpolation controller (thesis eq. 2.55)",
                                  fields=("e", "ym", "u_own", "offset", "saturated", "sat_count", "dc_gain")),
+    ("afrc", "float64"): Entry(_afrc, about="adaptive frequency-response compensator (thesis 3.3.2)",
+                             fields=("e", "ym", "u_own", "offset", "saturated", "sat_count", "dc_gain",
+                                     "pole_radius", "clamped", "clamp_hits", "unstable_count",
+                                     "infeasible_count", "identified", "A{k}", "B{k}", "Af{k}", "Bf{k}",
+                                     "c{k}", "d{k}")),
     ("open", "float64"): Entry(_open, about="open loop, u = r (identification runs, thesis 3.4.1)",
                              fields=("e",)),
     ("mrac", "c31"): Entry(_mrac_c31, twin=_mrac_c31_twin,

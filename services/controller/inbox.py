@@ -16,6 +16,7 @@ from services.core import codec
 from services.core.keys import Keys
 
 RF_CAP = 4096  # rf ticks buffered at most (only a rogue publisher without a token fills it)
+AHEAD_CAP = 4096  # r ticks buffered at most beyond the floor (the reference sends ~30 ahead)
 
 
 class ReferenceBuffer:
@@ -47,6 +48,9 @@ class ReferenceBuffer:
                 return
             if len(self._r) >= RF_CAP and self._field != "r":
                 self._rejects.add(self._key, "overflow", str(msg["k"]))
+                return
+            if msg["k"] > self.floor + AHEAD_CAP:  # a forged far-future tick: never needed
+                self._rejects.add(self._key, "too_far_ahead", str(msg["k"]))
                 return
             self._r[msg["k"]] = msg[self._field]
             if self.first is None:
@@ -121,8 +125,11 @@ class StateBuffer:
         try:
             msg = codec.decode_any(sample.payload.to_bytes())
             k = codec.validate(msg, {"k": "int", "t": "num"})["k"]
-            if any(isinstance(v, float) and not math.isfinite(v) for v in msg.values()):
-                raise codec.Reject("non_finite")
+            for name, v in msg.items():  # a handover adopts these numbers: nothing else passes
+                if isinstance(v, bool) or not isinstance(v, int | float):
+                    raise codec.Reject("wrong_type", f"{name}={v!r}"[:80])
+                if not math.isfinite(v):
+                    raise codec.Reject("non_finite", name)
         except codec.Reject as r:
             self._rejects.add(key, r.reason, str(r))
             return

@@ -27,7 +27,9 @@ from services.core.keys import Keys
 from services.core.runtime import ConfigEndpoint, Stop, declare_alive, setup_logging
 
 R_WAIT_S = 5.0  # how long a y_k waits for its r_k before the tick is reported stuck
-HANDOVER_WAIT_S = 1.0  # how long a new owner waits for its predecessor's last state
+MAX_AHEAD = 1000  # a y this many ticks past the last one is not the plant's next
+HANDOVER_WAIT_S = 1.0  # realtime: how long a new owner waits for its predecessor's last state
+HANDOVER_WAIT_LOCKSTEP_S = 5.0  # lockstep has no deadline: waiting is what keeps it = simulate
 
 
 class ControllerService:
@@ -61,6 +63,7 @@ class ControllerService:
         self.peers = StateBuffer(spec.name, {c.name for c in exp.controllers}, self.rejects)
         self.sub_peers = s.declare_subscriber(f"{k.root}/controller/*/state", self.peers.on_sample,
                                               allowed_origin=zenoh.Locality.REMOTE)
+        self.handover_wait = HANDOVER_WAIT_LOCKSTEP_S if exp.mode == "lockstep" else HANDOVER_WAIT_S
         self.token = declare_alive(s, k.alive(f"controller/{spec.name}"))
 
     def _validate(self, changes: dict[str, Any]) -> dict[str, Any]:
@@ -96,6 +99,9 @@ class ControllerService:
                     self.rejects.add(key_y, r.reason, str(r))
                     continue
                 k = msg["k"]
+                if last_k >= 0 and k > last_k + MAX_AHEAD:  # forged: it would stall the loop
+                    self.rejects.add(key_y, "future_tick", f"got {k} after {last_k}")
+                    continue
                 # Standby (shadow) when the plant names another owner: step on the live loop,
                 # publish the state, keep u to ourselves. A plant without owner field: we drive.
                 owner = msg.get("owner")
@@ -110,7 +116,7 @@ class ControllerService:
                     state = before  # handed the actuator at this tick (the owner died): redo it
                     prev_owner = owner_before
                 if active and prev_owner not in (None, name):
-                    prev = self.peers.get(prev_owner, k - 1, HANDOVER_WAIT_S)
+                    prev = self.peers.get(prev_owner, k - 1, self.handover_wait)
                     if prev is None:
                         self.log.warning("tick %d: no state of %s at tick %d to take over; "
                                          "starting from my own", k, prev_owner, k - 1)
@@ -119,6 +125,7 @@ class ControllerService:
                 if k < last_k:
                     self.rejects.add(key_y, "stale_tick", f"got {k} after {last_k}")
                     continue
+
                 r = self.refs.get(k, R_WAIT_S)
                 if r is None:
                     joining = self.refs.first is not None and k < self.refs.first

@@ -17,6 +17,7 @@ from typing import Any
 
 from services.algorithms.precomp.transitions import RAMP_S
 from services.algorithms.references.signals import Reference
+from services.core.arbiter import ACTUATOR_KEYS, Actuator
 
 
 class ExperimentError(ValueError):
@@ -80,6 +81,7 @@ class Experiment:
     logger_out: str | None
     raw: dict[str, Any] = field(repr=False)
     precomp: PrecompSpec | None = None
+    actuator: Actuator = field(default_factory=Actuator)  # [plant] u_min, u_max
 
     @property
     def precomp_on(self) -> PrecompSpec | None:
@@ -220,7 +222,11 @@ def parse(doc: dict[str, Any], path: Path) -> Experiment:
     plant = dict(ck.table(doc, "plant", "[plant]"))
     model = ck.string(plant, "model", "[plant]", "first_order", tuple(sorted(PLANTS)))
     plant_events = ck.events(plant, "[plant]")
-    pparams = {k: v for k, v in plant.items() if k not in ("model", "events")}
+    pparams = {k: v for k, v in plant.items() if k not in ("model", "events", *ACTUATOR_KEYS)}
+    try:
+        actuator = Actuator(**{k: plant[k] for k in ACTUATOR_KEYS if k in plant})
+    except ValueError as exc:
+        raise ExperimentError(f"{path}: [plant].{exc}") from None
     _check_values(ck, pparams, "[plant]")
 
     ref = ck.table(doc, "reference", "[reference]")
@@ -267,14 +273,17 @@ def parse(doc: dict[str, Any], path: Path) -> Experiment:
         raise ck.fail("[loop].owner", f"one of the controller names {names}", owner)
 
     log = ck.table(doc, "logger", "[logger]", required=False)
-    ck.only(log, ("out",), "[logger]")
+    ck.only(log, ("out", "max_keys"), "[logger]")
+    mk = log.get("max_keys")  # the logger reads it from raw (services/logger/service.py)
+    if mk is not None and (not isinstance(mk, int) or isinstance(mk, bool) or not 1 <= mk <= 65535):
+        raise ck.fail("[logger].max_keys", "an integer from 1 to 65535 (distinct keys logged)", mk)
     out = log.get("out")
     if out is not None and not isinstance(out, str):
         raise ck.fail("[logger].out", "a file path string", out)
 
     exp = Experiment(
         path=path, loop=name, ts=ts, duration=duration, mode=mode, bus=dict(bus),
-        plant_model=model, plant_params=pparams, plant_events=plant_events,
+        plant_model=model, plant_params=pparams, plant_events=plant_events, actuator=actuator,
         reference=tuple(comps), reference_events=ref_events, controllers=tuple(ctrls),
         owner=owner, logger_out=out, raw=doc, precomp=_precomp(ck, doc),
     )
@@ -328,11 +337,13 @@ def _build_check(exp: Experiment, ck: _Checker) -> None:
     names = [c.name for c in exp.controllers]
     try:
         plant = build_plant(exp.plant_model, exp.ts, exp.plant_params)
+        act = exp.actuator
         for i, ev in enumerate(exp.plant_events):
             ch = dict(ev.set)
             owner = ch.pop("owner", None)
             if owner is not None and owner not in names:
                 raise ck.fail(f"[plant].events[{i}].set.owner", f"one of the controllers {names}", owner)
+            act = act.with_changes({k: ch.pop(k) for k in ACTUATOR_KEYS if k in ch})  # checks them
             plant = plant.with_params(**ch)
     except (TypeError, ValueError) as exc:
         hint = _hint(exc, lambda p: build_plant(exp.plant_model, exp.ts, p), exp.plant_params)

@@ -76,7 +76,9 @@ class ConfigEndpoint:
     the main loop applies them at a tick boundary."""
 
     def __init__(self, s: zenoh.Session, key: str, current: Callable[[], dict[str, Any]],
-                 validate: Callable[[dict[str, Any]], dict[str, Any]], log: logging.Logger) -> None:
+                 validate: Callable[[dict[str, Any]], dict[str, Any]], log: logging.Logger,
+                 fixed: tuple[str, ...] = ("ts",)) -> None:
+        self._fixed = fixed  # structural parameters (the loop's sample time): set at start only
         self._current = current
         self._validate = validate
         self._log = log
@@ -94,6 +96,9 @@ class ConfigEndpoint:
                             encoding=zenoh.Encoding(codec.ENCODING))
                 return
             changes = codec.decode_any(query.payload.to_bytes())
+            for name in self._fixed:
+                if name in changes:
+                    raise ValueError(f"{name}: cannot change while running (restart the service)")
             check_changes(self._current(), changes)
             new = self._validate(changes)
             with self._lock:
@@ -136,6 +141,12 @@ def check_changes(current: dict[str, Any], changes: dict[str, Any]) -> None:
         vals = v if isinstance(v, list) else [v]
         if any(isinstance(x, float) and not math.isfinite(x) for x in vals):
             raise ValueError(f"{key}: expected a finite value, got {v!r}")
+        was = current[key]
+        for x in vals:  # an int that no float (or int64) holds exactly is no parameter value
+            if isinstance(x, int) and not isinstance(x, bool):
+                limit = 2**53 if isinstance(was, float | list | tuple) else 2**63
+                if not -limit <= x < limit:
+                    raise ValueError(f"{key}: {x} does not fit (|value| < 2^{limit.bit_length() - 1})")
         if current[key] is not None and _kind(v) != _kind(current[key]):
             raise ValueError(f"{key}: expected a {_kind(current[key])}, got {v!r}")
 

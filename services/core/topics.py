@@ -57,7 +57,7 @@ TOPICS: tuple[Topic, ...] = (
     Topic("plant/timing", "plant (realtime)", (K, T),
           "every 0.5 s and at the end",
           optional=(Field("overruns", "int"), Field("skipped", "int"), Field("late", "int"),
-                    Field("rejected", "int"),
+                    Field("rejected", "int"), Field("saturated", "int", "ticks the u_min/u_max limits cut u"),
                     *(Field(f"{w}_{p}_us", "num", "µs") for w in ("lateness", "jitter")
                       for p in ("p50", "p99", "max")))),
     Topic("reference/r", "reference", (K, T, Field("r", "num", "V")),
@@ -79,6 +79,7 @@ TOPICS: tuple[Topic, ...] = (
                     Field("ts", "num", "s"), Field("owner", "str", "switch: the new owner"),
                     Field("epoch", "int", "switch"), Field("why", "str", "switch"),
                     Field("late", "int", "done"), Field("rejected", "int", "done"),
+                    Field("saturated", "int", "done: ticks the actuator limits cut u"),
                     Field("wall_s", "num", "done"), Field("rate_hz", "num", "done")),
           open="at done, the realtime timing fields of plant/timing"),
     Topic("rejects/*", "each service", (K, T), "periodically while there are any, and at the end",

@@ -176,3 +176,83 @@ def loop_static_gain(gc: float | np.ndarray, gp: float | np.ndarray) -> float | 
     with np.errstate(invalid="ignore", divide="ignore"):
         b = np.where(np.isinf(gc), 1.0, gc * gp / (1.0 + gc * gp))
     return float(b) if b.ndim == 0 else b
+
+
+def ise(t: np.ndarray, y: np.ndarray, ym: np.ndarray) -> float:
+    """Integral of (y - ym)² dt by the trapezoid rule over samples where all are finite."""
+    t, y, ym = (np.asarray(a, dtype=float) for a in (t, y, ym))
+    ok = np.isfinite(t) & np.isfinite(y) & np.isfinite(ym)
+    if ok.sum() < 2:
+        return math.nan
+    e2 = (y[ok] - ym[ok]) ** 2
+    return float(np.sum(0.5 * (e2[1:] + e2[:-1]) * np.diff(t[ok])))
+
+
+def _crossing(t: np.ndarray, s: np.ndarray, level: float) -> float:
+    """Time ``s`` first reaches ``level`` (upwards), linearly interpolated; nan if never."""
+    hit = np.flatnonzero(s >= level)  # nan compares False: never a crossing
+    if hit.size == 0:
+        return math.nan
+    i = int(hit[0])
+    if i == 0 or not np.isfinite(s[i - 1]):
+        return float(t[i])
+    return float(t[i - 1] + (level - s[i - 1]) / (s[i] - s[i - 1]) * (t[i] - t[i - 1]))
+
+
+RISE_BAND = (0.1, 0.9)  # the textbook 10-90 % rise time
+
+
+def rise_time(t: np.ndarray, y: np.ndarray, y_from: float, y_to: float,
+              band: tuple[float, float] = RISE_BAND) -> float:
+    """Time ``y`` takes from ``band[0]`` to ``band[1]`` of its move ``y_from -> y_to`` (either
+    direction), each crossing the first one, linearly interpolated between samples; nan when
+    ``y`` does not move or never reaches ``band[1]``."""
+    t, y = np.asarray(t, dtype=float), np.asarray(y, dtype=float)
+    size = y_to - y_from
+    if size == 0 or y.size == 0:
+        return math.nan
+    s = (y - y_from) / size  # 0 at the start, 1 at the target
+    lo, hi = _crossing(t, s, band[0]), _crossing(t, s, band[1])
+    return hi - lo if math.isfinite(lo) and math.isfinite(hi) else math.nan
+
+
+class StepMetrics(TypedDict):
+    t: float  # time of the first sample at the new reference value
+    r_from: float
+    r_to: float
+    y_from: float  # y just before the step
+    y_to: float  # y at the end of the step's window (its settled value)
+    rise_s: float  # 10-90 % of y_from -> y_to
+    settling_s: float  # 2 % band (settling_time)
+    overshoot_pct: float  # past y_to, in % of the move (as step_overshoots)
+    iae: float  # ∫|error| dt over the window; error = y - ym with a model/desired response, else r - y
+    ise: float  # ∫error² dt over the window
+
+
+def step_metrics(t: np.ndarray, y: np.ndarray, r: np.ndarray, ym: np.ndarray | None = None,
+                 initial_from: float | None = None, min_hold: int = 3) -> list[StepMetrics]:
+    """Rise time, 2 % settling time, overshoot, IAE and ISE of ``y`` per step of ``r``.
+
+    Steps and the response's own move are those of ``step_overshoots`` (same windows, same
+    ``y_from``/``y_to``, its overshoot and settling time). The error integrated over each window is
+    ``y - ym`` when ``ym`` (a reference model's or a desired closed loop's response) is given, else
+    the tracking error ``r - y``.
+    """
+    t, y = np.asarray(t, dtype=float), np.asarray(y, dtype=float)
+    rf = forward_fill(r)
+    target = rf if ym is None else np.asarray(ym, dtype=float)
+    wins = step_windows(rf, min_hold, initial_from)
+    osh = step_overshoots(t, y, rf, initial_from, min_hold)
+    out: list[StepMetrics] = []
+    for (i, end, r_from), s in zip(wins, osh, strict=True):
+        win = y[i:end]
+        fin = win[np.isfinite(win)]
+        y_from = float(y[i - 1]) if i > 0 and np.isfinite(y[i - 1]) else r_from
+        y_to = float(fin[-1]) if fin.size else math.nan
+        moved = fin.size > 0 and y_to != y_from
+        out.append(StepMetrics(
+            t=s["t"], r_from=s["r_from"], r_to=s["r_to"], y_from=y_from, y_to=y_to,
+            rise_s=rise_time(t[i:end], win, y_from, y_to) if moved else math.nan,
+            settling_s=s["settling_s"], overshoot_pct=s["overshoot_pct"],
+            iae=iae(t[i:end], win, target[i:end]), ise=ise(t[i:end], win, target[i:end])))
+    return out

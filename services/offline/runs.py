@@ -1,6 +1,9 @@
 """A logged run as arrays: topics by field, loops in a file, one loop's signals aligned on ticks.
 
-The analysis view of an MCAP log (the file format itself is services/logger/mcap_io.py).
+The analysis view of an MCAP log (the file format itself is services/logger/mcap_io.py). Anyone
+on the bus can publish a message the logger then keeps, so a message's tick is taken only if it
+is one of the run's (``tick_problem``): an int, not a bool, not negative, not far beyond the run;
+a tick that comes again is ignored (the first message of a tick is the one read).
 """
 
 from __future__ import annotations
@@ -12,8 +15,10 @@ from typing import Any
 
 import numpy as np
 
-from services.logger.mcap_io import read_mcap
+from services.logger.mcap_io import MAX_TICK, read_mcap
 from services.offline.metrics import forward_fill, loop_static_gain
+
+BEYOND_MIN = 1000  # ticks past the run's end still read as the run's (the reference runs ahead)
 
 
 def topic_arrays(
@@ -30,7 +35,7 @@ def topic_arrays(
     for m in messages:
         v = m.get(field)
         ok = isinstance(v, int | float) and not isinstance(v, bool)
-        vals.append(v if ok else math.nan)
+        vals.append(_float(v) if ok else math.nan)
     return np.asarray(vals, dtype=dtype)
 
 
@@ -88,6 +93,32 @@ def loops(log: Mapping[str, Any]) -> list[str]:
     return list(seen)
 
 
+def run_ticks(log: Mapping[str, list[dict[str, Any]]], loop: str) -> int | None:
+    """The ticks the plant said the run has (``ticks`` of its run/status), None if it never did."""
+    got = [m.get("ticks") for m in log.get(f"adaptlab/{loop}/run/status", []) if m.get("service") == "plant"]
+    good = [n for n in got if _is_int(n) and 0 < n <= MAX_TICK]
+    return max(good) if good else None
+
+
+def tick_limit(log: Mapping[str, list[dict[str, Any]]], loop: str) -> int:
+    """The largest tick read as one of the run's: ``N + max(N, BEYOND_MIN)`` for a run of N ticks
+    (the reference publishes a window ahead of the plant), ``MAX_TICK`` for a log without the
+    plant's status."""
+    n = run_ticks(log, loop)
+    return MAX_TICK if n is None else min(n + max(n, BEYOND_MIN), MAX_TICK)
+
+
+def tick_problem(k: Any, limit: int = MAX_TICK) -> str | None:
+    """Why ``k`` is no tick of a run whose ticks end at ``limit`` (None: it is one)."""
+    if not _is_int(k):
+        return "not_an_int"  # a bool, a float, a string, absent
+    if k < 0:
+        return "negative_tick"
+    if k > limit:
+        return "beyond_run"
+    return None
+
+
 def loop_arrays(
     path: str | Path | dict[str, list[dict[str, Any]]],
     loop: str | None = None,
@@ -97,11 +128,13 @@ def loop_arrays(
     """Arrays aligned on the sorted union of ticks ``k`` of one loop.
 
     The ticks are the plant's (those of plant/y; the union of the other topics' only in a log
-    without plant/y). Always returns ``k`` (int64) and ``t`` (float64, from plant/y, filled from
-    other topics at ticks it lacks); plus, for whatever exists, ``y u u_applied r ym e theta1 theta2 bhat
-    rf static_gain`` (float64, ``nan`` where that topic has no message at a tick). Duplicate
-    ticks: the last message wins. ``loop`` defaults to the first loop in the file;
-    ``controller``/``precomp`` to the controller named in plant/u, else the first one found.
+    without plant/y), each one the ``tick_problem`` rule accepts. Always returns ``k`` (int64)
+    and ``t`` (float64, from plant/y, filled from other topics at ticks it lacks); plus, for
+    whatever exists, ``y u u_applied r ym e theta1 theta2 bhat rf static_gain`` (float64, ``nan``
+    where that topic has no message at a tick). Duplicate ticks: the first message wins (a
+    plant's resend repeats it; a later forgery does not replace it). ``loop`` defaults to the
+    first loop in the file; ``controller``/``precomp`` to the controller named in plant/u, else
+    the first one found.
     """
     log = read_mcap(path) if not isinstance(path, dict) else path
     if loop is None:
@@ -123,8 +156,15 @@ def loop_arrays(
     used = {key for key, _ in chosen.values()} | {f"adaptlab/{loop}/plant/y"}
     # the loop's ticks are the plant's; the reference publishes ahead of it, so its last
     # ticks (and anything else past the plant's last y) are not ticks of the run
-    plant_ks = {m["k"] for m in log.get(f"adaptlab/{loop}/plant/y", []) if _is_int(m.get("k"))}
-    ks = sorted(plant_ks or {m["k"] for key in used for m in log.get(key, []) if _is_int(m.get("k"))})
+    limit = tick_limit(log, loop)
+
+    def ticks(key: str) -> set[int]:
+        return {m["k"] for m in log.get(key, []) if tick_problem(m.get("k"), limit) is None}
+
+    plant_ks = ticks(f"adaptlab/{loop}/plant/y")
+    every = set().union(*(ticks(key) for key in used))
+    last = max(plant_ks) if plant_ks else None  # a tick the plant's y lacks (lost) still counts
+    ks = sorted(kk for kk in every if last is None or kk <= last)
     k = np.asarray(ks, dtype=np.int64)
     index = {kk: i for i, kk in enumerate(ks)}
     res: dict[str, np.ndarray] = {"k": k, "t": np.full(len(k), np.nan)}
@@ -155,12 +195,25 @@ def _scatter(
     index: dict[int, int],
     only_nan: bool = False,
 ) -> None:
+    """``field`` of ``msgs`` into ``arr`` at their ticks' places; the first message of a tick
+    wins (``only_nan``: and a value already there from another topic stays)."""
+    taken = np.zeros(len(arr), dtype=bool)
     for m in msgs:
         kk = m.get("k")
         i = index.get(kk) if _is_int(kk) else None
+        if i is None or taken[i]:
+            continue
+        taken[i] = True
         v = m.get(field)
-        if i is None or not isinstance(v, int | float) or isinstance(v, bool):
+        if not isinstance(v, int | float) or isinstance(v, bool):
             continue
         if only_nan and not math.isnan(arr[i]):
             continue
-        arr[i] = v
+        arr[i] = _float(v)
+
+
+def _float(v: int | float) -> float:
+    try:
+        return float(v)
+    except OverflowError:  # an int no float holds (another writer's file)
+        return math.nan

@@ -21,7 +21,7 @@ import numpy as np
 from services.algorithms.precomp.transitions import Ramp, ramp_ticks, setpoint
 from services.algorithms.registry import build_controller, build_plant, build_precomp
 from services.core import messages
-from services.core.arbiter import shadow_step, take_over
+from services.core.arbiter import ACTUATOR_KEYS, Actuator, shadow_step, take_over
 from services.core.experiment import Experiment
 from services.core.keys import Keys
 
@@ -73,6 +73,7 @@ def simulate(exp: Experiment, log: Callable[[str, dict[str, Any]], None] | None 
     qfields: tuple[str, ...] = ()
     prev_owner, prev_outs = owner, {}
     last_truth = None
+    actuator = exp.actuator
     for k in range(n):
         t = k * exp.ts
         for ch in events.pop(k, []):
@@ -80,6 +81,7 @@ def simulate(exp: Experiment, log: Callable[[str, dict[str, Any]], None] | None 
             new_owner = ch.pop("owner", None)
             if new_owner is not None and new_owner != owner:
                 owner, epoch = new_owner, epoch + 1
+            actuator = actuator.with_changes({k: ch.pop(k) for k in ACTUATOR_KEYS if k in ch})
             if ch:
                 plant = plant.with_params(**ch)
         y = plant.output(ps, k)
@@ -106,14 +108,15 @@ def simulate(exp: Experiment, log: Callable[[str, dict[str, Any]], None] | None 
             cstates[name], step_outs[name] = shadow_step(c, cstates[name], sp, y, name == owner)
         prev_owner, prev_outs = owner, step_outs
         out = step_outs[owner]
-        u = out["u"]
+        u_cmd = out["u"]
+        u, _ = actuator.apply(u_cmd)  # the drive's limits, as the plant service applies them
         if log is not None:
             log(keys.y, messages.y_msg(k, t, y, owner, epoch))
             if truth != last_truth:  # as the plant service: on change only
                 log(keys.truth, messages.truth_msg(k, t, truth))
                 last_truth = truth
             log(keys.r, messages.r_msg(k, t, r))
-            log(keys.u, messages.u_msg(k, t, u, owner, epoch))
+            log(keys.u, messages.u_msg(k, t, u_cmd, owner, epoch))
             for name, o in step_outs.items():
                 log(keys.state(name), messages.state_msg(k, t, {**o, "active": int(name == owner)}))
             log(keys.applied, messages.applied_msg(k, t, u, owner))
@@ -150,6 +153,7 @@ def _batch(exp: Experiment) -> SimResult | None:
     pp = exp.plant_params
     if (len(exp.controllers) != 1 or spec.algorithm != "mrac" or spec.arith != "float64"
             or exp.plant_model != "first_order" or exp.plant_events or exp.precomp_on is not None
+            or exp.actuator != Actuator()
             or pp.get("nonlinear") or pp.get("noise_std", 0.0) != 0.0):
         return None
     from services.kernels.f64 import mrac_loop

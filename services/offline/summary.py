@@ -1,8 +1,10 @@
-"""Run metrics from a log: IAE, step overshoots, final parameters, counts, tick gaps."""
+"""Run metrics from a log: IAE, step overshoots, final parameters, counts, tick gaps; where a log
+the logger could not close ends; messages whose ticks are no ticks of the run (ignored, counted)."""
 
 from __future__ import annotations
 
 import math
+from collections import Counter
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -10,9 +12,10 @@ from typing import Any
 import numpy as np
 
 from services.core.keys import is_per_tick
-from services.logger.mcap_io import read_mcap
+from services.core.topics import topic_of
+from services.logger.mcap_io import MAX_TICK, scan_mcap
 from services.offline.metrics import Step, iae, plateaus, step_overshoots
-from services.offline.runs import loop_arrays, loops, split_key
+from services.offline.runs import loop_arrays, loops, split_key, tick_limit, tick_problem
 
 _MAX_LISTED = 1000  # cap on listed missing ticks so a dead topic cannot bloat the summary
 
@@ -36,12 +39,14 @@ def tick_gaps(ks: Sequence[int]) -> dict[str, Any]:
     d = np.diff(uniq)
     stride = max(1, int(round(float(np.median(d)))))
     res["stride"] = stride
-    res["missing"] = int(np.sum(np.maximum(np.rint(d / stride).astype(np.int64) - 1, 0)))
+    per_gap = np.maximum((d + stride // 2) // stride - 1, 0)  # exact integers, even for 2^62
+    res["missing"] = sum(int(m) for m in per_gap[per_gap > 0])  # a Python int cannot overflow
     if stride == 1 and res["missing"]:
         gap_at = np.flatnonzero(d > 1)
         listed: list[int] = []
-        for i in gap_at:
-            listed.extend(range(int(uniq[i]) + 1, int(uniq[i + 1])))
+        for i in gap_at:  # never more than the cap: a gap can be 2^62 ticks wide
+            lo, hi = int(uniq[i]) + 1, int(uniq[i + 1])
+            listed.extend(range(lo, min(hi, lo + _MAX_LISTED - len(listed))))
             if len(listed) >= _MAX_LISTED:
                 break
         res["missing_ticks"] = listed[:_MAX_LISTED]
@@ -84,10 +89,13 @@ def summarize(path: str | Path, loop: str | None = None) -> dict[str, Any]:
     Keys: loop, n_ticks, duration_s, iae (of y - ym, trapezoid, V*s), overshoot_y_pct,
     overshoot_ym_pct, settling_y_s, settling_ym_s (max over reference steps), steps (per step: t,
     r_from, r_to, overshoot_y_pct, overshoot_ym_pct, settling_y_s, settling_ym_s), final (theta1,
-    theta2, bhat, static_gain), counts (messages per topic, whole file) and gaps (tick_gaps per
-    tick-keyed topic).
+    theta2, bhat, static_gain), counts (messages per topic, whole file), gaps (tick_gaps per
+    tick-keyed topic, over the ticks of the run), ignored (per tick-keyed topic, the messages
+    whose tick is no tick of the run, by ``runs.tick_problem`` reason, and ``duplicate_tick``: a
+    tick that came again; none of them is read) and truncated (None, or where a file the logger
+    could not close ends: last_k, last_t, messages, end_byte, size, note).
     """
-    log = read_mcap(path)
+    log, end = scan_mcap(path)
     a = loop_arrays(log, loop=loop)
     names = loops(log)
     t, y, ym, r = a["t"], a.get("y"), a.get("ym"), a.get("r")
@@ -122,11 +130,33 @@ def summarize(path: str | Path, loop: str | None = None) -> dict[str, Any]:
         out["timing"] = {k: v for k, v in timing[-1].items() if k not in ("k", "t")}
     out["counts"] = {key: len(msgs) for key, msgs in log.items()}
     out["gaps"] = {}
+    out["ignored"] = {}
+    limits: dict[str, int] = {}
     for key, msgs in log.items():
         s = split_key(key)
         if not msgs or (s and not is_per_tick(s[1])):
             continue
-        ks = [m.get("k") for m in msgs]
-        if all(isinstance(k, int) and not isinstance(k, bool) for k in ks):
-            out["gaps"][key] = tick_gaps(ks)  # type: ignore[arg-type]
+        if s is None:  # another writer's topic: ticks only where every message has one
+            if not all(tick_problem(m.get("k")) is None for m in msgs):
+                continue
+            limit = MAX_TICK
+        else:
+            limit = limits[s[0]] = limits.get(s[0]) or tick_limit(log, s[0])
+        ks, bad = [], Counter[str]()
+        declared = s is not None and topic_of(s[1]) is not None
+        for m in msgs:
+            why = tick_problem(m.get("k"), limit)
+            if why is None:
+                ks.append(m["k"])
+            elif declared or "k" in m:  # an undeclared key's message without k: no tick at all
+                bad[why] += 1
+        if ks:
+            out["gaps"][key] = g = tick_gaps(ks)
+            if g["duplicates"]:
+                bad["duplicate_tick"] = g["duplicates"]
+        if bad:
+            out["ignored"][key] = dict(bad)
+    out["truncated"] = None if end.complete else {
+        "last_k": end.last_k, "last_t": end.last_t, "messages": end.messages,
+        "end_byte": end.end_byte, "size": end.size, "note": end.note()}
     return out

@@ -19,6 +19,7 @@ import zenoh
 
 from services.algorithms.registry import build_plant
 from services.core import arbiter, bus, codec, messages
+from services.core.arbiter import ACTUATOR_KEYS
 from services.core.clock import Pacer
 from services.core.experiment import Experiment
 from services.core.keys import Keys
@@ -32,6 +33,7 @@ from services.core.runtime import (
 )
 
 PROGRESS_EVERY_S = 0.5
+FIXED = ("ts", "kind")  # structural: the loop's sample time and the model are set at start
 CLOCK_EVERY = 10  # ticks between plant/clock messages (the reference runs ahead on them)
 WAKE = b"adaptlab-wake"  # attachment of the local sample that wakes a plant waiting for u
 
@@ -92,7 +94,8 @@ class PlantService:
         self.pub_timing = bus.publisher(s, k.timing)
         self.pub_rejects = bus.publisher(s, k.rejects("plant"))
         self.sub_u = s.declare_subscriber(k.u)
-        self.config = ConfigEndpoint(s, k.config("plant"), self._params, self._validate, self.log)
+        self.config = ConfigEndpoint(s, k.config("plant"), self._params, self._validate, self.log,
+                                     fixed=FIXED)
         self.epoch = 0
         self.owner_lost = threading.Event()
         self.alive_ctrls = {n.removeprefix("controller/") for n in
@@ -101,21 +104,25 @@ class PlantService:
                                                            history=True)
         self.token = declare_alive(s, k.alive("plant"))
         self.late = 0
+        self.actuator = exp.actuator
+        self.saturated = 0  # ticks the actuator's limits cut u
         self.u_hold = float(args.safe_u)
 
     # ---- run-time configuration ----
     def _params(self) -> dict[str, Any]:
-        return {**self.model.params(), "owner": self.owner}
+        return {**self.model.params(), "owner": self.owner, "u_min": self.actuator.u_min,
+                "u_max": self.actuator.u_max}
 
     def _validate(self, changes: dict[str, Any]) -> dict[str, Any]:
         ch = dict(changes)
+        act = self.actuator.with_changes({k: ch.pop(k) for k in ACTUATOR_KEYS if k in ch})
         owner = ch.pop("owner", None)
         if owner is not None and not isinstance(owner, str):
             raise ValueError(f"owner: expected a controller name, got {owner!r}")
         if owner is not None and owner not in self.alive_ctrls:
             raise ValueError(f"owner: no controller {owner!r} on the bus; alive: "
                              f"{sorted(self.alive_ctrls)}")
-        return self.model.with_params(**ch).params()
+        return {**self.model.with_params(**ch).params(), "u_min": act.u_min, "u_max": act.u_max}
 
     # ---- who drives the actuator ----
     def _on_alive(self, sample: zenoh.Sample) -> None:
@@ -155,6 +162,7 @@ class PlantService:
             owner = ch.pop("owner", None)
             if owner is not None and owner != self.owner:
                 self._switch(k, owner, "requested")
+            self.actuator = self.actuator.with_changes({n: ch.pop(n) for n in ACTUATOR_KEYS if n in ch})
             if ch:
                 self.model = self.model.with_params(**ch)
                 self.log.info("tick %d: plant parameters changed: %s", k, ch)
@@ -255,6 +263,8 @@ class PlantService:
                     u, late = arbiter.applied_u(got, self.owner, self.args.fallback, self.u_hold,
                                                 float(self.args.safe_u))
                     self.late += int(late)
+                u, cut = self.actuator.apply(u)
+                self.saturated += cut
                 self.u_hold = u
                 self.pub_applied.put(codec.encode(messages.applied_msg(k, t, u, self.owner or "")))
                 state = self.model.step(state, u, k)
@@ -278,7 +288,8 @@ class PlantService:
             self.token.undeclare()
 
     def _publish_side(self, k: int, pacer: Pacer | None) -> dict[str, Any]:
-        stats: dict[str, Any] = {"rejected": self.rejects.total, "late": self.late}
+        stats: dict[str, Any] = {"rejected": self.rejects.total, "late": self.late,
+                                 "saturated": self.saturated}
         if pacer is not None:
             stats.update(pacer.stats())
             self.pub_timing.put(codec.encode({"k": k, "t": k * self.exp.ts, **stats}))

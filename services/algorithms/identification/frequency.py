@@ -1,0 +1,265 @@
+"""Frequency-response identifier of thesis section 3.2 (eqs. 3.5, 3.21-3.24), a pure step.
+
+The plant is described at the frequencies ``Ω = {0, ω_1, ..., ω_L}`` by its response
+``A(k) + jB(k) = G_p(e^{jθ_k})``, ``θ_k = ω_k Ts`` (eq. 2.17), through the interpolation model of
+chapter II, ``G^I(z) = Σ_k (c(k) + d(k) z^-1) H_k(z)`` (eqs. 2.36, 2.38, 2.32). Per band k the
+identifier estimates ``ζ(k) = [c(k), d(k)]`` (eq. 3.20) by the normalized gradient (eq. 3.21)::
+
+    φ_t(k) = [u_t(k), u_{t-1}(k)],   u_t(k) = H_k(q) u_t                  (3.22, the regressor)
+    ε_t(k) = y_t(k) - φ_t(k)ᵀ ζ_t(k), y_t(k) = H'_k(q) y_t                  (3.23, 3.24, the error)
+    ζ_{t+1}(k) = ζ_t(k) + γ(k) φ_t(k) ε_t(k) / (1 + φ_t(k)ᵀ φ_t(k)),  0 < γ(k) < 2
+
+with ``H'_k = f_k H_k`` the interpolating filters of eqs. 2.42-2.43 (``H'_k(z_j) = δ_kj``; the
+thesis calls them "normalized", Note 3.1). The printed (3.22) and (3.24) mix indices and swap the
+words "regresor" and "error"; the above is the reading that makes Theorem 3.1 hold. Band 0 is
+scalar: ``φ_t(0) = u_t(0)``, ``ζ(0) = c(0)``, ``d(0) = 0``. The estimate is mapped to the response
+by eq. 3.5, the inverse of eqs. 2.34 + 2.37::
+
+    A(0) = c(0), B(0) = 0
+    [A; B] = 1/(2(α² + β²)) [α + β cot θ,  β csc θ;  β - α cot θ,  -α csc θ] [c; d]
+
+Why it works (Theorem 3.1 ii): at ``z_k`` the band model ``(c + d z^-1) H_k`` of the plant's
+coefficients equals ``A + jB`` (Proposition 2.1 ii, band by band) while ``H'_k(z_k) = 1``; both
+filters vanish at the other ``z_j``. So for sinusoids at the design frequencies the regression is
+exact once the FIR filters' transients have passed and the estimates converge to the plant's
+``c(k), d(k)``. For a broadband input the other frequencies leak through both filters differently
+and the estimates are biased (docs/afrc.md measures it).
+
+The filters are those of services/algorithms/design/lagrange.py (chapter II) as FIR polynomials
+(the comb's cancellations done exactly), so at ``μ = 1`` nothing sits on the unit circle. ``μ < 1``
+(Note 2.2) substitutes ``z -> z/μ`` in them; the comb's zeros then sit at radius μ, other bands leak
+into band k by O(1 - μ), and eq. 3.5 is applied as printed.
+
+Samples whose input is not the one the plant received (a controller in standby does not see the
+owner's u) are pushed with ``u_known=False``: they fill the windows but stop the updates until
+the regressor window of ``N + 1`` inputs holds only applied ones again.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from services.algorithms.design.lagrange import DiscreteTF, check_omega, design_lagrange
+
+
+def _gammas(gamma: Any, n_bands: int) -> tuple[float, ...]:
+    """γ(k) for k = 0..L from one number or one per band, each in (0, 2) (eqs. 3.19, 3.21)."""
+    many = isinstance(gamma, (list, tuple, np.ndarray))
+    values = list(gamma) if many else [gamma]
+    if many and len(values) != n_bands:
+        raise ValueError(f"gamma has {len(values)} values but omega has {n_bands} bands (k = 0.."
+                         f"{n_bands - 1}): give one gain per band or a single number")
+    out = []
+    for i, g in enumerate(values):
+        name = f"gamma[{i}]" if many else "gamma"
+        if isinstance(g, bool) or not isinstance(g, (int, float, np.integer, np.floating)):
+            raise ValueError(f"{name} = {g!r}: must be a number in (0, 2)")
+        g = float(g)
+        if not (math.isfinite(g) and 0.0 < g < 2.0):
+            raise ValueError(f"{name} = {g!r}: must be in (0, 2) (thesis eqs. 3.19, 3.21: the "
+                             f"normalized gradient converges only for 0 < γ(k) < 2)")
+        out.append(g)
+    return tuple(out * n_bands) if not many else tuple(out)
+
+
+@dataclass(frozen=True, eq=False)
+class BandFilters:
+    """Chapter II's filters for one (Ts, Ω, μ), as FIR polynomials in ascending powers of q^-1."""
+
+    ts: float
+    omega: tuple[float, ...]
+    mu: float
+    theta: np.ndarray  # θ_k = ω_k Ts
+    weights: np.ndarray  # α(k) + jβ(k) (eq. 2.29)
+    band: tuple[np.ndarray, ...]  # H_k(q/μ) (eq. 2.38)
+    interp: tuple[np.ndarray, ...]  # H'_k(q/μ) = f_k H_k (eqs. 2.42, 2.43)
+    band1: tuple[np.ndarray, ...]  # H_k(q) at μ = 1, for the exact interpolation model
+
+    @property
+    def L(self) -> int:
+        return len(self.omega) - 1
+
+    @property
+    def N(self) -> int:
+        return 2 * self.L + 1
+
+
+def band_filters(ts: float, omega: Sequence[float], mu: float = 1.0) -> BandFilters:
+    """The filters of a chapter II design; they depend on Ts, Ω and μ only, so a design on a unit
+    plant with a constant spec provides them (and validates ts, omega and mu on the way)."""
+    unit, spec = DiscreteTF((1.0,), (1.0,), 0, "plant"), DiscreteTF((0.5,), (1.0,), 0, "desired")
+    des = design_lagrange(unit, spec, omega, ts, mu=mu)
+    des1 = des if des.mu == 1.0 else design_lagrange(unit, spec, omega, ts, mu=1.0)
+    return BandFilters(des.ts, des.omega, des.mu, des.theta, des.weights, des.band_fir,
+                       des.interp_filters, des1.band_fir)
+
+
+def coefficients_from_response(response: Sequence[complex] | np.ndarray, weights: np.ndarray,
+                               theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``c(k), d(k)`` of ``G^I`` from ``A(k) + jB(k)`` (eqs. 2.34 and 2.37 at μ = 1).
+
+    ``C + jD = (α - jβ)(A + jB)``, ``c = 2C``, ``d = -2(C cos θ + D sin θ)``; ``c(0) = A(0)``, ``d(0) = 0``.
+    """
+    g = np.asarray(response, dtype=complex)
+    cd = np.conj(weights) * g
+    c = 2.0 * cd.real
+    d = -2.0 * (cd.real * np.cos(theta) + cd.imag * np.sin(theta))
+    c[0], d[0] = g[0].real, 0.0
+    return c, d
+
+
+def response_matrix(weights: np.ndarray, theta: np.ndarray) -> np.ndarray:
+    """Eq. 3.5 as an array ``M[k] = [[m11, m12], [m21, m22]]``: ``[A; B] = M[k] [c; d]``."""
+    a, b = weights.real, weights.imag
+    m = np.zeros((theta.size, 2, 2))
+    m[0, 0, 0] = 1.0  # A(0) = c(0), B(0) = 0
+    t = theta[1:]
+    s = 2.0 * (a[1:] ** 2 + b[1:] ** 2)
+    cot, csc = np.cos(t) / np.sin(t), 1.0 / np.sin(t)
+    m[1:, 0, 0] = (a[1:] + b[1:] * cot) / s
+    m[1:, 0, 1] = b[1:] * csc / s
+    m[1:, 1, 0] = (b[1:] - a[1:] * cot) / s
+    m[1:, 1, 1] = -a[1:] * csc / s
+    return m
+
+
+def response_from_coefficients(c: Sequence[float] | np.ndarray, d: Sequence[float] | np.ndarray,
+                               weights: np.ndarray, theta: np.ndarray) -> np.ndarray:
+    """``A(k) + jB(k)`` from ``c(k), d(k)`` by eq. 3.5 (the inverse of eqs. 2.34 + 2.37)."""
+    m = response_matrix(weights, theta)
+    c, d = np.asarray(c, dtype=float), np.asarray(d, dtype=float)
+    return (m[:, 0, 0] * c + m[:, 0, 1] * d) + 1j * (m[:, 1, 0] * c + m[:, 1, 1] * d)
+
+
+def interpolation_taps(response: Sequence[complex] | np.ndarray, filters: BandFilters) -> np.ndarray:
+    """The N taps of ``G^I = Σ (c + d z^-1) H_k`` (μ = 1) through ``response`` at Ω (Prop. 2.1)."""
+    c, d = coefficients_from_response(response, filters.weights, filters.theta)
+    g = np.zeros(filters.N)
+    for k, h in enumerate(filters.band1):
+        g += np.convolve([c[k], d[k]], h)[: filters.N]  # k = 0: d(0) = 0, the extra tap is zero
+    return g
+
+
+@dataclass(frozen=True, slots=True)
+class IdentifierState:
+    c: tuple[float, ...]  # ζ(k)[0], k = 0..L
+    d: tuple[float, ...]  # ζ(k)[1]; d[0] = 0 (band 0 is scalar)
+    u_win: tuple[float, ...]  # (u_t, u_{t-1}, ..., u_{t-N}): N + 1 inputs, newest first
+    y_win: tuple[float, ...]  # (y_t, ..., y_{t-N+1}): N outputs
+    known: int  # how many of the newest samples are applied inputs (saturates at N + 1)
+    updates: int = 0  # samples at which ζ was updated
+
+
+@dataclass(frozen=True, slots=True)
+class FrequencyIdentifier:
+    """Parameters: ``ts`` (s), ``omega`` (rad/s, 0 first, increasing, below π/ts), ``gamma``
+    (one number or one per band, each in (0, 2)), ``mu`` (filter radius, (0, 1], default 1)."""
+
+    ts: float
+    omega: Sequence[float]
+    gamma: float | Sequence[float] = 0.1
+    mu: float = 1.0
+    filters: BandFilters = field(init=False, repr=False, compare=False)
+    gammas: np.ndarray = field(init=False, repr=False, compare=False)
+    _f0: np.ndarray = field(init=False, repr=False, compare=False)
+    _f1: np.ndarray = field(init=False, repr=False, compare=False)
+    _g: np.ndarray = field(init=False, repr=False, compare=False)
+    _m: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        if isinstance(self.omega, (list, np.ndarray)):
+            object.__setattr__(self, "omega", tuple(float(w) for w in self.omega))
+        if isinstance(self.gamma, (list, np.ndarray)):
+            object.__setattr__(self, "gamma", tuple(self.gamma))
+        ts = self.ts
+        if isinstance(ts, bool) or not isinstance(ts, (int, float)) or not (math.isfinite(ts) and ts > 0):
+            raise ValueError(f"ts = {ts!r}: the sample time must be a finite number of seconds > 0")
+        w = check_omega(self.omega, float(ts))
+        gam = np.array(_gammas(self.gamma, len(w)))
+        fl = band_filters(self.ts, w, self.mu)
+        n_b, W = fl.L + 1, fl.N + 1
+        f0, f1, g = np.zeros((n_b, W)), np.zeros((n_b, W)), np.zeros((n_b, fl.N))
+        for k in range(n_b):
+            h = fl.band[k]
+            f0[k, : h.size] = h
+            if k > 0:  # the delayed regressor u_{t-1}(k); band 0 is scalar
+                f1[k, 1: h.size + 1] = h
+            g[k, : fl.interp[k].size] = fl.interp[k]
+        for name, v in (("filters", fl), ("gammas", gam), ("_f0", f0), ("_f1", f1), ("_g", g),
+                        ("_m", response_matrix(fl.weights, fl.theta))):
+            object.__setattr__(self, name, v)
+
+    @property
+    def n_bands(self) -> int:
+        return self.filters.L + 1
+
+    @property
+    def window(self) -> int:
+        """Inputs the regressor spans: ``u_t .. u_{t-N}`` (H_k has up to N taps, plus the delay)."""
+        return self.filters.N + 1
+
+    def coefficients(self, response: Sequence[complex] | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``ζ(k)`` that eq. 3.5 maps to ``response`` (eqs. 2.34, 2.37)."""
+        g = np.asarray(response, dtype=complex)
+        if g.shape != (self.n_bands,):
+            raise ValueError(f"the response has {g.size} values but omega has {self.n_bands} bands")
+        return coefficients_from_response(g, self.filters.weights, self.filters.theta)
+
+    def initial_state(self, response: Sequence[complex] | np.ndarray | None = None,
+                      at_rest: bool = True) -> IdentifierState:
+        """Start from ``response`` (A + jB at Ω; None: zero estimates).
+
+        ``at_rest``: the plant was at rest with u = y = 0 before t = 0, so the zero history in the
+        filter windows is the true one and updates start at once; otherwise they start when the
+        windows hold N + 1 real samples.
+        """
+        n = self.n_bands
+        if response is None:
+            c, d = np.zeros(n), np.zeros(n)
+        else:
+            c, d = self.coefficients(response)
+        W = self.window
+        return IdentifierState(tuple(float(v) for v in c), tuple(float(v) for v in d), (0.0,) * W,
+                               (0.0,) * (W - 1), W if at_rest else 0)
+
+    def advance(self, state: IdentifierState, u: float, y: float,
+                u_known: bool = True) -> IdentifierState:
+        """Push the pair ``(u_t, y_t)`` (``y_t`` the output with ``u_t`` held, i.e. ``y = G_p(q) u``)
+        and update ζ by eq. 3.21 when the regressor window holds only applied inputs."""
+        uw = (float(u), *state.u_win[:-1])
+        yw = (float(y), *state.y_win[:-1])
+        W = len(uw)
+        known = min(state.known + 1, W) if u_known else 0
+        if known < W:
+            return IdentifierState(state.c, state.d, uw, yw, known, state.updates)
+        ua = np.array(uw)
+        p0 = self._f0 @ ua  # u_t(k)
+        p1 = self._f1 @ ua  # u_{t-1}(k), 0 for band 0
+        c, d = np.array(state.c), np.array(state.d)
+        eps = self._g @ np.array(yw) - (p0 * c + p1 * d)  # ε_t(k), eq. 3.23
+        gain = self.gammas * eps / (1.0 + p0 * p0 + p1 * p1)
+        c += gain * p0
+        d += gain * p1
+        return IdentifierState(tuple(c.tolist()), tuple(d.tolist()), uw, yw, known, state.updates + 1)
+
+    def response(self, state: IdentifierState) -> tuple[np.ndarray, np.ndarray]:
+        """``(A(k), B(k))`` by eq. 3.5."""
+        m = self._m
+        c, d = np.array(state.c), np.array(state.d)
+        return m[:, 0, 0] * c + m[:, 0, 1] * d, m[:, 1, 0] * c + m[:, 1, 1] * d
+
+    def step(self, state: IdentifierState, u: float, y: float,
+             u_known: bool = True) -> tuple[IdentifierState, dict[str, float]]:
+        """``advance`` plus flat outputs ``A{k}, B{k}, c{k}, d{k}`` and ``updated`` (0/1)."""
+        nxt = self.advance(state, u, y, u_known)
+        a, b = self.response(nxt)
+        out: dict[str, float] = {"updated": float(nxt.updates != state.updates)}
+        for k in range(self.n_bands):
+            out[f"A{k}"], out[f"B{k}"] = float(a[k]), float(b[k]) + 0.0
+            out[f"c{k}"], out[f"d{k}"] = nxt.c[k], nxt.d[k] + 0.0
+        return nxt, out

@@ -1,0 +1,192 @@
+"""The numbers and figures of docs/afrc.md: the adaptive compensator beside the fixed Lagrange
+controller on the thesis's PT326 runs (section 3.4), from ``simulate`` results.
+
+    .venv/bin/python -m services.offline.afrc_report [--plots docs/img] [--startup]
+
+Prints markdown tables: IAE of ``y - G_d r`` per throttle segment (0-100, 100-200, 200-300 s) for
+each experiment pair and for ``γ`` variants of the adaptive runs; with ``--startup`` also the
+start-up table on the nominal FOPDT with another gain (γ against K). ``--plots DIR`` writes
+``afrc_throttle.png`` and ``afrc_range.png``: y of both controllers against G_d r, u, and the
+estimates A(k), B(k) with the plant's own values (band 0: the secant y/u of the static curve at
+the present temperature, which is what the loop's static gain needs; bands k >= 1: the
+linearization's response at ω_k).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from services.algorithms.plants.fopdt import fopdt_coefficients
+from services.core.experiment import load
+from services.offline.metrics import iae
+from services.offline.simulate import SimResult, simulate
+
+REPO = Path(__file__).resolve().parents[2]
+PAIRS = {  # figure name -> (adaptive, fixed) experiment files
+    "throttle": ("experiments/afrc_pt326_throttle.toml", "experiments/pt326_thermal_fixed.toml"),
+    "range": ("experiments/afrc_pt326_range.toml", "experiments/pt326_range_fixed.toml"),
+}
+SEGMENTS = ((0.0, 100.0), (100.0, 200.0), (200.0, 300.0))
+SLOW_BAND0 = {"controller.params.gamma": [0.03, 0.1, 0.1, 0.1]}
+VARIANTS = ({}, {"controller.params.gamma": 0.03}, SLOW_BAND0,
+            {"controller.params.stability_model": "identified"})
+FIGURE_VARIANTS = {("range", 2): "afrc_range_gamma0.png"}  # (pair, index in VARIANTS) -> file
+
+
+def run(path: str, overrides: dict[str, Any] | None = None) -> SimResult:
+    return simulate(load(REPO / path, overrides or {}))
+
+
+def segment_iae(res: SimResult) -> list[float]:
+    """IAE of y - G_d r (trapezoid, V·s) over each throttle segment."""
+    out = []
+    for a, b in SEGMENTS:
+        m = (res.t >= a) & (res.t <= b)
+        out.append(iae(res.t[m], res.y[m], res.outputs["ym"][m]))
+    return out
+
+
+def plant_values(res: SimResult, omega: list[float], ts: float) -> np.ndarray:
+    """Per tick and band: the secant y/u_eq (k = 0) and the small-signal FOPDT's G(e^{jω_k Ts})."""
+    tr = res.truth
+    out = np.empty((res.t.size, len(omega)), dtype=complex)
+    out[:, 0] = res.y / tr["u_eq"]
+    zi = np.exp(-1j * np.asarray(omega[1:]) * ts)
+    for i in range(res.t.size):
+        phi, b1, b2, d = fopdt_coefficients(tr["K"][i], tr["T"][i], tr["tau"][i], ts)
+        out[i, 1:] = zi ** (d + 1) * (b1 + b2 * zi) / (1.0 - phi * zi)
+    return out
+
+
+def plot_pair(ad: SimResult, fx: SimResult, omega: list[float], ts: float, title: str,
+              out: Path) -> Path:
+    fig = Figure(figsize=(10, 11))
+    axs = fig.subplots(4, 1, sharex=True)
+    t = ad.t
+    ax = axs[0]
+    ax.plot(t, ad.outputs["ym"], color="k", ls="--", lw=1.2, label="$G_d r$ (desired)")
+    ax.plot(t, ad.y, color="C0", label="y, adaptive (afrc)")
+    ax.plot(fx.t, fx.y, color="C3", alpha=0.8, label="y, fixed Lagrange")
+    ax.set_ylabel("output [V]")
+    ax.legend(loc="upper right", fontsize=8, ncol=3)
+    ax = axs[1]
+    ax.plot(t, ad.u, color="C0", label="u, adaptive")
+    ax.plot(fx.t, fx.u, color="C3", alpha=0.8, label="u, fixed")
+    ax.set_ylabel("control u [V]")
+    ax.legend(loc="upper right", fontsize=8, ncol=2)
+    truth = plant_values(ad, omega, ts)
+    for ax, part, name in ((axs[2], "real", "A"), (axs[3], "imag", "B")):
+        for k in range(len(omega)):
+            if part == "imag" and k == 0:
+                continue
+            ax.plot(t, ad.outputs[f"{name}{k}"], color=f"C{k}", label=f"${name}({k})$, ω = {omega[k]:g}")
+            ax.plot(t, getattr(truth[:, k], part), color=f"C{k}", ls=":", lw=1.0)
+        ax.set_ylabel(f"{name}(k): estimate (—), plant (⋯)")
+        ax.legend(loc="upper right", fontsize=8, ncol=4)
+    for ax in axs:
+        for a, _ in SEGMENTS[1:]:
+            ax.axvline(a, color="0.6", lw=0.8)
+        ax.grid(True, alpha=0.3)
+    axs[-1].set_xlabel("time t [s]")
+    fig.suptitle(title)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    FigureCanvasAgg(fig)
+    fig.savefig(out, format="png", dpi=100)
+    return out
+
+
+def _fmt(v: float) -> str:
+    return "diverged" if not math.isfinite(v) else f"{v:.1f}"
+
+
+def tables(plots: Path | None) -> str:
+    lines = []
+    for name, (ad_path, fx_path) in PAIRS.items():
+        fx = run(fx_path)
+        lines += [f"### {name}: {ad_path} against {fx_path}", "",
+                  "| controller | IAE 0-100 s | IAE 100-200 s | IAE 200-300 s | total | refused redesigns "
+                  "(unstable / infeasible) | clamp hits |", "|---|---:|---:|---:|---:|---:|---:|"]
+        seg = segment_iae(fx)
+        figures: list[Path] = []
+        lines.append(f"| fixed Lagrange | {' | '.join(_fmt(v) for v in seg)} | {_fmt(sum(seg))} | - | - |")
+        for ov in VARIANTS:
+            ad = run(ad_path, ov)
+            seg = segment_iae(ad)
+            o = ad.outputs
+            what = "adaptive, as the file" if not ov else "adaptive, " + ", ".join(
+                f"{k.split('.')[-1]} = {v}" for k, v in ov.items())
+            lines.append(f"| {what} | {' | '.join(_fmt(v) for v in seg)} | {_fmt(sum(seg))} | "
+                         f"{o['unstable_count'][-1]:.0f} / {o['infeasible_count'][-1]:.0f} | "
+                         f"{o['clamp_hits'][-1]:.0f} |")
+            i = VARIANTS.index(ov)
+            fname = f"afrc_{name}.png" if not ov else FIGURE_VARIANTS.get((name, i))
+            if fname is not None and plots is not None:
+                exp = load(REPO / ad_path)
+                omega = list(exp.controller.params["omega"])
+                extra = "" if not ov else " with " + ", ".join(f"{k.split('.')[-1]} = {v}"
+                                                                for k, v in ov.items())
+                figures.append(plot_pair(ad, fx, omega, exp.ts, f"{Path(ad_path).name}{extra} "
+                                         f"against {Path(fx_path).name}", plots / fname))
+        lines.append("")
+        lines += [f"(figure: {f})" for f in figures] + ([""] if figures else [])
+    return "\n".join(lines)
+
+
+def startup(gammas: tuple[float, ...] = (0.1, 0.03, 0.01),
+            gains: tuple[float, ...] = (0.6, 0.8, 1.0, 1.3, 1.6, 2.0), n: int = 800) -> str:
+    """Start-up on the FOPDT of eq. 2.57 with gain K from its steady state at y = 3 V, under the
+    reference of section 3.4, u in 0..10 V: the largest |y - G_d r|/G_d r over the last 20 s."""
+    from services.algorithms.controllers.afrc import AfrcController
+    from services.algorithms.controllers.lagrange import LagrangeController
+    from services.algorithms.plants.fopdt import FopdtPlant
+
+    exp = load(REPO / PAIRS["throttle"][0])
+    params = dict(exp.controller.params)
+    ts = exp.ts
+    fixed_keys = ("plant_num", "plant_den", "plant_delay", "desired_num", "desired_den",
+                  "desired_delay", "omega", "u_min", "u_max")
+
+    def tail_error(ctl: Any, K: float) -> float:
+        p = FopdtPlant(ts=ts, K=K, T=2.0, tau=1.0, y0=3.0, u0=3.0 / K)
+        ps, s = p.initial_state(), ctl.initial_state()
+        err = []
+        for k in range(n):
+            y = p.output(ps, k)
+            s, o = ctl.step(s, 12.0 + 3.0 * math.sin(0.0628 * k * ts), y)
+            ps = p.step(ps, o["u"], k)
+            err.append(abs(y - o["ym"]) / o["ym"] if o["ym"] > 0 else 0.0)
+        return max(err[-int(20 / ts):])
+
+    head = "| controller | " + " | ".join(f"K = {K:g}" for K in gains) + " |"
+    lines = [head, "|---|" + "---:|" * len(gains)]
+    for g in gammas:
+        ctl = AfrcController(ts=ts, **{**params, "gamma": g})
+        lines.append(f"| adaptive, γ = {g:g} | " + " | ".join(f"{tail_error(ctl, K):.3f}" for K in gains)
+                     + " |")
+    fixed = LagrangeController(ts=ts, **{k: params[k] for k in fixed_keys})
+    lines.append("| fixed Lagrange | " + " | ".join(f"{tail_error(fixed, K):.3f}" for K in gains) + " |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m services.offline.afrc_report", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--plots", metavar="DIR", help="write afrc_throttle.png and afrc_range.png there")
+    ap.add_argument("--startup", action="store_true", help="also the start-up table (gamma against K)")
+    args = ap.parse_args(argv)
+    print(tables(Path(args.plots) if args.plots else None))
+    if args.startup:
+        print(startup())
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
