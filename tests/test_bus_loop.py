@@ -5,12 +5,22 @@ from __future__ import annotations
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
+import msgpack
 import numpy as np
 import pytest
-from conftest import REPO, adaptlab, have_procs_matching, spawn, wait_until
+from conftest import (
+    REPO,
+    adaptlab,
+    client_session,
+    have_procs_matching,
+    spawn,
+    wait_past_tick,
+    wait_until,
+)
 
 from services.core.experiment import load
 from services.logger.mcap_io import read_mcap
@@ -115,25 +125,34 @@ def test_ctrl_c_stops_everything_cleanly(tmp_path: Path, short_exp):
 
 
 def test_runtime_set_changes_the_plant(tmp_path: Path, short_exp, router: str):
-    exp_path = short_exp(loop={"duration": 8.0, "mode": "realtime"})
+    # a realtime run that outlasts the test, stopped by the test once the plant applied b = 2.0:
+    # each CLI call below is a new Python process, seconds each on a loaded machine
+    exp_path = short_exp(loop={"duration": 600.0, "mode": "realtime"})
     out = tmp_path / "set.mcap"
     up = spawn("up", str(exp_path), "--router", router, "--out", str(out),
                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    applied = threading.Event()
+
+    def on_truth(sample) -> None:
+        if msgpack.unpackb(sample.payload.to_bytes()).get("b") == 2.0:
+            applied.set()
+
     try:
-        got = None
-        for _ in range(100):
-            got = adaptlab("get", "mrac", "plant", "-e", router, check=False)
-            if got.returncode == 0:
-                break
-            time.sleep(0.1)
-        assert "b = 1.01" in got.stdout
-        bad = adaptlab("set", "mrac", "plant", "b=oops", "-e", router, check=False)
-        assert bad.returncode == 2 and "b" in bad.stderr
-        ok = adaptlab("set", "mrac", "plant", "b=2.0", "-e", router)
-        assert "accepted" in ok.stdout
+        with client_session(router) as s:
+            sub = s.declare_subscriber("adaptlab/mrac/plant/truth", on_truth)
+            wait_past_tick(s, "adaptlab/mrac", 0, 60)  # the plant is running: its config is up
+            got = adaptlab("get", "mrac", "plant", "-e", router)
+            assert "b = 1.01" in got.stdout
+            bad = adaptlab("set", "mrac", "plant", "b=oops", "-e", router, check=False)
+            assert bad.returncode == 2 and "b" in bad.stderr
+            ok = adaptlab("set", "mrac", "plant", "b=2.0", "-e", router)
+            assert "accepted" in ok.stdout
+            assert applied.wait(60), "the plant never published b = 2.0"
+            sub.undeclare()
     finally:
-        up.communicate(timeout=60)
-    assert up.returncode == 0
+        up.send_signal(signal.SIGINT)
+        _, err = up.communicate(timeout=60)
+    assert up.returncode == 130, err
     bs = [m["b"] for m in read_mcap(out)["adaptlab/mrac/plant/truth"]]
     assert bs[0] == 1.01 and bs[-1] == 2.0
 
