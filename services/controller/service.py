@@ -157,6 +157,10 @@ class ControllerService:
                           steps, last_k, self.rejects.total)
             return 0
         finally:
+            # a loop that goes on without us (a standby or a swapped-out controller leaving) fills
+            # an unread queue, which blocks Zenoh's receive task and makes the session's close
+            # time out: stop receiving y first
+            self.sub_y.undeclare()
             self.token.undeclare()
 
     def _publish_rejects(self, k: int) -> None:

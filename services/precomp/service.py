@@ -157,6 +157,9 @@ class PrecompService:
         except Stop:
             pass
         finally:
+            # stop receiving y first: the loop goes on without us, and a full, unread queue blocks
+            # Zenoh's receive task, so closing the session would time out (10 s, then exit 1)
+            self.sub_y.undeclare()
             if self.token is not None:
                 self.token.undeclare()  # the controller sees it go and ramps back to r
             self._publish_rejects(last_k)
