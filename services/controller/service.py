@@ -52,7 +52,7 @@ class ControllerService:
         self.sub_pre = s.liveliness().declare_subscriber(k.alive("precomp/**"), self.rfs.on_alive,
                                                          history=True)
         self.rf_wait = args.rf_wait if args.rf_wait is not None else (
-            0.2 if exp.mode == "lockstep" else exp.ts / 4)
+            R_WAIT_S if exp.mode == "lockstep" else exp.ts / 4)
         ramp_s = args.rf_ramp if args.rf_ramp is not None else (
             exp.precomp.ramp if exp.precomp is not None else RAMP_S)
         self.ramp_n = ramp_ticks(ramp_s, exp.ts)
@@ -172,7 +172,8 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--name", help="which controller of the experiment to run (default: the owner)")
     p.add_argument("--rf-wait", type=float, default=None, metavar="S",
                    help="with a precompensator alive, wait S s for rf_k before using r_k "
-                        "(default 0.2 in lockstep, ts/4 in realtime)")
+                        "(default 5 in lockstep, where it ends at once if the precompensator "
+                        "leaves; ts/4 in realtime)")
     p.add_argument("--rf-ramp", type=float, default=None, metavar="S",
                    help="when rf stops, ramp the set-point from rf back to r over S s "
                         "(default: the experiment's [precomp].ramp, 2 s)")
