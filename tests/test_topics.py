@@ -39,7 +39,7 @@ def test_every_controller_publishes_what_it_declares(entry: tuple[str, str]) -> 
     st = c.initial_state()
     for active in (True, False):  # standby publishes the same fields
         _, out = (c.step if active else c.standby_step)(st, 1.0, 0.25)
-        declared = {f.name for f in BY_KEY["controller/*/state"].fields} - {"k", "t", "active"}
+        declared = {f.name for f in BY_KEY["controller/*/state"].fields} - {"k", "t", "active", "rf_used"}
         bands = len(PARAMS.get(entry[0], {}).get("omega", []))
         assert set(out) == declared | e.fields_for(bands)
 

@@ -8,6 +8,8 @@ With a precompensator on the bus (its token ``alive/precomp/<name>``) the set-po
 ``rf_k`` (``precomp/*/rf``), waited for ``--rf-wait`` s; without one, or when ``rf_k`` does not
 come, the raw ``r_k``. When rf stops, the last offset ``rf - r`` is ramped to 0 over
 ``--rf-ramp`` s, so the precompensator's departure does not step the plant (docs/precomp.md).
+Each state says whether the tick's set-point was an rf (``rf_used``): a precompensator joining a
+running loop holds b̂ until it sees one.
 """
 
 from __future__ import annotations
@@ -69,14 +71,15 @@ class ControllerService:
     def _validate(self, changes: dict[str, Any]) -> dict[str, Any]:
         return self.ctrl.with_params(**changes).params()
 
-    def _setpoint(self, k: int, r: float) -> float:
-        """rf_k if a live precompensator sends it in time; else r_k plus the ramping offset."""
+    def _setpoint(self, k: int, r: float) -> tuple[float, int]:
+        """rf_k if a live precompensator sends it in time; else r_k plus the ramping offset. And
+        whether it was rf_k."""
         alive = bool(self.rfs.alive)
         rf = self.rfs.get(k, self.rf_wait) if alive else None
         if rf is None and alive and self.rfs.alive:
             self.rejects.add(self.keys.rf(), "no_rf", f"rf_{k} not within {self.rf_wait} s")
         self.ramp, sp = setpoint(self.ramp, r, rf, self.ramp_n)
-        return sp
+        return sp, int(rf is not None)
 
     def run(self) -> int:
         state = self.ctrl.initial_state()
@@ -132,8 +135,9 @@ class ControllerService:
                     self.rejects.add(key_y, "before_join" if joining else "no_reference",
                                      f"r_{k} {'was published before we joined' if joining else 'never came'}")
                     continue
+                rf_used = 0
                 if self.rfs.alive or self.ramp.left:  # two attribute reads without a precomp
-                    r = self._setpoint(k, r)
+                    r, rf_used = self._setpoint(k, r)
                 for ch in self.config.take():
                     self.ctrl = self.ctrl.with_params(**ch)
                     self.log.info("tick %d: parameters changed: %s", k, ch)
@@ -142,8 +146,8 @@ class ControllerService:
                 t = msg["t"]
                 last_u = (t, out["u"])
                 # state first: a standby taking over at k+1 needs this tick's θ even if we die
-                self.pub_state.put(codec.encode(messages.state_msg(k, t, {**out,
-                                                                        "active": int(active)})))
+                self.pub_state.put(codec.encode(messages.state_msg(
+                    k, t, {**out, "active": int(active), "rf_used": rf_used})))
                 if active:
                     self.pub_u.put(codec.encode(messages.u_msg(k, t, out["u"], name, epoch)))
                 was_active, prev_owner = active, owner

@@ -87,8 +87,9 @@ def simulate(exp: Experiment, log: Callable[[str, dict[str, Any]], None] | None 
         y = plant.output(ps, k)
         r = ref.at(k)
         truth = plant.truth(ps)
-        sp = r
+        sp, rf_used = r, 0
         if pre is not None and k < leave_k:
+            rf_used = 1
             qs, qout = pre.step(qs, ref.at(k + pre.m), y)
             ramp, sp = setpoint(ramp, r, qout["rf"], ramp_n)
             if log is not None:
@@ -118,7 +119,8 @@ def simulate(exp: Experiment, log: Callable[[str, dict[str, Any]], None] | None 
             log(keys.r, messages.r_msg(k, t, r))
             log(keys.u, messages.u_msg(k, t, u_cmd, owner, epoch))
             for name, o in step_outs.items():
-                log(keys.state(name), messages.state_msg(k, t, {**o, "active": int(name == owner)}))
+                log(keys.state(name), messages.state_msg(k, t, {**o, "active": int(name == owner),
+                                                                 "rf_used": rf_used}))
             log(keys.applied, messages.applied_msg(k, t, u, owner))
         ps = plant.step(ps, u, k)
         ys[k], us[k], rs[k] = y, u, r

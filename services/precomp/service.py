@@ -6,10 +6,12 @@ It sits between the reference and the loop's controller (thesis ch. IV). Per ``y
 controller uses ``rf_k`` as its set-point while this service's liveliness token is on the bus.
 
 Joining a running loop: it missed the ``r`` already published, so it serves from the first tick
-``k`` for which it holds ``r_{k-1}`` (what the loop was last fed) and ``r_{k+m}``; it starts
-there with b̂ = b0 and its delay line full of ``r_{k-1}`` (``initial_state(rf0=r_{k-1})``), so
-for ``HANDOVER_TICKS`` it publishes ``rf = r_{k+m}/b0`` without adapting (with ``b0 = 1``: the
-raw reference), so whether the controller noticed it on that tick or the next changes nothing.
+``k`` for which it holds ``r_{k-1}`` (what the loop was last fed) and ``r_{k+m}``, skipping the
+ticks queued while it started (the loop has passed them); it starts there with b̂ = b0 and its
+delay line full of ``r_{k-1}`` (``initial_state(rf0=r_{k-1})``), and publishes
+``rf = r_{k+m}/b0`` without adapting (with ``b0 = 1``: the raw reference) until a controller's
+state says it used an rf (``rf_used``) ``lag`` ticks back, so however many ticks the controller
+takes to notice the token, b̂ adapts only on ticks whose regressor the loop was really fed.
 With ``arith = "hc11"`` (the 68HC11 program, which makes its own square reference and starts
 from its reset) there is no handover: it serves from that tick with the chip's
 ``rf = level/ParB0`` at once, a step in the set-point unless the loop's reference already was
@@ -29,7 +31,6 @@ from typing import Any
 
 import zenoh
 
-from services.algorithms.precomp.transitions import JOIN_HOLD_TICKS
 from services.algorithms.registry import build_precomp
 from services.controller.inbox import ReferenceBuffer
 from services.core import bus, codec, messages
@@ -60,13 +61,30 @@ class PrecompService:
         self.config = ConfigEndpoint(s, k.config(f"precomp/{spec.name}"), self.pre.params,
                                      self._validate, self.log)
         self.token: zenoh.LivelinessToken | None = None
-        self.handover = 0  # ticks left holding b̂ = b0 after a live join
+        self.handover = False  # holding b̂ = b0 after a live join, until the controller uses rf
+        self.first_served: int | None = None
+        self.rf_from: int | None = None  # the first tick >= first_served a controller used rf
         self.warmup = 0  # ticks seen but not served while joining (their r was published before us)
         self.leave_k = None if spec.leave_t is None else round(spec.leave_t / exp.ts)
         self.joined_live = "plant" in alive_names(s, k.alive(), f"{k.root}/alive/")
+        if self.joined_live:
+            self.sub_states = s.declare_subscriber(f"{k.root}/controller/*/state", self._on_state)
         if not self.joined_live:
             self.token = declare_alive(s, k.alive(f"precomp/{spec.name}"))
         self._check_window(args.startup_timeout)
+
+    def _on_state(self, sample: zenoh.Sample) -> None:
+        """Zenoh's thread: the first controller state at or after our first tick that used rf."""
+        first = self.first_served
+        if first is None or self.rf_from is not None:
+            return
+        try:
+            msg = codec.decode_any(sample.payload.to_bytes())
+        except codec.Reject:
+            return  # the controller's own garbled output is not ours to count
+        k = msg.get("k")
+        if msg.get("rf_used") == 1 and isinstance(k, int) and k >= first:
+            self.rf_from = k
 
     def _validate(self, changes: dict[str, Any]) -> dict[str, Any]:
         if "m" in changes and changes["m"] != self.pre.m:
@@ -97,7 +115,8 @@ class PrecompService:
             self.warmup += 1
             return None
         if self.spec.arith == "float64":  # the chip ignores r and rf0: nothing to hand over
-            self.handover = JOIN_HOLD_TICKS
+            self.handover = True
+        self.first_served = k
         return self.pre.initial_state(rf0=r_last)
 
     def run(self) -> int:
@@ -113,6 +132,13 @@ class PrecompService:
         try:
             while True:
                 sample = self.sub_y.recv()
+                if self.joined_live and (state is None or self.handover):
+                    # joining: y queued while we started up (seconds on a loaded machine, hundreds
+                    # of lockstep ticks) belongs to ticks the loop has passed without us; serving
+                    # them would announce us far behind the loop and adapt b̂ on ticks whose
+                    # set-point was never ours. Serve the newest tick.
+                    while (newer := self.sub_y.try_recv()) is not None:
+                        sample = newer
                 try:
                     msg = codec.decode(sample.payload.to_bytes(), codec.Y_FIELDS)
                 except codec.Reject as r:
@@ -139,8 +165,12 @@ class PrecompService:
                 for ch in self.config.take():
                     self.pre = self.pre.with_params(**ch)
                     self.log.info("tick %d: parameters changed: %s", k, ch)
+                # adapt once the regressor rf_{k-lag} is an rf the controller used (y_k answers it)
+                if self.handover and self.rf_from is not None and k - self.pre.lag >= self.rf_from:
+                    self.handover = False
+                    self.log.info("tick %d: adapting (the controller uses rf since tick %d)", k,
+                                  self.rf_from)
                 if self.handover:
-                    self.handover -= 1
                     state, out = self.pre.hold_step(state, r_ahead, msg["y"])
                 else:
                     state, out = self.pre.step(state, r_ahead, msg["y"])

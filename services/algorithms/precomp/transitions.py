@@ -1,17 +1,17 @@
 """A precompensator joining and leaving a running loop, as pure functions (docs/precomp.md).
 
 Joining live, the precompensator starts from the loop's own set-point (``rf0 = r``) and holds
-b̂ = b0 for ``JOIN_HOLD_TICKS``: the controller notices it a tick or two late, and an rf it
-never used must not have moved b̂ (``Precompensator.hold_step``). Leaving, the controller's
-set-point goes from the last rf back to r without a step: the last offset ``rf - r`` ramps to
-0 over n ticks (``setpoint``). The controller service and ``simulate`` both use these.
+b̂ = b0 until the controller's state says it used rf (``rf_used``, services/precomp/service.py):
+the controller notices it some ticks late, and an rf it never used must not have moved b̂
+(``Precompensator.hold_step``). Leaving, the controller's set-point goes from the last rf back
+to r without a step: the last offset ``rf - r`` ramps to 0 over n ticks (``setpoint``). The
+controller service and ``simulate`` both use these.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-JOIN_HOLD_TICKS = 3
 RAMP_S = 2.0  # default length of the ramp back to r (``[precomp] ramp``)
 
 
