@@ -7,14 +7,16 @@
 
 from __future__ import annotations
 
+import re
 import signal
 import subprocess
-import time
+import threading
 from pathlib import Path
 
+import msgpack
 import numpy as np
 import pytest
-from conftest import EXPERIMENTS, adaptlab, spawn, wait_until
+from conftest import EXPERIMENTS, adaptlab, client_session, spawn, wait_past_tick
 
 from services.cli import main as cli_main
 from services.core.experiment import load
@@ -78,18 +80,33 @@ def test_adding_and_removing_the_precompensator_live(tmp_path: Path, short_exp, 
     out = tmp_path / "live.mcap"
     up = spawn("up", str(exp_path), "--router", router, "--out", str(out),
                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    plant_log = tmp_path / "live.logs" / "plant.log"
     pre_log = tmp_path / "precomp.log"
+    # phases counted in the loop's ticks, not in seconds (a loaded machine runs the lockstep loop
+    # several times slower): the P loop settles in ~20 ticks; from the first tick the controller
+    # used rf, b̂ brings the mean error of 100 ticks below 1e-3 within 150 ticks (offline); the
+    # leave ramp lasts 40
+    rf_from: list[int] = []
+    on_rf = threading.Event()
+
+    def on_state(sample) -> None:
+        msg = msgpack.unpackb(sample.payload.to_bytes())
+        if msg.get("rf_used") == 1 and not on_rf.is_set():
+            rf_from.append(msg["k"])
+            on_rf.set()
+
     try:
-        wait_until(lambda: plant_log.exists() and "running" in plant_log.read_text(), 30, "loop")
-        time.sleep(1.5)  # ~1000 ticks: the P loop settles in ~20
-        with pre_log.open("w") as f:
-            pre = spawn("precomp", str(exp_path), "-e", router, stderr=f)
-            wait_until(lambda: "serving from tick" in pre_log.read_text(), 30, "precomp serving")
-            time.sleep(2.0)
-            pre.send_signal(signal.SIGTERM)
-            assert pre.wait(15) == 0, pre_log.read_text()
-        time.sleep(1.5)
+        with client_session(router) as s:
+            sub = s.declare_subscriber(f"{ROOT}/controller/p/state", on_state)
+            wait_past_tick(s, ROOT, 300, 60)
+            with pre_log.open("w") as f:
+                pre = spawn("precomp", str(exp_path), "-e", router, stderr=f)
+                assert on_rf.wait(60), "the controller never used rf"
+                wait_past_tick(s, ROOT, rf_from[0] + 600, 60)
+                pre.send_signal(signal.SIGTERM)
+                assert pre.wait(15) == 0, pre_log.read_text()
+            left = int(re.search(r"last tick (-?\d+)", pre_log.read_text())[1])
+            wait_past_tick(s, ROOT, left + 400, 60)
+            sub.undeclare()
     finally:
         up.send_signal(signal.SIGINT)
         _, err = up.communicate(timeout=60)
@@ -100,14 +117,16 @@ def test_adding_and_removing_the_precompensator_live(tmp_path: Path, short_exp, 
     r = series(log, "reference/r", "r")
     rf = series(log, "precomp/precomp/rf", "rf")
     e_c = series(log, "controller/p/state", "e")
+    rf_used = series(log, "controller/p/state", "rf_used")
     ks = sorted(u)
     assert ks == list(range(len(ks)))
+    used = [k for k in ks if rf_used[k]]
+    kj, kl = used[0], used[-1]
+    assert used == list(range(kj, kl + 1)) and kl - kj > 300  # rf used on every tick in between
     # the set-point the controller used (e = sp - y); (sp - y) + y is sp only to rounding, and
     # rf differs from r by ~5 %, so 1e-9 tells them apart without asking for bit equality
     sp = {k: e_c[k] + y[k] for k in ks}
-    used = [k for k in ks if k in rf and abs(sp[k] - rf[k]) < 1e-9]
-    kj, kl = used[0], used[-1]
-    assert used == list(range(kj, kl + 1)) and kl - kj > 300  # rf used on every tick in between
+    assert all(abs(sp[k] - rf[k]) < 1e-9 for k in used)  # it was the precompensator's rf_k
     assert all(abs(sp[k] - r[k]) < 1e-9 for k in ks[:kj])  # the raw r before it joined
     err = np.array([r[k] - y[k] for k in ks])
 
@@ -127,7 +146,7 @@ def test_adding_and_removing_the_precompensator_live(tmp_path: Path, short_exp, 
     print(f"joined at tick {kj}, left after {kl}; settled r - y: {before:.4f} / {during:.5f} / "
           f"{after:.4f}; max |Δu| join {join_du:.4f}, leave {leave_du:.4f} (raw switch {raw_step:.3f})")
     assert raw_step > 0.9
-    # join: b̂ held at b0 = 1 for the handover (rf = r), then one normalized-gradient step with
+    # join: b̂ held at b0 = 1 until the controller uses rf (rf = r), then one normalized-gradient step with
     # e = r (1 - b*) gives rf = r/(1 - γ r e/(1 + r²)) = 2.0548: Δu = 0.055 (offline: 0.0553)
     assert join_du < 0.06
     # leave: the offset rf - r ramps to 0 over --rf-ramp 2 s = 40 ticks: Δu <= raw_step/40
