@@ -98,9 +98,13 @@ def build_parser() -> argparse.ArgumentParser:
         from services.core import bus
         bus.add_bus_flags(p)
 
-    p = sub.add_parser("export", help="write one CSV per topic of an MCAP log")
+    p = sub.add_parser("export", help="CSV of an MCAP log: one file per topic (--csv DIR) or one "
+                                       "time-aligned table of a loop (--wide FILE.csv)")
     p.add_argument("mcap", metavar="RUN.mcap")
-    p.add_argument("--csv", required=True, metavar="DIR")
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument("--csv", metavar="DIR", help="one CSV per topic in DIR")
+    g.add_argument("--wide", metavar="FILE.csv", help="one row per tick: k, t, y, u, r, ym, θ, ...")
+    p.add_argument("--loop", help="with --wide: which loop of the log (default the first)")
 
     p = sub.add_parser("plot", help="plot a run like the paper's Figs. 12-15")
     p.add_argument("mcap", metavar="RUN.mcap", nargs="+")
@@ -218,6 +222,10 @@ def _dispatch(args: argparse.Namespace) -> int:
         from services import tools
         return tools.config_cmd(args)
     if cmd == "export":
+        if args.wide:
+            from services.offline.runs import write_wide_csv
+            print(write_wide_csv(Path(args.mcap), Path(args.wide), args.loop))
+            return 0
         from services.logger.export import export_csv
         for path in export_csv(Path(args.mcap), Path(args.csv)):
             print(path)

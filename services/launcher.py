@@ -31,7 +31,7 @@ STOP_TIMEOUT_S = 10.0
 
 def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--timing", dest="run_mode", choices=("lockstep", "realtime"),
-                   help="override the experiment's loop timing ([loop].mode): lockstep (virtual "
+                   help="override the experiment's loop timing ([loop].timing): lockstep (virtual "
                         "time, as fast as the bus allows) or realtime (wall-clock deadlines)")
     p.add_argument("--out", metavar="RUN.mcap", help="log file (default [logger].out or runs/<loop>.mcap)")
     p.add_argument("--plot", metavar="FIG.png", help="plot the run at the end")

@@ -43,7 +43,7 @@ def test_afrc_lockstep_equals_simulate_through_a_throttle_change(tmp_path: Path)
 def test_live_swap_lagrange_to_afrc_on_the_running_pt326(tmp_path: Path, router: str) -> None:
     base = tomllib.loads((EXPERIMENTS / "afrc_pt326_throttle.toml").read_text())
     doc = {k: v for k, v in base.items() if k not in ("controller", "logger")}
-    doc["loop"].update(name="afrc_swap", mode="realtime", duration=600.0, owner="fixed")
+    doc["loop"].update(name="afrc_swap", timing="realtime", duration=600.0, owner="fixed")
     doc["plant"].pop("events")
     afrc = dict(base["controller"], name="afrc")
     fixed = {"name": "fixed", "algorithm": "lagrange",

@@ -137,8 +137,8 @@ def test_invalid_experiment_exits_2_naming_file_and_field(tmp_path: Path):
     cases = {
         'loop = 3': "[loop]",
         '[loop]\nname = "x"\nts = -1\nduration = 1': "[loop].ts",
-        '[loop]\nname = "x"\nts = 0.01\nduration = 1\nmode = "fast"\n[plant]\n'
-        '[[reference.signal]]\nkind = "step"\n[controller]\nalgorithm = "mrac"': "[loop].mode",
+        '[loop]\nname = "x"\nts = 0.01\nduration = 1\ntiming = "fast"\n[plant]\n'
+        '[[reference.signal]]\nkind = "step"\n[controller]\nalgorithm = "mrac"': "[loop].timing",
         '[loop]\nname = "x"\nts = 0.01\nduration = 1\n[plant]\na = "big"\n'
         '[[reference.signal]]\nkind = "step"\n[controller]\nalgorithm = "mrac"': "[plant]",
         '[loop]\nname = "x"\nts = 0.01\nduration = 1\n[plant]\n'

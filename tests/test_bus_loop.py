@@ -76,7 +76,7 @@ def test_two_lockstep_runs_log_identical_numbers(tmp_path: Path, short_exp):
 
 
 def test_realtime_100hz_reports_timing(tmp_path: Path, short_exp):
-    exp_path = short_exp(loop={"duration": 2.0, "mode": "realtime"})
+    exp_path = short_exp(loop={"duration": 2.0, "timing": "realtime"})
     out = tmp_path / "rt.mcap"
     t0 = time.monotonic()
     p = adaptlab("up", str(exp_path), "--port", "0", "--out", str(out))
@@ -108,7 +108,7 @@ def test_standalone_subscriber_sees_the_live_loop(tmp_path: Path, short_exp, rou
 
 
 def test_ctrl_c_stops_everything_cleanly(tmp_path: Path, short_exp):
-    exp_path = short_exp(loop={"duration": 600.0, "mode": "realtime"})
+    exp_path = short_exp(loop={"duration": 600.0, "timing": "realtime"})
     out = tmp_path / "int.mcap"
     p = spawn("up", str(exp_path), "--port", "0", "--out", str(out),
               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -127,7 +127,7 @@ def test_ctrl_c_stops_everything_cleanly(tmp_path: Path, short_exp):
 def test_runtime_set_changes_the_plant(tmp_path: Path, short_exp, router: str):
     # a realtime run that outlasts the test, stopped by the test once the plant applied b = 2.0:
     # each CLI call below is a new Python process, seconds each on a loaded machine
-    exp_path = short_exp(loop={"duration": 600.0, "mode": "realtime"})
+    exp_path = short_exp(loop={"duration": 600.0, "timing": "realtime"})
     out = tmp_path / "set.mcap"
     up = spawn("up", str(exp_path), "--router", router, "--out", str(out),
                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

@@ -247,7 +247,7 @@ def test_cli_on_a_logged_open_loop_run(tmp_path, capsys) -> None:
                       f"amplitude = 1.0\nfrequency = {w / (2 * math.pi)!r}\n"
                       for i, w in enumerate(OMEGA[1:]))
     exp = tmp_path / "open.toml"
-    exp.write_text(f'[loop]\nname = "ident"\nts = 0.25\nduration = 400.0\nmode = "lockstep"\n\n'
+    exp.write_text(f'[loop]\nname = "ident"\nts = 0.25\nduration = 400.0\ntiming = "lockstep"\n\n'
                    f'[plant]\nmodel = "fopdt"\nK = 1.0\nT = 2.0\ntau = 1.0\n\n{comps}\n'
                    f'[controller]\nname = "open"\nalgorithm = "open"\n')
     run = tmp_path / "open.mcap"

@@ -74,7 +74,7 @@ def test_live_swap_mrac_to_lagrange_on_the_running_pt326_in_realtime(tmp_path: P
     thesis's Ts); stopped by Ctrl-C once the switch is done. The step in u at the switch is a
     fraction of the gap between the two controllers' own u, which the adopted offset closes."""
     doc = tomllib.loads((EXPERIMENTS / "pt326_swap.toml").read_text())
-    doc["loop"].update(mode="realtime", duration=600.0)
+    doc["loop"].update(timing="realtime", duration=600.0)
     doc["plant"].pop("events")
     exp_path = tmp_path / "pt326_live.toml"
     exp_path.write_text(_dump(doc))

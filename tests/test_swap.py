@@ -51,7 +51,7 @@ def _twins(short_exp, duration: float, mode: str) -> Path:
     from conftest import EXPERIMENTS, _dump
 
     doc = tomllib.loads((EXPERIMENTS / "mrac_swap.toml").read_text())
-    doc["loop"].update(duration=duration, mode=mode)
+    doc["loop"].update(duration=duration, timing=mode)
     doc["plant"].pop("events")
     for c in doc["controllers"]:
         c["params"]["gamma"] = 1.0

@@ -98,7 +98,7 @@ def test_mcap_schemas_list_required_fields_and_nullable_numbers(tmp_path: Path) 
 def test_config_replies_keep_types_and_round_trip(tmp_path: Path, short_exp, router: str) -> None:
     """`get --json` gives numbers as numbers; every parameter read (msgpack) can be written back
     as read; a wildcard get answers once per service on its own key; errors are msgpack maps."""
-    exp_path = short_exp(loop={"duration": 600.0, "mode": "realtime"})
+    exp_path = short_exp(loop={"duration": 600.0, "timing": "realtime"})
     up = spawn("up", str(exp_path), "--router", router, "--out", str(tmp_path / "cfg.mcap"),
                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     key = "adaptlab/mrac/controller/mrac/config"

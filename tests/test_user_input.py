@@ -72,3 +72,21 @@ def test_simulate_plot_without_out_still_plots(tmp_path: Path) -> None:
     png = tmp_path / "fig.png"
     adaptlab("simulate", DEMO, "--set", "loop.duration=2.0", "--plot", str(png))
     assert png.stat().st_size > 10_000
+
+
+def test_export_wide_is_one_time_aligned_table(tmp_path: Path) -> None:
+    """`export --wide`: one row per tick, the loop's signals side by side, equal to the log's."""
+    import csv
+
+    from services.offline.runs import loop_arrays
+
+    out = tmp_path / "s.mcap"
+    adaptlab("simulate", DEMO, "--set", "loop.duration=2.0", "--out", str(out))
+    wide = tmp_path / "w.csv"
+    adaptlab("export", str(out), "--wide", str(wide))
+    rows = list(csv.DictReader(wide.open()))
+    a = loop_arrays(out)
+    assert [int(r["k"]) for r in rows] == list(range(200))
+    assert [float(r["y"]) for r in rows] == list(a["y"])
+    assert [float(r["theta1"]) for r in rows] == list(a["theta1"])
+    assert adaptlab("export", str(out), check=False).returncode == 2  # --csv or --wide

@@ -30,7 +30,7 @@ def did_you_mean(word: str, known: Any) -> str:
 
 
 TABLES = ("loop", "bus", "plant", "reference", "controller", "controllers", "logger", "precomp")
-LOOP_KEYS = ("name", "ts", "duration", "mode", "owner")
+LOOP_KEYS = ("name", "ts", "duration", "timing", "owner")
 
 
 MODES = ("lockstep", "realtime")
@@ -202,13 +202,16 @@ def parse(doc: dict[str, Any], path: Path) -> Experiment:
     ck = _Checker(path)
     ck.only(doc, TABLES, "top level")
     loop = ck.table(doc, "loop", "[loop]")
+    if "mode" in loop:  # the old spelling: every Zenoh tool means client/peer by "mode"
+        raise ExperimentError(f"{path}: [loop].mode is now [loop].timing ({' | '.join(MODES)}); "
+                              f"Zenoh's session mode (client | peer) goes in [bus].mode")
     ck.only(loop, LOOP_KEYS, "[loop]")
     name = ck.name(loop, "name", "[loop]")
     ts = ck.number(loop, "ts", "[loop]", positive=True)
     duration = ck.number(loop, "duration", "[loop]", positive=True)
     if duration < ts:
         raise ck.fail("[loop].duration", f"at least one sample time ({ts} s)", duration)
-    mode = ck.string(loop, "mode", "[loop]", "lockstep", MODES)
+    mode = ck.string(loop, "timing", "[loop]", "lockstep", MODES)
 
     bus = ck.table(doc, "bus", "[bus]", required=False)
     ck.only(bus, ("connect", "listen", "mode"), "[bus]")

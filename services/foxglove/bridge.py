@@ -309,7 +309,11 @@ class Bridge(ServerListener):
         self.counts[loop] += 1
         sinks = ch.channel.has_sinks()
         if sinks or ch.latched:
-            data = encode(msg)
+            try:
+                data = encode(msg)
+            except ValueError as exc:  # too deep or too large to encode (mcap_io.Unloggable)
+                self.rejects.add(key, "unloggable", str(exc)[:80])
+                return
             if ch.latched:
                 ch.last = (data, ns)
             if sinks:

@@ -217,3 +217,25 @@ def _float(v: int | float) -> float:
         return float(v)
     except OverflowError:  # an int no float holds (another writer's file)
         return math.nan
+
+
+def write_wide_csv(path: str | Path, out: str | Path, loop: str | None = None) -> Path:
+    """One time-aligned CSV of a loop (``adaptlab export --wide``): the columns of ``loop_arrays``
+    (k, t, y, u, r, ym, θ, b̂, ...) one row per tick; a topic without a message at a tick leaves
+    its cell empty (no forward fill: what was logged, nothing more)."""
+    import csv
+
+    a = loop_arrays(path, loop=loop)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    cols = list(a)
+    with out.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(cols)
+        for i in range(a["k"].size):
+            w.writerow([int(a[c][i]) if c == "k" else _cell(float(a[c][i])) for c in cols])
+    return out
+
+
+def _cell(v: float) -> str:
+    return repr(v) if math.isfinite(v) else ""

@@ -302,7 +302,7 @@ class PlantService:
 
 def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--timing", dest="run_mode", choices=("lockstep", "realtime"),
-                   help="override the experiment's [loop].mode")
+                   help="override the experiment's [loop].timing")
     p.add_argument("--resend", type=float, default=1.0, metavar="S",
                    help="lockstep: re-publish y_k if u_k has not come after S seconds (default 1)")
     p.add_argument("--safe-u", type=float, default=0.0, metavar="U",
