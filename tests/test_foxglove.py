@@ -166,7 +166,7 @@ async def _session(port: int, endpoint: str) -> dict[str, Any]:
         with client_session(endpoint) as zs:
             zs.put(f"{ROOT}/test/garbage", b"\xc1 not msgpack")
             nan_key = f"{ROOT}/test/nan"
-            nan_payload = msgpack.packb({"k": 1, "t": 0.01, "x": math.nan})
+            nan_payload = msgpack.packb({"k": 0, "t": 0.0, "x": math.nan})  # tick 0: never thinned
             zs.put(nan_key, nan_payload)
             while nan_key not in c.channels:
                 zs.put(nan_key, nan_payload)
@@ -264,7 +264,7 @@ def test_live_view_over_the_foxglove_protocol(router: str, tmp_path: Path) -> No
     assert out["owner_after"]["owner"] == "fast" and out["owner_after"]["epoch"] >= 1
 
     # bad payloads counted, never fatal; NaN arrives as null
-    assert out["nan"] == {"k": 1, "t": 0.01, "x": None}
+    assert out["nan"] == {"k": 0, "t": 0.0, "x": None}
     assert f"{ROOT}/test/garbage" not in out["channels"]
     assert f"{ROOT}/test/garbage" in err and "malformed" in err
 
@@ -359,14 +359,14 @@ def test_a_fast_loop_is_thinned_by_whole_ticks() -> None:
     from services.foxglove.bridge import Thinning
 
     th = Thinning(100.0)
-    th._n, th._since = 104, time.monotonic() - 1.0  # a realtime 100 Hz loop, jitter: everything
+    th._n, th._since = 140, time.monotonic() - 1.0  # a realtime 100 Hz loop catching up: whole
     th.tick()
     assert th.stride == 1 and th.keeps({"k": 7})
     th._n, th._since = 999, time.monotonic() - 1.0  # realtime at 1 kHz (ts = 1 ms)
     th.tick(0.001)
-    assert th.stride == 8 and 1000 / th.stride <= 1.25 * 100
+    assert th.stride == 8 and 1000 / th.stride <= 1.5 * 100
     th = Thinning(100.0, 25.0)
     th._n, th._since = 1999, time.monotonic() - 1.0  # lockstep at 2000 ticks/s, ts = 10 ms
     th.tick(0.01)
-    assert th.stride == 64 and 2000 / th.stride <= 1.25 * 25
+    assert th.stride == 64 and 2000 / th.stride <= 1.5 * 25
     assert th.keeps({"k": 128}) and not th.keeps({"k": 33}) and th.keeps({"state": "done"})

@@ -125,11 +125,11 @@ class StateBuffer:
         try:
             msg = codec.decode_any(sample.payload.to_bytes())
             k = codec.validate(msg, {"k": "int", "t": "num"})["k"]
-            for name, v in msg.items():  # a handover adopts these numbers: nothing else passes
+            for field, v in msg.items():  # a handover adopts these numbers: nothing else passes
                 if isinstance(v, bool) or not isinstance(v, int | float):
-                    raise codec.Reject("wrong_type", f"{name}={v!r}"[:80])
+                    raise codec.Reject("wrong_type", f"{field}={v!r}"[:80])
                 if not math.isfinite(v):
-                    raise codec.Reject("non_finite", name)
+                    raise codec.Reject("non_finite", field)
         except codec.Reject as r:
             self._rejects.add(key, r.reason, str(r))
             return

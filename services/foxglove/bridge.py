@@ -157,8 +157,8 @@ class Thinning:
     realtime loop at 100 Hz goes whole (its jitter does not thin it), a lockstep one at 2000
     ticks/s every 64th tick."""
 
-    SLACK = 1.25
-    WINDOW_S = 0.25
+    SLACK = 1.5  # a realtime loop catching up after a stall must not be thinned
+    WINDOW_S = 0.5
 
     def __init__(self, max_rate: float, lockstep_rate: float | None = None) -> None:
         self.max_rate = max_rate
