@@ -12,6 +12,7 @@ from __future__ import annotations
 import asyncio
 import json
 import math
+import re
 import signal
 import socket
 import struct
@@ -80,6 +81,11 @@ class Client:
                 self.services.update({s["name"]: s for s in f["services"]})
             elif f["kind"] == "json" and f["op"] == "status":
                 self.statuses.append(f)
+                gone = re.search(r"unknown channel\D*(\d+)", f["message"])
+                for sid, topic in self.subs.items():  # subscribed before the server knew it
+                    if gone and self.channels.get(topic, {}).get("id") == int(gone.group(1)):
+                        await self.send(op="subscribe", subscriptions=[{"id": sid,
+                                                                        "channelId": int(gone.group(1))}])
             elif f["kind"] == "time":
                 self.times.append(f["ts"])
             if pred(f):
@@ -91,6 +97,9 @@ class Client:
         sid = self._next_sub
         self._next_sub += 1
         self.subs[sid] = topic
+        # foxglove-sdk 0.30 may refuse a subscription sent the instant a channel is advertised
+        # ("attempted to subscribe to unknown channel"): give it a moment, as a person would
+        await asyncio.sleep(0.1)
         await self.send(op="subscribe", subscriptions=[{"id": sid, "channelId": self.channels[topic]["id"]}])
         return sid
 
