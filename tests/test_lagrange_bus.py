@@ -25,6 +25,7 @@ from services.offline.simulate import simulate
 pytestmark = pytest.mark.bus
 ROOT = "adaptlab/pt326_swap"
 K_SWAP = 280  # 70 s / 0.25 s
+SWITCH_AFTER, SWITCH_BY = 30, 46  # the live set: asked past tick 30, in effect by tick 46
 
 
 def test_mrac_to_lagrange_on_the_pt326_equals_simulate_and_is_bumpless(tmp_path: Path):
@@ -72,7 +73,10 @@ def test_a_design_unstable_for_the_plant_is_refused_at_load(tmp_path: Path):
 def test_live_swap_mrac_to_lagrange_on_the_running_pt326_in_realtime(tmp_path: Path, router: str):
     """`adaptlab set pt326_swap plant owner=lagrange` while a realtime run goes (4 Hz: the
     thesis's Ts); stopped by Ctrl-C once the switch is done. The step in u at the switch is a
-    fraction of the gap between the two controllers' own u, which the adopted offset closes."""
+    fraction of the gap between the two controllers' own u, which the adopted offset closes.
+
+    The two u cross near ticks 8, 22 and 50 (`simulate` of this experiment); the switch is asked
+    for past tick 30 so that it lands where they are over 2 V apart (ticks 26-46)."""
     doc = tomllib.loads((EXPERIMENTS / "pt326_swap.toml").read_text())
     doc["loop"].update(timing="realtime", duration=600.0)
     doc["plant"].pop("events")
@@ -83,9 +87,9 @@ def test_live_swap_mrac_to_lagrange_on_the_running_pt326_in_realtime(tmp_path: P
                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         with client_session(router) as s:
-            wait_past_tick(s, ROOT, 20, 120)  # 5 s in: the MRAC still far from the Lagrange's u
+            wait_past_tick(s, ROOT, SWITCH_AFTER, 120)
             adaptlab("set", "pt326_swap", "plant", "owner=lagrange", "-e", router)
-            wait_past_tick(s, ROOT, 32, 120)  # a few ticks past the switch
+            wait_past_tick(s, ROOT, SWITCH_BY + 2, 120)  # a few ticks past the switch
     finally:
         up.send_signal(signal.SIGINT)
         _, err = up.communicate(timeout=60)
@@ -94,6 +98,7 @@ def test_live_swap_mrac_to_lagrange_on_the_running_pt326_in_realtime(tmp_path: P
     applied = {m["k"]: m for m in log[f"{ROOT}/plant/applied"]}
     ks = sorted(applied)
     first = next(k for k in ks if applied[k]["source"] == "lagrange")
+    assert SWITCH_AFTER < first <= SWITCH_BY, f"the set took effect at tick {first}"
     assert {applied[k]["source"] for k in ks if k < first} == {"mrac"}
     assert {applied[k]["source"] for k in ks if k >= first} == {"lagrange"}
     lag = {m["k"]: m for m in log[f"{ROOT}/controller/lagrange/state"]}

@@ -45,7 +45,9 @@ from services.offline.summary import summarize, tick_gaps
 ROOT = "adaptlab/mrac"
 N_JUNK = 5000  # distinct keys, far beyond MAX_KEYS
 MAX_KEYS = 64
-KILL_AT = 1000  # logger B's SIGKILL, past this tick
+KILL_AT = 1000  # logger B's SIGKILL, past this tick and
+KILL_AFTER_S = 1.5  # this long after the first y: a lockstep loop may pass 1000 ticks in 0.4 s
+DURATION = 100.0  # 10000 ticks: the loop still runs at the kill and the hostile burst, at 2600/s
 BLOCK = zenoh.CongestionControl.BLOCK  # every hostile payload reaches the logger: exact counts
 
 DEEP_2000 = b"\x81\xa1a" * 2000 + b"\x01"  # {"a": {"a": ... 1}}: beyond msgpack's own 1024
@@ -82,7 +84,7 @@ class Run:
 def run(tmp_path_factory: pytest.TempPathFactory) -> Run:
     tmp = tmp_path_factory.mktemp("hostile")
     doc = tomllib.loads((EXPERIMENTS / "mrac_demo.toml").read_text())
-    doc["loop"]["duration"] = 40.0
+    doc["loop"]["duration"] = DURATION
     doc["logger"] = {"out": str(tmp / "a.mcap"), "max_keys": MAX_KEYS}  # A: the experiment's cap
     exp = tmp / "hostile.toml"
     exp.write_text(_dump(doc))
@@ -115,6 +117,7 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Run:
             time.sleep(0.5)
             plant = procs["plant"] = spawn("plant", *common, "--wait-logger", stderr=plant_err)
             wait_past_tick(s, ROOT, KILL_AT, 120)
+            wait_until(lambda: time.monotonic() - seen[0][0] >= KILL_AFTER_S, 60, "the run's age")
             procs["b"].send_signal(signal.SIGKILL)  # mid-run, without a word
             t_kill = time.monotonic()
             assert procs["b"].wait(10) == -signal.SIGKILL
@@ -208,7 +211,7 @@ def test_forged_ticks_are_ignored_and_counted_by_summary(run: Run, tmp_path: Pat
     assert s["n_ticks"] == n and s["truncated"] is None
     assert s["ignored"][f"{ROOT}/plant/y"] == {"beyond_run": 2, "negative_tick": 1, "not_an_int": 2,
                                                "duplicate_tick": 1}
-    assert s["gaps"][f"{ROOT}/plant/y"]["missing"] == 0 and s["duration_s"] == pytest.approx(39.99)
+    assert s["gaps"][f"{ROOT}/plant/y"]["missing"] == 0 and s["duration_s"] == pytest.approx(DURATION - 0.01)
     assert s["ignored"][f"{ROOT}/hostile/int"] == {"beyond_run": 1}  # k = 2^64 - 1 there too
     text = adaptlab("summary", str(run.log_a)).stdout  # the command, as a user runs it
     assert "7 messages whose tick is no tick of the run" in text
@@ -236,6 +239,7 @@ def test_sigkill_loses_at_most_the_last_second_and_recover_completes_the_file(ru
     ks = sorted(m["k"] for t, m in msgs if t == f"{ROOT}/plant/y")
     assert ks == list(range(len(ks)))
     k_kill = max(k for t, k in run.y_seen if t <= run.t_kill)
+    assert k_kill < load(run.exp).ticks - 1  # killed while the loop ran
     before = [k for t, k in run.y_seen if t <= run.t_kill - 1.0]  # published over 1 s before
     assert before and max(before) <= ks[-1] <= k_kill
     lost_s = run.t_kill - max(t for t, k in run.y_seen if k <= ks[-1])
