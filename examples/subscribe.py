@@ -8,6 +8,7 @@ Needs only the `zenoh` (eclipse-zenoh) and `msgpack` packages, nothing of adaptl
 
 import argparse
 import json
+import sys
 import threading
 
 import msgpack
@@ -49,6 +50,7 @@ def main() -> None:
         root = f"adaptlab/{args.loop}"
         subs = [session.declare_subscriber(f"{root}/{key}", on_sample)
                 for key in ("plant/y", "plant/u", "reference/r")]
+        print(f"listening on {root}/{{plant/y, plant/u, reference/r}}", file=sys.stderr, flush=True)
         try:
             done.wait()
         except KeyboardInterrupt:

@@ -43,7 +43,8 @@ def bad_maps(field: str, extra: dict) -> list[dict]:
 
 
 def test_garbage_on_every_key_changes_no_number(tmp_path: Path, short_exp, router: str):
-    exp_path = short_exp(loop={"duration": 40.0})
+    # 8000 lockstep ticks: >= 3 s even at 2600 ticks/s, the garbage below takes ~0.7 s
+    exp_path = short_exp(loop={"duration": 80.0})
     out = tmp_path / "bad.mcap"
     up = spawn("up", str(exp_path), "--router", router, "--out", str(out),
                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -178,7 +179,7 @@ def test_router_on_a_taken_port_says_so(router: str):
 
 def test_garbage_reaches_the_precompensator_too_and_changes_no_number(tmp_path: Path, short_exp,
                                                                      router: str):
-    exp_path = short_exp("precomp_sim.toml")
+    exp_path = short_exp("precomp_sim.toml", loop={"duration": 200.0})  # 4000 ticks, >= 1.5 s
     out = tmp_path / "pc.mcap"
     up = spawn("up", str(exp_path), "--router", router, "--out", str(out),
                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

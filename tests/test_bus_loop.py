@@ -96,7 +96,7 @@ def test_standalone_subscriber_sees_the_live_loop(tmp_path: Path, short_exp, rou
     sub = subprocess.Popen([sys.executable, str(REPO / "examples" / "subscribe.py"), "-e", router,
                             "--loop", "mrac", "--count", "50"], cwd=tmp_path,
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(1.0)  # the subscriber is on the bus before the loop starts
+    assert sub.stderr.readline().startswith("listening on"), "the subscriber did not start"
     adaptlab("up", str(exp_path), "--router", router, "--out", str(tmp_path / "s.mcap"))
     out, err = sub.communicate(timeout=30)
     assert sub.returncode == 0, err
