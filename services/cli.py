@@ -106,13 +106,18 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--wide", metavar="FILE.csv", help="one row per tick: k, t, y, u, r, ym, θ, ...")
     p.add_argument("--loop", help="with --wide: which loop of the log (default the first)")
 
-    p = sub.add_parser("plot", help="plot a run like the paper's Figs. 12-15")
-    p.add_argument("mcap", metavar="RUN.mcap", nargs="+")
+    p = sub.add_parser("plot", help="plot a run like the paper's Figs. 12-15, or a sweep table "
+                                     "(SWEEP.csv) as a map or curves")
+    p.add_argument("mcap", metavar="RUN.mcap|SWEEP.csv", nargs="+")
     p.add_argument("-o", "--out", required=True, metavar="FIG.png")
     p.add_argument("--title")
+    p.add_argument("--x", help="sweep: the field across (default the first grid field)")
+    p.add_argument("--y", help="sweep: the field up (default the second grid field; none: curves)")
+    p.add_argument("--z", help="sweep: the metric coloured or drawn (default overshoot_pct; "
+                               "diverged: the fraction of samples that diverged)")
 
-    p = sub.add_parser("sweep", help="sweep b_m from 0.3 b to 4 b: overshoot and final θ (the "
-                                      "paper's gain tests)", add_help=False)
+    p = sub.add_parser("sweep", help="sweeps and Monte Carlo over any field, on every core or a "
+                                      "Dask cluster; adaptlab sweep --help", add_help=False)
     p.add_argument("rest", nargs=argparse.REMAINDER)
 
     p = sub.add_parser("summary", help="IAE, overshoot, final θ and per-topic counts of a log")
@@ -232,6 +237,16 @@ def _dispatch(args: argparse.Namespace) -> int:
         return 0
     if cmd == "plot":
         from services.offline.plot import plot_compare, plot_run
+        if len(args.mcap) == 1 and args.mcap[0].endswith(".csv"):
+            from services.offline.sweep_plot import PlotError, plot_table
+            try:
+                drawn = plot_table(Path(args.mcap[0]), Path(args.out), args.x, args.y, args.z,
+                                   args.title)
+            except (PlotError, OSError) as exc:
+                print(f"adaptlab plot: {exc}", file=sys.stderr)
+                return 2
+            print(f"{args.out}: {drawn}")
+            return 0
         if len(args.mcap) == 1:
             plot_run(Path(args.mcap[0]), Path(args.out), title=args.title)
         else:

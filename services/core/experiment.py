@@ -377,21 +377,81 @@ def _clean(exc: Exception) -> str:
     return f"unknown parameter {m.group(1)!r}" if m else msg
 
 
-def load(path: str | Path, overrides: dict[str, Any] | None = None) -> Experiment:
-    """Read and validate an experiment file. ``overrides`` maps dotted keys to values."""
+CONTROLLER_KEYS = ("name", "algorithm", "arith", "params")
+
+
+def _controller_table(doc: dict[str, Any], name: str) -> dict[str, Any] | None:
+    """The controller table named ``name`` ([[controllers]] or the single [controller], whose
+    name defaults to its algorithm), or None."""
+    tables = doc.get("controllers") if "controllers" in doc else [doc.get("controller")]
+    for c in tables if isinstance(tables, list) else []:
+        if isinstance(c, dict) and c.get("name", c.get("algorithm")) == name:
+            return c
+    return None
+
+
+def apply_override(doc: dict[str, Any], dotted: str, value: Any) -> None:
+    """Set ``dotted`` in the raw document: ``plant.b``, ``controller.params.gamma`` (the single
+    [controller]), ``controller.NAME.gamma`` or ``controller.NAME.params.gamma`` (a controller by
+    name; a bare parameter goes into its params), ``reference.signal.0.high`` (an index into an
+    array of tables). New keys are created; whether they mean anything is for ``parse`` to say."""
+    parts = dotted.split(".")
+    if not all(parts):
+        raise ExperimentError(f"{dotted!r}: not a dotted field name like plant.b")
+    if parts[0] in ("controller", "controllers") and len(parts) >= 3:
+        table = _controller_table(doc, parts[1])
+        if table is not None:
+            rest = parts[2:]
+            if rest[0] not in CONTROLLER_KEYS:
+                rest = ["params", *rest]
+            _set_path(table, rest, value, dotted)
+            return
+        if parts[0] == "controllers" or parts[1] != "params":
+            names = [c.get("name", c.get("algorithm")) for c in
+                     (doc.get("controllers") or [doc.get("controller")]) if isinstance(c, dict)]
+            raise ExperimentError(f"{dotted}: no controller named {parts[1]!r} (the experiment "
+                                  f"has {', '.join(map(str, names)) or 'none'})")
+    _set_path(doc, parts, value, dotted)
+
+
+def _set_path(node: Any, parts: list[str], value: Any, dotted: str) -> None:
+    for i, part in enumerate(parts):
+        last = i == len(parts) - 1
+        if isinstance(node, list):
+            if not part.isdigit() or int(part) >= len(node):
+                raise ExperimentError(f"{dotted}: {'.'.join(parts[:i]) or 'the array'} has "
+                                      f"{len(node)} entries, no index {part!r}")
+            if last:
+                node[int(part)] = value
+            else:
+                node = node[int(part)]
+        elif isinstance(node, dict):
+            if last:
+                node[part] = value
+            else:
+                node = node.setdefault(part, {})
+        else:
+            raise ExperimentError(f"{dotted}: {'.'.join(parts[:i])} is a value, not a table")
+
+
+def loads(text: str, path: str | Path, overrides: dict[str, Any] | None = None) -> Experiment:
+    """``load`` of an experiment's text; ``path`` names it in messages."""
     p = Path(path)
-    try:
-        text = p.read_text()
-    except OSError as exc:
-        raise ExperimentError(f"{p}: cannot read: {exc.strerror}") from None
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ExperimentError(f"{p}: not valid TOML: {exc}") from None
     for dotted, value in (overrides or {}).items():
-        node = doc
-        *parents, leaf = dotted.split(".")
-        for part in parents:
-            node = node.setdefault(part, {})
-        node[leaf] = value
+        apply_override(doc, dotted, value)
     return parse(doc, p)
+
+
+def load(path: str | Path, overrides: dict[str, Any] | None = None) -> Experiment:
+    """Read and validate an experiment file. ``overrides`` maps dotted keys (``apply_override``)
+    to values."""
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except OSError as exc:
+        raise ExperimentError(f"{p}: cannot read: {exc.strerror}") from None
+    return loads(text, p, overrides)

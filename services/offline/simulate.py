@@ -34,19 +34,28 @@ class SimResult:
     r: np.ndarray
     outputs: dict[str, np.ndarray]  # controller outputs by field (theta1, ym, ...), precomp.<field>
     truth: dict[str, np.ndarray]
+    saturated: int = 0  # ticks whose u the actuator limits clipped
+    diverged_at: int | None = None  # the first tick with y or u non-finite or beyond ``bound``
+
+
+def _beyond(y: float, u: float, bound: float) -> bool:
+    return not (abs(y) <= bound and abs(u) <= bound)  # nan compares false: beyond
 
 
 def simulate(exp: Experiment, log: Callable[[str, dict[str, Any]], None] | None = None,
              progress: Callable[[int, int], None] | None = None,
-             controller: Any = None, precomp: Any = None) -> SimResult:
+             controller: Any = None, precomp: Any = None, bound: float | None = None) -> SimResult:
     """``controller`` replaces the experiment's owner controller (``adaptlab compare``).
+
+    ``bound``: a run whose y or u leaves [-bound, bound] or stops being finite stops there
+    (``diverged_at``; the arrays end at that tick), so a diverging sweep run costs little.
 
     Every controller of the experiment steps on every tick, as on the bus: the owner's ``u`` is
     applied, the others run in standby (shadow); a plant event ``set = {owner = "b"}`` hands the
     actuator over at that tick, with a new epoch.
     """
     if log is None and controller is None and (fast := _batch(exp)) is not None:
-        return fast
+        return fast if bound is None else _cut(fast, bound)
     keys = Keys(exp.loop)
     owner, epoch = exp.owner, 0
     plant = build_plant(exp.plant_model, exp.ts, exp.plant_params)
@@ -74,6 +83,7 @@ def simulate(exp: Experiment, log: Callable[[str, dict[str, Any]], None] | None 
     prev_owner, prev_outs = owner, {}
     last_truth = None
     actuator = exp.actuator
+    saturated, stop = 0, None
     for k in range(n):
         t = k * exp.ts
         for ch in events.pop(k, []):
@@ -110,7 +120,8 @@ def simulate(exp: Experiment, log: Callable[[str, dict[str, Any]], None] | None 
         prev_owner, prev_outs = owner, step_outs
         out = step_outs[owner]
         u_cmd = out["u"]
-        u, _ = actuator.apply(u_cmd)  # the drive's limits, as the plant service applies them
+        u, clipped = actuator.apply(u_cmd)  # the drive's limits, as the plant service applies them
+        saturated += bool(clipped)
         if log is not None:
             log(keys.y, messages.y_msg(k, t, y, owner, epoch))
             if truth != last_truth:  # as the plant service: on change only
@@ -128,12 +139,27 @@ def simulate(exp: Experiment, log: Callable[[str, dict[str, Any]], None] | None 
         _record(truths, truth, k)
         if progress is not None and k % 1000 == 0:
             progress(k, n)
+        if bound is not None and _beyond(y, u, bound):
+            stop = k
+            break
+    m = n if stop is None else stop + 1
     for cols in (outs, truths):
         for col in cols.values():
-            col.extend([math.nan] * (n - len(col)))
-    return SimResult(np.arange(n) * exp.ts, ys, us, rs,
+            col.extend([math.nan] * (m - len(col)))
+    return SimResult(np.arange(m) * exp.ts, ys[:m], us[:m], rs[:m],
                      {f: np.asarray(v) for f, v in outs.items()},
-                     {f: np.asarray(v) for f, v in truths.items()})
+                     {f: np.asarray(v) for f, v in truths.items()}, saturated, stop)
+
+
+def _cut(res: SimResult, bound: float) -> SimResult:
+    """``res`` ended at its first tick beyond ``bound``, as the step-by-step loop stops."""
+    bad = ~((np.abs(res.y) <= bound) & (np.abs(res.u) <= bound))
+    if not bad.any():
+        return res
+    m = int(np.argmax(bad)) + 1
+    return SimResult(res.t[:m], res.y[:m], res.u[:m], res.r[:m],
+                     {f: v[:m] for f, v in res.outputs.items()},
+                     {f: v[:m] for f, v in res.truth.items()}, res.saturated, m - 1)
 
 
 def _record(cols: dict[str, list], row: dict[str, Any], k: int) -> None:

@@ -6,7 +6,8 @@ step relative to the signal's *own* steady value (the model's DC gain ``b_m/a_m`
 so overshoot past the reference would be meaningless), the IAE of ``e = y - y_m``, and the final
 θ against the perfect-following values ``(b_m/b, (a_m - a)/b)``.
 
-CLI: ``python -m services.offline.sweeps EXP.toml --ratios 0.3,0.5,1,1.5,2,3,4 [--plot FIG.png]``.
+CLI: ``adaptlab sweep EXP.toml --ratios 0.3,0.5,1,1.5,2,3,4 [--plot FIG.png]``; with ``--vary``
+the general sweep over any field (services/offline/sweep_exec.py, docs/sweeps.md).
 """
 
 from __future__ import annotations
@@ -155,27 +156,136 @@ def plot_sweep(rows: Sequence[dict[str, float]], out_png: str, limit_pct: float 
     fig.savefig(out_png, dpi=80)
 
 
+EPILOG = """\
+any field, on every core (docs/sweeps.md):
+  adaptlab sweep experiments/mrac_demo.toml --vary controller.mrac.gamma=log:0.1:1e4:40 \\
+      --vary reference.signal.0.high=list:1,2,4 --out runs/gamma.csv
+  adaptlab sweep experiments/mrac_demo.toml --vary plant.b=normal:1.01:0.1 --samples 500 \\
+      --seed 7 --out runs/mc.csv --workers 2
+  adaptlab sweep ... --dask tcp://HOST:8786        the same runs on a Dask cluster
+  adaptlab plot runs/gamma.csv -o gamma.png        maps and curves of the table
+
+  FIELD: plant.b, controller.NAME.PARAM, reference.signal.0.high, loop.ts, ... (as --set)
+  SPEC: lin:A:B:N  log:A:B:N  range:A:B[:STEP]  list:V1,V2,...       (grids)
+        uniform:A:B  loguniform:A:B  normal:MU:SIGMA  lognormal:MU:SIGMA  (one draw per sample)
+  Ctrl-C keeps the rows done; the same command again resumes. Exit 2: a bad field, spec or
+  experiment, named; a run that raises is a row with its error.
+
+the paper's table (section IV), without --vary:
+  adaptlab sweep experiments/mrac_bm_1p5b.toml --ratios 0.3,0.5,1,2,4 [--plot FIG.png]
+"""
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="adaptlab sweep", description=__doc__.splitlines()[0])
-    p.add_argument("experiment", help="base experiment TOML (first-order plant, mrac controller)")
-    p.add_argument("--ratios", default=",".join(f"{q:g}" for q in DEFAULT_RATIOS),
-                   help="comma-separated bm/b values (default %(default)s)")
-    p.add_argument("--plot", metavar="FIG.png", help="also plot overshoot vs bm/b")
+    import os
+
+    from services.offline.sweep_run import DEFAULT_BOUND, METRICS
+
+    p = argparse.ArgumentParser(prog="adaptlab sweep", epilog=EPILOG,
+                                description="Sweeps and Monte Carlo runs of an experiment in "
+                                            "simulate mode, one row of metrics per run.",
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("experiment", help="base experiment TOML")
+    p.add_argument("--vary", action="append", metavar="FIELD=SPEC",
+                   help="a field and its grid or distribution; repeatable (see below)")
+    p.add_argument("--samples", type=int, default=1, help="Monte Carlo samples per grid point "
+                   "(draws: one per sample; default %(default)s)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the draws (default %(default)s)")
+    p.add_argument("--out", metavar="SWEEP.csv", help="the result table (with --vary)")
+    p.add_argument("--metric", metavar="M,M,...",
+                   help=f"print these columns' summary ({', '.join(METRICS)}, final.FIELD)")
+    p.add_argument("--bound", type=float, default=DEFAULT_BOUND,
+                   help="|y| or |u| beyond this, or non-finite: diverged, the run stops "
+                        "(default %(default)g)")
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1,
+                   help="local worker processes (default: the cores, %(default)s; 1 = this process)")
+    p.add_argument("--dask", metavar="tcp://HOST:8786", help="run on this Dask scheduler instead")
+    p.add_argument("--chunk", type=int, help="runs per task (default: about 8 tasks per worker)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--ratios", help="the paper's bm/b table instead: comma-separated bm/b "
+                   f"values (default {','.join(f'{q:g}' for q in DEFAULT_RATIOS)})")
+    p.add_argument("--plot", metavar="FIG.png", help="with --ratios: plot overshoot vs bm/b")
     p.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override a field of the base experiment (as for simulate); repeatable")
-    p.add_argument("--markdown", action="store_true", help="print a Markdown table")
+    p.add_argument("--markdown", action="store_true", help="with --ratios: a Markdown table")
     args = p.parse_args(argv)
     from services.cliutil import parse_assignments
+    base = parse_assignments(args.set or [], "--set")
+    if args.vary:
+        return _general(args, base)
+    if args.out or args.samples != 1:
+        print("adaptlab sweep: --out and --samples go with --vary FIELD=SPEC", file=sys.stderr)
+        return 2
+    return _ratios(args, base)
+
+
+def _general(args: argparse.Namespace, base: dict[str, Any]) -> int:
+    from pathlib import Path
+
+    from services.offline.sweep_exec import run_sweep
+    from services.offline.sweep_space import Space, SpaceError, parse_axis
+    from services.offline.sweep_table import TableError
+
+    if not args.out:
+        print("adaptlab sweep: --out SWEEP.csv is needed with --vary", file=sys.stderr)
+        return 2
+    if args.workers < 1 or (args.chunk is not None and args.chunk < 1):
+        print("adaptlab sweep: --workers and --chunk must be positive", file=sys.stderr)
+        return 2
     try:
-        ratios = [float(v) for v in args.ratios.split(",") if v.strip()]
+        space = Space(tuple(parse_axis(v) for v in args.vary), args.samples, args.seed)
+        wanted = [m.strip() for m in args.metric.split(",")] if args.metric else []
+        res = run_sweep(args.experiment, space, Path(args.out), base=base, bound=args.bound,
+                        workers=args.workers, dask=args.dask, chunk=args.chunk,
+                        progress=not args.quiet)
+    except (SpaceError, TableError, ExperimentError) as exc:
+        print(f"adaptlab sweep: {exc}", file=sys.stderr)
+        return 2
+    where = f"Dask at {args.dask}" if args.dask else f"{res.workers} local worker(s)"
+    rate = res.ran / res.seconds if res.seconds > 0 else math.inf
+    print(f"{res.ran} runs in {res.seconds:.1f} s ({rate:.1f} runs/s) on {where}: "
+          f"{res.diverged} diverged, {res.errors} raised; {res.done} of {res.runs} in {args.out}",
+          file=sys.stderr)
+    if res.first_error:
+        print(f"first error: {res.first_error}", file=sys.stderr)
+    if res.interrupted:
+        print(f"interrupted: {res.runs - res.done} runs to go; the same command resumes",
+              file=sys.stderr)
+        return 130
+    if wanted:
+        return _print_metrics(Path(args.out), wanted)
+    return 0
+
+
+def _print_metrics(out: Any, wanted: list[str]) -> int:
+    from services.offline.sweep_table import read_rows
+
+    rows = read_rows(out)
+    missing = [m for m in wanted if rows and m not in rows[0]]
+    if missing:
+        print(f"adaptlab sweep: --metric: no column {', '.join(missing)} (have "
+              f"{', '.join(rows[0])})", file=sys.stderr)
+        return 2
+    for m in wanted:
+        vals = np.array([r[m] for r in rows if isinstance(r[m], int | float)], dtype=float)
+        fin = vals[np.isfinite(vals)]
+        print(f"{m:>20}: " + (f"min {fin.min():.6g}  median {np.median(fin):.6g}  max {fin.max():.6g}"
+                              if fin.size else "no finite value") + f"  ({fin.size} of {len(rows)})")
+    return 0
+
+
+def _ratios(args: argparse.Namespace, base: dict[str, Any]) -> int:
+    ratios_text = args.ratios or ",".join(f"{q:g}" for q in DEFAULT_RATIOS)
+    try:
+        ratios = [float(v) for v in ratios_text.split(",") if v.strip()]
     except ValueError:
-        print(f"--ratios: expected comma-separated numbers, got {args.ratios!r}", file=sys.stderr)
+        print(f"--ratios: expected comma-separated numbers, got {ratios_text!r}", file=sys.stderr)
         return 2
     if not ratios or not all(math.isfinite(q) and q > 0 for q in ratios):
-        print(f"--ratios: expected positive numbers, got {args.ratios!r}", file=sys.stderr)
+        print(f"--ratios: expected positive numbers, got {ratios_text!r}", file=sys.stderr)
         return 2
     try:
-        exp = load(args.experiment, parse_assignments(args.set or [], "--set"))
+        exp = load(args.experiment, base)
         rows = bm_sweep(exp, ratios)
     except (ExperimentError, ValueError) as exc:
         print(exc, file=sys.stderr)
