@@ -7,6 +7,8 @@ import math
 import msgpack
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from services.algorithms.discretize import zoh_first_order, zoh_first_order_scipy
 from services.algorithms.plants.first_order import FirstOrderPlant
@@ -93,10 +95,37 @@ def test_reference_change_applies_from_the_given_tick():
     assert [ref.at(k) for k in (0, 9, 10, 50)] == [1, 1, 5, 5]
 
 
+_num = st.floats(-10, 10, allow_nan=False)
+_pos = st.floats(0.011, 7.0)
+COMPONENT = st.one_of(
+    st.builds(lambda v: {"kind": "constant", "value": v}, _num),
+    st.builds(lambda t0, a, b: {"kind": "step", "t0": t0, "initial": a, "final": b},
+              st.floats(0, 3), _num, _num),
+    st.builds(lambda lo, hi, p, t0, d: {"kind": "square", "low": lo, "high": hi, "period": p,
+                                        "t0": t0, "duty": d},
+              _num, _num, _pos, st.floats(0, 2), st.floats(0.05, 0.95)),
+    st.builds(lambda o, a, f, t0: {"kind": "sine", "offset": o, "amplitude": a, "frequency": f,
+                                   "t0": t0}, _num, _num, _pos, st.floats(-1, 1)),
+    st.builds(lambda lo, w, h, seed: {"kind": "random", "low": lo, "high": lo + w, "hold": h,
+                                      "seed": seed}, _num, st.floats(0, 5), _pos, st.integers(0, 2**31)),
+)
+
+
+@given(st.lists(COMPONENT, min_size=1, max_size=3), st.sampled_from([1e-4, 0.01, 0.05, 0.25]),
+       st.lists(st.tuples(st.integers(0, 400), st.lists(COMPONENT, min_size=1, max_size=2)),
+                max_size=2))
+@settings(max_examples=60, deadline=None)
+def test_reference_series_is_at_tick_by_tick_to_the_bit(comps, ts, events) -> None:
+    ref = Reference(comps, ts, events)
+    n = 350
+    assert np.array_equal(ref.series(n), np.array([ref.at(k) for k in range(n)]))
+
+
 @pytest.mark.parametrize("comps,where", [
     ([{"kind": "square"}], "[0].period"),
     ([{"kind": "sine", "frequency": -1}], "[0].frequency"),
     ([{"kind": "wave"}], "[0].kind"),
+    ([{"kind": "random", "low": 2.0, "high": 1.0, "hold": 1.0}], "[0].high"),
     ([{"kind": "step", "speed": 3}], "unknown field"),
     ([{"kind": "constant", "value": math.nan}], "[0].value"),
 ])

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -15,6 +16,7 @@ def zoh_first_order(a: float, b: float, ts: float) -> tuple[float, float]:
     return math.exp(-a * ts), -b / a * math.expm1(-a * ts)
 
 
+@functools.lru_cache(maxsize=4096)  # a pure function, ~1 ms of scipy a call: a sweep asks it often
 def zoh_first_order_scipy(a: float, b: float, ts: float) -> tuple[float, float]:
     """The same through ``scipy.signal.cont2discrete`` (what the LTI plant uses once)."""
     ad, bd, _, _, _ = signal.cont2discrete(

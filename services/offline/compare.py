@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -34,25 +35,28 @@ def emulated(exp: Experiment) -> tuple[str, str]:
     return "controller", exp.controller.arith
 
 
-def compare(exp: Experiment, progress: Callable[[int, int], None] | None = None
-            ) -> tuple[SimResult, SimResult, dict[str, dict[str, float]]]:
-    spec = exp.controller
+def twin_of(exp: Experiment) -> dict[str, Any]:
+    """``simulate``'s keyword that runs the experiment's emulated path on its float64 twin."""
     what, arith = emulated(exp)
     if what == "precomp":
         pspec = exp.precomp_on
         assert pspec is not None
-        emu = simulate(exp, progress=progress)
-        ref = simulate(exp, progress=progress, precomp=precomp_twin(arith, pspec.params, exp.ts))
-        compared, prefix = PRECOMP_COMPARED, "precomp."
-    else:
-        twin = controller_twin(spec.algorithm, spec.arith, exp.ts, spec.params)
-        if twin is None:
-            have = ", ".join(emulated_paths())
-            raise ValueError(f"{exp.path}: controller {spec.name!r} runs {spec.algorithm}/"
-                             f"{spec.arith}; compare needs an emulated path ({have})")
-        emu = simulate(exp, progress=progress)
-        ref = simulate(exp, progress=progress, controller=twin)
-        compared, prefix = COMPARED, ""
+        return {"precomp": precomp_twin(arith, pspec.params, exp.ts)}
+    spec = exp.controller
+    twin = controller_twin(spec.algorithm, spec.arith, exp.ts, spec.params)
+    if twin is None:
+        have = ", ".join(emulated_paths())
+        raise ValueError(f"{exp.path}: controller {spec.name!r} runs {spec.algorithm}/"
+                         f"{spec.arith}; a float64 twin needs an emulated path ({have})")
+    return {"controller": twin}
+
+
+def compare(exp: Experiment, progress: Callable[[int, int], None] | None = None
+            ) -> tuple[SimResult, SimResult, dict[str, dict[str, float]]]:
+    twin = twin_of(exp)
+    emu = simulate(exp, progress=progress)
+    ref = simulate(exp, progress=progress, **twin)
+    compared, prefix = (PRECOMP_COMPARED, "precomp.") if "precomp" in twin else (COMPARED, "")
     stats = {}
     for f in compared:
         a = emu.u if f == "u" else emu.outputs.get(prefix + f)

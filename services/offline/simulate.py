@@ -77,6 +77,7 @@ def simulate(exp: Experiment, log: Callable[[str, dict[str, Any]], None] | None 
     # ``precomp`` replaces the experiment's precompensator (``adaptlab compare``, the hc11 twin)
     pre = (precomp or build_precomp(pspec.arith, pspec.params, exp.ts)) if pspec is not None else None
     qs = pre.initial_state() if pre is not None else None  # from rest: rf_{-1..-m} = 0, b̂ = b0
+    rk = ref.series(n + (pre.m if pre is not None else 0)).tolist()  # r_k, the same bits as at(k)
     leave_k = n if pspec is None or pspec.leave_t is None else round(pspec.leave_t / exp.ts)
     ramp, ramp_n = Ramp(), ramp_ticks(pspec.ramp, exp.ts) if pspec is not None else 0
     qfields: tuple[str, ...] = ()
@@ -95,12 +96,12 @@ def simulate(exp: Experiment, log: Callable[[str, dict[str, Any]], None] | None 
             if ch:
                 plant = plant.with_params(**ch)
         y = plant.output(ps, k)
-        r = ref.at(k)
+        r = rk[k]
         truth = plant.truth(ps)
         sp, rf_used = r, 0
         if pre is not None and k < leave_k:
             rf_used = 1
-            qs, qout = pre.step(qs, ref.at(k + pre.m), y)
+            qs, qout = pre.step(qs, rk[k + pre.m], y)
             ramp, sp = setpoint(ramp, r, qout["rf"], ramp_n)
             if log is not None:
                 log(keys.rf(pspec.name), messages.rf_msg(k, t, sp))
@@ -190,7 +191,7 @@ def _batch(exp: Experiment) -> SimResult | None:
     ctrl = build_controller(spec.algorithm, exp.ts, spec.params)
     ref = exp.reference_signal()
     n = exp.ticks
-    r = np.array([ref.at(k) for k in range(n)])
+    r = ref.series(n)
     o = mrac_loop(ctrl, plant.phi, plant.gam, plant.load, plant.y0, r)
     truth = plant.truth(plant.initial_state())
     return SimResult(np.arange(n) * exp.ts, o["y"], o["u"], r,

@@ -8,6 +8,7 @@ Dask runs in this process: the serial reference the pool and Dask must equal.
 from __future__ import annotations
 
 import hashlib
+import itertools
 import math
 import signal
 import sys
@@ -20,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from services.core.experiment import ExperimentError, loads
+from services.offline.compare import twin_of
 from services.offline.simulate import simulate
 from services.offline.sweep_run import DEFAULT_BOUND, METRICS, Job, run_chunk
 from services.offline.sweep_space import Space, SpaceError
@@ -94,13 +96,22 @@ def executor_for(workers: int, dask: str | None) -> Iterator[tuple[Executor | No
         ex.shutdown(wait=True, cancel_futures=True)
 
 
+TASK_S = 0.25  # a task's target length: long beside a pool's or Dask's per-task cost (~1-10 ms)
+
+
+def chunk_size(run_s: float, n: int, workers: int) -> int:
+    """Runs per task: about TASK_S of work, but at least 4 tasks per worker (balance, progress)."""
+    by_time = math.ceil(TASK_S / run_s) if run_s > 0 else 64
+    return max(1, min(by_time, math.ceil(n / (4 * workers)) if n else 1))
+
+
 def chunked(job: Job, todo: list[tuple[int, int, dict[str, Any]]], size: int) -> list[Job]:
     return [replace(job, points=tuple(todo[i:i + size])) for i in range(0, len(todo), size)]
 
 
 def run_sweep(exp_path: str | Path, space: Space, out: Path, *, base: dict[str, Any] | None = None,
               bound: float = DEFAULT_BOUND, workers: int = 1, dask: str | None = None,
-              chunk: int | None = None, progress: bool = True) -> Outcome:
+              chunk: int | None = None, progress: bool = True, twin: bool = False) -> Outcome:
     """Run every point of ``space`` not yet in ``out``; rows land in ``out`` as chunks finish.
     KeyboardInterrupt stops it cleanly: the rows done stay, ``interrupted`` is set."""
     path = str(exp_path)
@@ -109,12 +120,14 @@ def run_sweep(exp_path: str | Path, space: Space, out: Path, *, base: dict[str, 
     except OSError as exc:
         raise ExperimentError(f"{path}: cannot read: {exc.strerror}") from None
     base = dict(base or {})
-    loads(text, path, base)  # the base experiment itself, before anything else
+    base_exp = loads(text, path, base)  # the base experiment itself, before anything else
+    if twin:
+        twin_of(base_exp)  # ValueError: no emulated path
     if not (bound > 0 and not math.isnan(bound)):
         raise SpaceError(f"--bound: expected a positive number, got {bound}")
     check_domains(text, path, base, space)
     record = {"experiment": path, "experiment_sha256": hashlib.sha256(text.encode()).hexdigest(),
-              "set": base, "bound": bound, **space.record()}
+              "set": base, "bound": bound, "twin": twin, **space.record()}
     table = Table(out, record, columns_for(text, path, base, space))
     table.open()
     pts = space.points()
@@ -122,17 +135,23 @@ def run_sweep(exp_path: str | Path, space: Space, out: Path, *, base: dict[str, 
     already = len(pts) - len(todo)
     if already and progress:
         print(f"resuming {out}: {already} of {len(pts)} runs already done", file=sys.stderr)
-    job = Job(text, path, base, bound, ())
+    job = Job(text, path, base, bound, (), twin)
     t0 = time.monotonic()
     ran = diverged = errors = 0
     first_error = ""
     interrupted = False
     bar = _bar(len(pts), already, progress)
     with executor_for(workers, dask) as (ex, n_workers):
-        size = chunk or max(1, min(64, len(todo) // (8 * n_workers)))
-        jobs = chunked(job, todo, size)
         try:
-            for rows in _results(ex, jobs):
+            first: list[list[dict[str, Any]]] = []
+            if chunk is None and ex is not None and todo:  # time one run here to size the tasks
+                t1 = time.perf_counter()
+                rows = run_chunk(replace(job, points=(todo[0],)))
+                size = chunk_size(time.perf_counter() - t1, len(todo) - 1, n_workers)
+                first, todo = [rows], todo[1:]
+            else:
+                size = chunk or chunk_size(0.0, len(todo), n_workers)
+            for rows in itertools.chain(first, _results(ex, chunked(job, todo, size))):
                 table.append(rows)
                 ran += len(rows)
                 diverged += sum(r.get("diverged") == 1 for r in rows)

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from services.core.experiment import Experiment, loads
+from services.offline.compare import twin_of
 from services.offline.metrics import iae, ise, step_metrics
 from services.offline.simulate import SimResult, simulate
 
@@ -33,6 +34,7 @@ class Job:
     base: dict[str, Any]  # --set overrides of every run
     bound: float
     points: tuple[tuple[int, int, dict[str, Any]], ...]  # (run, sample, {field: value})
+    twin: bool = False  # run the emulated chip's float64 twin instead (as ``adaptlab compare``)
 
 
 def _worst(vals: Sequence[float]) -> float:
@@ -85,7 +87,8 @@ def run_point(job: Job, run: int, sample: int, point: dict[str, Any]) -> dict[st
     row: dict[str, Any] = {"run": run, "sample": sample, **point}
     try:
         exp = loads(job.text, job.path, {**job.base, **point})
-        row.update(metrics_of(exp, simulate(exp, bound=job.bound)))
+        twin = twin_of(exp) if job.twin else {}
+        row.update(metrics_of(exp, simulate(exp, bound=job.bound, **twin)))
         row["error"] = ""
     except Exception as exc:  # noqa: BLE001 - a run that raises is a row, not a dead sweep
         row["error"] = f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"

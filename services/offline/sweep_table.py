@@ -35,8 +35,8 @@ def parse_cell(text: str) -> Any:
     return text
 
 
-def read_rows(out: Path) -> list[dict[str, Any]]:
-    with out.open(newline="") as f:
+def read_rows(out: str | Path) -> list[dict[str, Any]]:
+    with Path(out).open(newline="") as f:
         return [{k: parse_cell(v) for k, v in row.items()} for row in csv.DictReader(f)]
 
 

@@ -202,6 +202,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--dask", metavar="tcp://HOST:8786", help="run on this Dask scheduler instead")
     p.add_argument("--chunk", type=int, help="runs per task (default: about 8 tasks per worker)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--twin", action="store_true", help="run an emulated chip's program (arith "
+                   "c31, hc11) on its float64 twin, as adaptlab compare does")
     p.add_argument("--ratios", help="the paper's bm/b table instead: comma-separated bm/b "
                    f"values (default {','.join(f'{q:g}' for q in DEFAULT_RATIOS)})")
     p.add_argument("--plot", metavar="FIG.png", help="with --ratios: plot overshoot vs bm/b")
@@ -237,8 +239,8 @@ def _general(args: argparse.Namespace, base: dict[str, Any]) -> int:
         wanted = [m.strip() for m in args.metric.split(",")] if args.metric else []
         res = run_sweep(args.experiment, space, Path(args.out), base=base, bound=args.bound,
                         workers=args.workers, dask=args.dask, chunk=args.chunk,
-                        progress=not args.quiet)
-    except (SpaceError, TableError, ExperimentError) as exc:
+                        progress=not args.quiet, twin=args.twin)
+    except (SpaceError, TableError, ExperimentError, ValueError) as exc:
         print(f"adaptlab sweep: {exc}", file=sys.stderr)
         return 2
     where = f"Dask at {args.dask}" if args.dask else f"{res.workers} local worker(s)"

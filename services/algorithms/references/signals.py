@@ -71,6 +71,9 @@ def validate_components(comps: list[dict[str, Any]] | None) -> list[dict[str, An
             if v is None or not _ok(form, v):
                 raise ValueError(f"[{i}].{name}: expected {_FORMS[form]}, got {v!r}")
             filled[name] = v
+        if kind == "random" and filled["low"] > filled["high"]:  # the draw would raise at run time
+            raise ValueError(f"[{i}].high: expected at least low ({filled['low']!r}), "
+                             f"got {filled['high']!r}")
         out.append(filled)
     return out
 
@@ -123,3 +126,40 @@ class Reference:
 
     def at(self, k: int) -> float:
         return value(self.components_at(k), k * self.ts)
+
+    def series(self, n: int) -> np.ndarray:
+        """``[at(k) for k in range(n)]`` to the last bit, without a Python call per tick for
+        every kind but the sine (``math.sin``, as ``at``: numpy's sin may differ in the last bit)."""
+        out = np.empty(n)
+        bounds = [min(max(start, 0), n) for start, _ in self._segments[1:]] + [n]
+        lo = 0
+        for (_, comps), hi in zip(self._segments, bounds, strict=True):
+            if hi > lo:
+                k = np.arange(lo, hi)
+                t = k * self.ts
+                acc = np.zeros(hi - lo)  # sum() starts from 0: the same additions, in order
+                for c in comps:
+                    acc = acc + _component_series(c, t)
+                out[lo:hi] = acc
+            lo = max(lo, hi)
+        return out
+
+
+def _component_series(c: dict[str, Any], t: np.ndarray) -> np.ndarray:
+    """``_component`` over an array of times, the same IEEE operations element by element."""
+    kind = c["kind"]
+    if kind == "constant":
+        return np.full(t.shape, float(c["value"]))
+    if kind == "step":
+        return np.where(t >= c["t0"] - _EPS, float(c["final"]), float(c["initial"]))
+    if kind == "square":
+        phase = (t - c["t0"]) / c["period"] + _EPS
+        on = np.where(phase - np.floor(phase) < c["duty"], float(c["high"]), float(c["low"]))
+        return np.where(t < c["t0"] - _EPS, float(c["low"]), on)
+    if kind == "random":
+        seg = np.floor(t / c["hold"] + _EPS)
+        out = np.empty(t.shape)
+        for s in np.unique(seg):  # one draw a segment, as ``_component`` draws it
+            out[seg == s] = float(np.random.default_rng([c["seed"], int(s)]).uniform(c["low"], c["high"]))
+        return out
+    return np.array([_component(c, float(x)) for x in t])

@@ -1,0 +1,34 @@
+"""What the benchmarks share: the machine line of a section and putting a section into
+docs/benchmarks.md (replacing an older one under the same heading)."""
+
+from __future__ import annotations
+
+import os
+import platform
+import re
+import subprocess
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+DOC = REPO / "docs" / "benchmarks.md"
+
+
+def machine(command: str, load: tuple[float, float]) -> str:
+    now = subprocess.run(["date", "-u", "+%Y-%m-%d %H:%M UTC"], capture_output=True, text=True).stdout.strip()
+    arch = subprocess.run(["uname", "-m"], capture_output=True, text=True).stdout.strip()
+    ncpu = len(os.sched_getaffinity(0))  # not nproc: it obeys OMP_NUM_THREADS, which Dask sets to 1
+    return (f"Run {now} with `{command}` on {arch}, {ncpu} CPUs, Python "
+            f"{platform.python_version()}, numpy {np.__version__}; load average (1 min) at start / "
+            f"end {load[0]:.2f} / {load[1]:.2f}.")
+
+
+def write_section(heading: str, text: str) -> None:
+    doc = DOC.read_text()
+    pat = re.compile(rf"^{re.escape(heading)}\n.*?(?=^## |\Z)", re.S | re.M)
+    if pat.search(doc):
+        doc = pat.sub(lambda _: text + "\n", doc, count=1)
+    else:
+        doc = doc.rstrip("\n") + "\n\n" + text
+    DOC.write_text(doc.rstrip("\n") + "\n")
