@@ -152,6 +152,25 @@ def test_a_run_that_raises_is_a_row_and_the_sweep_goes_on(tmp_path: Path) -> Non
     assert all(r["diverged"] == 0 for r in rows if not r["error"])
 
 
+def test_twin_runs_the_chips_program_in_float64(tmp_path: Path) -> None:
+    """`--twin`: the C31 listing on its IEEE-double twin (as `adaptlab compare`). Same program,
+    other arithmetic: the θ differ in the digits float32 cannot hold, not more; the twin has
+    no cycle model, so no chip counters."""
+    sp = Space((parse_axis("controller.mrac.gama=list:3e-14,3e-12"),))
+    base = {"loop.duration": 2.0}
+    c31 = tmp_path / "c31.csv"
+    run_sweep(EXPERIMENTS / "mrac_c31.toml", sp, c31, base=base, progress=False)
+    twin = tmp_path / "twin.csv"
+    run_sweep(EXPERIMENTS / "mrac_c31.toml", sp, twin, base=base, progress=False, twin=True)
+    for a, b in zip(read_rows(c31), read_rows(twin), strict=True):
+        assert a["error"] == b["error"] == "" and a["final.theta1"] != b["final.theta1"]
+        assert a["final.theta1"] == pytest.approx(b["final.theta1"], rel=3e-3)
+        assert "final.cycles" in a and "final.cycles" not in b
+    p = adaptlab("sweep", str(DEMO), "--vary", f"{GAMMA}=list:1", "--twin", "--out",
+                 str(tmp_path / "x.csv"), check=False)
+    assert p.returncode == 2 and "a float64 twin needs an emulated path" in p.stderr
+
+
 # -- one table whoever runs it ---------------------------------------------------------------
 
 SPACE_ARGS = (f"{GAMMA}=log:0.3:3e4:9", f"{AMP}=list:1,3", "plant.b=normal:1.01:0.1")

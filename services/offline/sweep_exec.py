@@ -54,12 +54,13 @@ def check_domains(text: str, path: str, base: dict[str, Any], space: Space) -> N
                                  f"{exc}") from None
 
 
-def columns_for(text: str, path: str, base: dict[str, Any], space: Space) -> list[str]:
+def columns_for(text: str, path: str, base: dict[str, Any], space: Space, twin: bool) -> list[str]:
     """The table's columns; the ``final.*`` ones from a two-tick run of the first point."""
     first = space.points()[0]
     try:
         exp = loads(text, path, {**base, **first})
-        finals = [f"final.{f}" for f in simulate(replace(exp, duration=2 * exp.ts)).outputs]
+        exp = replace(exp, duration=2 * exp.ts)
+        finals = [f"final.{f}" for f in simulate(exp, **(twin_of(exp) if twin else {})).outputs]
     except Exception:  # noqa: BLE001 - the runs themselves report it, row by row
         finals = []
     return ["run", "sample", *space.fields, *METRICS, *finals, "error"]
@@ -128,7 +129,7 @@ def run_sweep(exp_path: str | Path, space: Space, out: Path, *, base: dict[str, 
     check_domains(text, path, base, space)
     record = {"experiment": path, "experiment_sha256": hashlib.sha256(text.encode()).hexdigest(),
               "set": base, "bound": bound, "twin": twin, **space.record()}
-    table = Table(out, record, columns_for(text, path, base, space))
+    table = Table(out, record, columns_for(text, path, base, space, twin))
     table.open()
     pts = space.points()
     todo = [(i, i % space.samples, p) for i, p in enumerate(pts) if i not in table.done]
