@@ -43,8 +43,8 @@ def bad_maps(field: str, extra: dict) -> list[dict]:
 
 
 def test_garbage_on_every_key_changes_no_number(tmp_path: Path, short_exp, router: str):
-    # 8000 lockstep ticks: >= 3 s even at 2600 ticks/s, the garbage below takes ~0.7 s
-    exp_path = short_exp(loop={"duration": 80.0})
+    # 4000 lockstep ticks: >= 1.5 s even at 2600 ticks/s; the garbage below takes ~0.25 s
+    exp_path = short_exp(loop={"duration": 40.0})
     out = tmp_path / "bad.mcap"
     up = spawn("up", str(exp_path), "--router", router, "--out", str(out),
                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -77,8 +77,8 @@ def test_garbage_on_every_key_changes_no_number(tmp_path: Path, short_exp, route
                                 msgpack.packb({"gamma": "fast"}), msgpack.packb([1])):
                     for reply in s.get(f"{root}/{svc}/config", payload=payload, timeout=5.0):
                         config_errors += reply.err is not None
-            time.sleep(0.2)
-    stdout, stderr = up.communicate(timeout=120)
+            time.sleep(0.05)  # spread over ticks
+    stdout, stderr = up.communicate(timeout=600)  # a bound, not a speed: a loaded machine is slow
     assert up.returncode == 0, stderr
     assert config_errors == 3 * 15  # every bad config request got an error reply
 
@@ -179,7 +179,7 @@ def test_router_on_a_taken_port_says_so(router: str):
 
 def test_garbage_reaches_the_precompensator_too_and_changes_no_number(tmp_path: Path, short_exp,
                                                                      router: str):
-    exp_path = short_exp("precomp_sim.toml", loop={"duration": 200.0})  # 4000 ticks, >= 1.5 s
+    exp_path = short_exp("precomp_sim.toml")  # 1000 ticks, >= 0.4 s; the garbage takes ~10 ms
     out = tmp_path / "pc.mcap"
     up = spawn("up", str(exp_path), "--router", router, "--out", str(out),
                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -193,7 +193,7 @@ def test_garbage_reaches_the_precompensator_too_and_changes_no_number(tmp_path: 
             errs = [reply.err is not None for reply in
                     s.get(f"{root}/precomp/precomp/config", payload=payload, timeout=5.0)]
             assert errs == [True], payload  # refused: malformed, gamma outside (0, 2), m frozen
-    _, err = up.communicate(timeout=120)
+    _, err = up.communicate(timeout=600)
     assert up.returncode == 0, err
     log = read_mcap(out)
     sim = simulate(load(exp_path))

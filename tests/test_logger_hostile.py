@@ -132,7 +132,7 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Run:
                       congestion_control=BLOCK)
             with lock:
                 k_hostile_done = seen[-1][1]
-            assert plant.wait(180) == 0, (tmp / "plant.log").read_text()
+            assert plant.wait(600) == 0, (tmp / "plant.log").read_text()  # a bound, not a speed
             sub.undeclare()
             for name in ("controller", "reference"):  # nobody answers the forgeries
                 procs[name].terminate()

@@ -7,6 +7,7 @@ import subprocess
 import time
 from pathlib import Path
 
+import msgpack
 import numpy as np
 import pytest
 from conftest import adaptlab, client_session, spawn, wait_past_tick, wait_until
@@ -118,3 +119,86 @@ def test_live_switch_request_and_refusal(tmp_path: Path, short_exp, router: str)
     assert set(sources[:first_fast]) == {"slow"} and set(sources[first_fast:]) == {"fast"}
     switches = [m for m in log[f"{ROOT}/run/status"] if m.get("state") == "switch"]
     assert len(switches) == 1 and switches[0]["owner"] == "fast" and switches[0]["epoch"] == 1
+
+
+def _crash_run(tmp_path: Path, short_exp, router: str, sig: signal.Signals, max_missed: int
+               ) -> dict[str, object]:
+    """A realtime 100 Hz run of mrac_swap (owner slow, γ 0.5; standby fast, γ 2), every service
+    its own process; the owner gets ``sig`` once the loop is past tick 300."""
+    import tomllib
+
+    from conftest import EXPERIMENTS, _dump
+
+    doc = tomllib.loads((EXPERIMENTS / "mrac_swap.toml").read_text())
+    doc["loop"].update(duration=8.0, timing="realtime", max_missed=max_missed)
+    doc["plant"].pop("events")
+    exp_path = tmp_path / "crash.toml"
+    exp_path.write_text(_dump(doc))
+    out = tmp_path / "crash.mcap"
+    common = [str(exp_path), "-e", router]
+    logs = {n: (tmp_path / f"{n}.log").open("w") for n in ("slow", "fast", "plant", "logger")}
+    procs = {
+        "logger": spawn("logger", *common, "--out", str(out), stderr=logs["logger"]),
+        "slow": spawn("controller", *common, "--name", "slow", stderr=logs["slow"]),
+        "fast": spawn("controller", *common, "--name", "fast", stderr=logs["fast"]),
+        "reference": spawn("reference", *common, stderr=subprocess.DEVNULL),
+    }
+    try:
+        plant = procs["plant"] = spawn("plant", *common, "--wait-logger", stderr=logs["plant"])
+        seen = [-1]
+        with client_session(router) as s:
+            sub = s.declare_subscriber(f"{ROOT}/plant/y", lambda smp: seen.__setitem__(
+                0, max(seen[0], msgpack.unpackb(smp.payload.to_bytes())["k"])))
+            wait_past_tick(s, ROOT, 300, 60)
+            procs["slow"].send_signal(sig)
+            k_kill = seen[0]  # the plant's tick when the signal went (its y of that tick is out)
+            sub.undeclare()
+        assert plant.wait(60) == 0, (tmp_path / "plant.log").read_text()
+        procs["logger"].terminate()  # closed before a stopped owner resumes and answers its backlog
+        assert procs["logger"].wait(30) == 0
+    finally:
+        if sig == signal.SIGSTOP:
+            procs["slow"].send_signal(signal.SIGCONT)
+        for p in procs.values():
+            if p.poll() is None:
+                p.terminate()
+            p.wait(20)
+    log = read_mcap(out)
+    us = {(m["controller"], m["k"]): m["u"] for m in log[f"{ROOT}/plant/u"]}
+    applied = by_k(log[f"{ROOT}/plant/applied"], "u")
+
+    def used(name: str) -> list[int]:  # the ticks whose u from `name` the plant applied, in time
+        return [k for k, u in applied.items() if us.get((name, k)) == u]
+
+    k_dead, k_first = max(used("slow")), min(used("fast"))
+    u = np.array([applied[k] for k in sorted(applied)])
+    calm = np.abs(np.diff(u[k_dead - 200:k_dead]))
+    own = by_k(log[f"{ROOT}/controller/fast/state"], "u")
+    return {"k_kill": k_kill, "k_dead": k_dead, "k_first": k_first, "jump": abs(u[k_first] - u[k_first - 1]),
+            "calm_p99": float(np.percentile(calm, 99)), "calm_max": float(calm.max()),
+            "own_gap": abs(own[k_first - 1] - u[k_first - 1]),
+            "switch": [m for m in log[f"{ROOT}/run/status"] if m.get("state") == "switch"],
+            "plant_log": (tmp_path / "plant.log").read_text()}
+
+
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGSTOP])
+def test_realtime_crash_handover_adopts_the_newest_state(tmp_path: Path, short_exp, router: str,
+                                                         sig: signal.Signals) -> None:
+    """Issue 10, item 2, at 100 Hz realtime: a dead owner is seen by its liveliness token, a
+    frozen one (SIGSTOP: its token stays) by max_missed deadlines without its u; the standby
+    adopts the newest owner state it has instead of waiting for one that never comes, so the
+    step in u is what the held ticks explain, not the gap to its own θ. The latency itself is a
+    benchmark (bench/handover.py, docs/reliability.md: 3-5 ticks); here only a bound that the
+    old exact-tick wait (1 s, ~105 ticks) breaks."""
+    max_missed = 20
+    r = _crash_run(tmp_path, short_exp, router, sig, max_missed=max_missed)
+    print({k: v for k, v in r.items() if k != "plant_log"})
+    assert r["k_dead"] <= r["k_kill"] + 1  # its u of the tick it was signalled in, at most
+    (sw,) = r["switch"]
+    assert sw["owner"] == "fast" and sw["epoch"] == 1
+    assert ("slow left the bus" if sig == signal.SIGKILL else "slow missed") in sw["why"]
+    held = r["k_first"] - r["k_dead"]
+    assert held <= (50 if sig == signal.SIGKILL else max_missed + 50), r["plant_log"]
+    # the held ticks explain the step: at most the calm loop's largest change per tick, per tick
+    assert r["jump"] <= (held + 1) * r["calm_max"] + 1e-3
+    assert r["jump"] < 0.5 * r["own_gap"]  # its own θ would have jumped by the whole gap

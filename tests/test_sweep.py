@@ -232,7 +232,7 @@ def test_dask_scheduler_and_two_worker_processes_on_loopback(tmp_path: Path, ser
         assert f"on Dask at {addr}" in p.stderr and "54 of 54" in p.stderr
     finally:
         for pr in reversed(procs):
-            pr.send_signal(signal.SIGINT)
+            pr.terminate()
         for pr in procs:
             try:
                 pr.wait(30)

@@ -144,3 +144,10 @@ class StateBuffer:
         with self._cv:
             self._cv.wait_for(lambda: k in self._s.get(name, {}), timeout)
             return self._s.get(name, {}).get(k)
+
+    def newest(self, name: str, k: int) -> dict[str, Any] | None:
+        """``name``'s state of the latest tick up to ``k`` that came, without waiting (a dead
+        owner's k never comes: realtime adopts what it has)."""
+        with self._cv:
+            ticks = [j for j in self._s.get(name, {}) if j <= k]
+            return self._s[name][max(ticks)] if ticks else None

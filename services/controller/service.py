@@ -30,8 +30,10 @@ from services.core.runtime import ConfigEndpoint, Stop, declare_alive, setup_log
 
 R_WAIT_S = 5.0  # how long a y_k waits for its r_k before the tick is reported stuck
 MAX_AHEAD = 1000  # a y this many ticks past the last one is not the plant's next
-HANDOVER_WAIT_S = 1.0  # realtime: how long a new owner waits for its predecessor's last state
-HANDOVER_WAIT_LOCKSTEP_S = 5.0  # lockstep has no deadline: waiting is what keeps it = simulate
+# A new owner adopts its predecessor's state of tick k-1. Lockstep waits for exactly that one
+# (it keeps the run = simulate); realtime takes the newest it has: the predecessor published
+# k-1 a period ago if it lived, and waiting for a dead one's would miss deadlines (issue 10).
+HANDOVER_WAIT_LOCKSTEP_S = 5.0
 
 
 class ControllerService:
@@ -65,7 +67,7 @@ class ControllerService:
         self.peers = StateBuffer(spec.name, {c.name for c in exp.controllers}, self.rejects)
         self.sub_peers = s.declare_subscriber(f"{k.root}/controller/*/state", self.peers.on_sample,
                                               allowed_origin=zenoh.Locality.REMOTE)
-        self.handover_wait = HANDOVER_WAIT_LOCKSTEP_S if exp.mode == "lockstep" else HANDOVER_WAIT_S
+        self.exact_handover = exp.mode == "lockstep"
         self.token = declare_alive(s, k.alive(f"controller/{spec.name}"))
 
     def _validate(self, changes: dict[str, Any]) -> dict[str, Any]:
@@ -119,12 +121,14 @@ class ControllerService:
                     state = before  # handed the actuator at this tick (the owner died): redo it
                     prev_owner = owner_before
                 if active and prev_owner not in (None, name):
-                    prev = self.peers.get(prev_owner, k - 1, self.handover_wait)
+                    prev = (self.peers.get(prev_owner, k - 1, HANDOVER_WAIT_LOCKSTEP_S)
+                            if self.exact_handover else self.peers.newest(prev_owner, k - 1))
                     if prev is None:
-                        self.log.warning("tick %d: no state of %s at tick %d to take over; "
+                        self.log.warning("tick %d: no state of %s up to tick %d to take over; "
                                          "starting from my own", k, prev_owner, k - 1)
                     state = take_over(self.ctrl, state, prev)
-                    self.log.info("tick %d: driving the actuator (after %s)", k, prev_owner)
+                    self.log.info("tick %d: driving the actuator (after %s, its state of tick %s)",
+                                  k, prev_owner, prev["k"] if prev else "-")
                 if k < last_k:
                     self.rejects.add(key_y, "stale_tick", f"got {k} after {last_k}")
                     continue

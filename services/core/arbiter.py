@@ -95,3 +95,21 @@ def applied_u(got: float | None, owner: str | None, policy: str, u_hold: float,
     if owner is None and policy == "safe":
         return safe_u, False
     return u_hold, True
+
+
+@dataclass(frozen=True)
+class Silence:
+    """Realtime: the deadlines in a row the owner missed, counted once it was first heard in its
+    epoch (a controller still starting up is not silent, it is not there yet)."""
+
+    heard: bool = False
+    missed: int = 0
+
+    def after(self, got_u: bool) -> Silence:
+        if got_u:
+            return Silence(True, 0)
+        return Silence(True, self.missed + 1) if self.heard else self
+
+    def silent(self, max_missed: int) -> bool:
+        """Replace it: frozen or cut off, its liveliness lease has not expired yet."""
+        return max_missed > 0 and self.missed >= max_missed

@@ -30,7 +30,8 @@ def did_you_mean(word: str, known: Any) -> str:
 
 
 TABLES = ("loop", "bus", "plant", "reference", "controller", "controllers", "logger", "precomp")
-LOOP_KEYS = ("name", "ts", "duration", "timing", "owner")
+LOOP_KEYS = ("name", "ts", "duration", "timing", "owner", "max_missed")
+MISSED_S = 0.5  # realtime: an owner silent this long (at least 5 deadlines) is replaced
 
 
 MODES = ("lockstep", "realtime")
@@ -82,6 +83,15 @@ class Experiment:
     raw: dict[str, Any] = field(repr=False)
     precomp: PrecompSpec | None = None
     actuator: Actuator = field(default_factory=Actuator)  # [plant] u_min, u_max
+    max_missed_set: int | None = None  # [loop].max_missed as written (None: the default)
+
+    @property
+    def max_missed(self) -> int:
+        """Realtime: consecutive deadlines without the owner's u before the plant hands the
+        actuator to a standby (0: never; a dead owner's liveliness token is seen at once)."""
+        if self.max_missed_set is not None:
+            return self.max_missed_set
+        return max(5, math.ceil(MISSED_S / self.ts))
 
     @property
     def precomp_on(self) -> PrecompSpec | None:
@@ -212,6 +222,11 @@ def parse(doc: dict[str, Any], path: Path) -> Experiment:
     if duration < ts:
         raise ck.fail("[loop].duration", f"at least one sample time ({ts} s)", duration)
     mode = ck.string(loop, "timing", "[loop]", "lockstep", MODES)
+    max_missed = loop.get("max_missed")
+    if max_missed is not None and (not isinstance(max_missed, int) or isinstance(max_missed, bool)
+                                   or not 0 <= max_missed <= 1_000_000):
+        raise ck.fail("[loop].max_missed", "an integer from 0 (never) to 1000000 (deadlines)",
+                      max_missed)
 
     bus = ck.table(doc, "bus", "[bus]", required=False)
     ck.only(bus, ("connect", "listen", "mode"), "[bus]")
@@ -289,6 +304,7 @@ def parse(doc: dict[str, Any], path: Path) -> Experiment:
         plant_model=model, plant_params=pparams, plant_events=plant_events, actuator=actuator,
         reference=tuple(comps), reference_events=ref_events, controllers=tuple(ctrls),
         owner=owner, logger_out=out, raw=doc, precomp=_precomp(ck, doc),
+        max_missed_set=max_missed,
     )
     _build_check(exp, ck)
     return exp

@@ -231,6 +231,7 @@ def _general(args: argparse.Namespace, base: dict[str, Any]) -> int:
     if not args.out:
         print("adaptlab sweep: --out SWEEP.csv is needed with --vary", file=sys.stderr)
         return 2
+    _stop_on_signals()
     if args.workers < 1 or (args.chunk is not None and args.chunk < 1):
         print("adaptlab sweep: --workers and --chunk must be positive", file=sys.stderr)
         return 2
@@ -257,6 +258,18 @@ def _general(args: argparse.Namespace, base: dict[str, Any]) -> int:
     if wanted:
         return _print_metrics(Path(args.out), wanted)
     return 0
+
+
+def _stop_on_signals() -> None:
+    """Ctrl-C and SIGTERM stop the sweep, keeping its rows. Set explicitly: a process started in
+    the background of a non-interactive shell inherits SIGINT ignored, and Python keeps it so."""
+    import signal
+
+    def stop(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGINT, stop)
+    signal.signal(signal.SIGTERM, stop)
 
 
 def _print_metrics(out: Any, wanted: list[str]) -> int:

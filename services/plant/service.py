@@ -104,6 +104,8 @@ class PlantService:
                                                            history=True)
         self.token = declare_alive(s, k.alive("plant"))
         self.late = 0
+        self.silence = arbiter.Silence()
+        self.max_missed = exp.max_missed if args.max_missed is None else args.max_missed
         self.actuator = exp.actuator
         self.saturated = 0  # ticks the actuator's limits cut u
         self.u_hold = float(args.safe_u)
@@ -145,6 +147,7 @@ class PlantService:
                       f"{self.args.fallback})", why)
         self.owner = owner
         self.epoch += 1
+        self.silence = arbiter.Silence()  # the new owner is judged from its first u
         self._status("switch", k, owner=owner or "", epoch=self.epoch, why=why)
 
     def _fallback_owner(self) -> str | None:
@@ -263,6 +266,13 @@ class PlantService:
                     u, late = arbiter.applied_u(got, self.owner, self.args.fallback, self.u_hold,
                                                 float(self.args.safe_u))
                     self.late += int(late)
+                    if self.owner is not None:
+                        self.silence = self.silence.after(got is not None)
+                        if self.silence.silent(self.max_missed):  # frozen: liveliness says alive
+                            gone = self.owner
+                            self._switch(k + 1, arbiter.fallback_owner(
+                                self.args.fallback, self.alive_ctrls, gone),
+                                f"{gone} missed {self.silence.missed} deadlines")
                 u, cut = self.actuator.apply(u)
                 self.saturated += cut
                 self.u_hold = u
@@ -315,6 +325,9 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--fallback", choices=arbiter.FALLBACKS, default="standby",
                    help="when the owner controller leaves the bus: hand the actuator to the first "
                         "standby controller (default), hold the last u, or apply --safe-u")
+    p.add_argument("--max-missed", type=int, default=None, metavar="N",
+                   help="realtime: hand the actuator on (--fallback) after N deadlines in a row "
+                        "without the owner's u (0: never; default [loop].max_missed, else 0.5 s)")
     p.add_argument("--wait-logger", action="store_true",
                    help="do not start before a logger is on the bus (`up` sets this)")
     p.add_argument("--startup-timeout", type=float, default=60.0, metavar="S",
