@@ -173,7 +173,6 @@ async def _session(port: int, endpoint: str) -> dict[str, Any]:
 
         # bad payloads on the bus: not msgpack (counted), and NaN (sent as null)
         with client_session(endpoint) as zs:
-            zs.put(f"{ROOT}/test/garbage", b"\xc1 not msgpack")
             nan_key = f"{ROOT}/test/nan"
             nan_payload = msgpack.packb({"k": 0, "t": 0.0, "x": math.nan})  # tick 0: never thinned
             zs.put(nan_key, nan_payload)
@@ -189,6 +188,17 @@ async def _session(port: int, endpoint: str) -> dict[str, Any]:
                 try:
                     out["nan"] = (await c.until(lambda f: f["kind"] == "data" and f["sub"] == nan_sub,
                                                 "test/nan data", 0.3))["msg"]
+                    break
+                except AssertionError:
+                    pass
+            # the garbage once this session is known to deliver, then a NaN behind it: one
+            # session's puts reach a subscriber in order, so the garbage is in when it is
+            zs.put(f"{ROOT}/test/garbage", b"\xc1 not msgpack")
+            for _ in range(100):
+                zs.put(nan_key, nan_payload)
+                try:
+                    await c.until(lambda f: f["kind"] == "data" and f["sub"] == nan_sub,
+                                  "test/nan data after the garbage", 0.3)
                     break
                 except AssertionError:
                     pass

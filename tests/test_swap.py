@@ -196,7 +196,7 @@ def test_realtime_crash_handover_adopts_the_newest_state(tmp_path: Path, short_e
     assert r["k_dead"] <= r["k_kill"] + 1  # its u of the tick it was signalled in, at most
     (sw,) = r["switch"]
     assert sw["owner"] == "fast" and sw["epoch"] == 1
-    assert ("slow left the bus" if sig == signal.SIGKILL else "slow missed") in sw["why"]
+    assert ("slow left the bus" if sig == signal.SIGKILL else "slow silent for 20") in sw["why"]
     held = r["k_first"] - r["k_dead"]
     assert held <= (50 if sig == signal.SIGKILL else max_missed + 50), r["plant_log"]
     # the held ticks explain the step: at most the calm loop's largest change per tick, per tick

@@ -99,14 +99,15 @@ def applied_u(got: float | None, owner: str | None, policy: str, u_hold: float,
 
 @dataclass(frozen=True)
 class Silence:
-    """Realtime: the deadlines in a row the owner missed, counted once it was first heard in its
+    """Realtime: the deadlines in a row at which nothing at all came from the owner (a late u
+    counts as heard: a slow owner is not a frozen one), counted once it was first heard in its
     epoch (a controller still starting up is not silent, it is not there yet)."""
 
     heard: bool = False
     missed: int = 0
 
-    def after(self, got_u: bool) -> Silence:
-        if got_u:
+    def after(self, heard: bool) -> Silence:
+        if heard:
             return Silence(True, 0)
         return Silence(True, self.missed + 1) if self.heard else self
 

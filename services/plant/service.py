@@ -105,6 +105,7 @@ class PlantService:
         self.token = declare_alive(s, k.alive("plant"))
         self.late = 0
         self.silence = arbiter.Silence()
+        self.heard = False  # realtime: a u of the owner's epoch came since the last deadline
         self.max_missed = exp.max_missed if args.max_missed is None else args.max_missed
         self.actuator = exp.actuator
         self.saturated = 0  # ticks the actuator's limits cut u
@@ -212,6 +213,7 @@ class PlantService:
             msg = self._decode_u(sample)
             if msg is None:
                 continue
+            self.heard = True  # the owner answers, if late: slow, not frozen
             if msg["k"] == k:
                 got = msg["u"]
             else:
@@ -262,17 +264,18 @@ class PlantService:
                     resender.disarm()
                 else:
                     pacer.wait()
+                    self.heard = False
                     got = self._latest_u(k) if self.owner is not None else None
                     u, late = arbiter.applied_u(got, self.owner, self.args.fallback, self.u_hold,
                                                 float(self.args.safe_u))
                     self.late += int(late)
                     if self.owner is not None:
-                        self.silence = self.silence.after(got is not None)
-                        if self.silence.silent(self.max_missed):  # frozen: liveliness says alive
-                            gone = self.owner
-                            self._switch(k + 1, arbiter.fallback_owner(
-                                self.args.fallback, self.alive_ctrls, gone),
-                                f"{gone} missed {self.silence.missed} deadlines")
+                        self.silence = self.silence.after(self.heard)
+                        nxt = arbiter.fallback_owner(self.args.fallback, self.alive_ctrls, self.owner)
+                        if self.silence.silent(self.max_missed) and nxt is not None:
+                            # frozen (its token stays until the lease ends): a standby drives
+                            self._switch(k + 1, nxt, f"{self.owner} silent for "
+                                                     f"{self.silence.missed} deadlines")
                 u, cut = self.actuator.apply(u)
                 self.saturated += cut
                 self.u_hold = u
@@ -327,7 +330,7 @@ def add_args(p: argparse.ArgumentParser) -> None:
                         "standby controller (default), hold the last u, or apply --safe-u")
     p.add_argument("--max-missed", type=int, default=None, metavar="N",
                    help="realtime: hand the actuator on (--fallback) after N deadlines in a row "
-                        "without the owner's u (0: never; default [loop].max_missed, else 0.5 s)")
+                        "with nothing from the owner (0: never; default [loop].max_missed, else 0.5 s)")
     p.add_argument("--wait-logger", action="store_true",
                    help="do not start before a logger is on the bus (`up` sets this)")
     p.add_argument("--startup-timeout", type=float, default=60.0, metavar="S",
