@@ -24,11 +24,11 @@ def machine(command: str, load: tuple[float, float]) -> str:
             f"end {load[0]:.2f} / {load[1]:.2f}.")
 
 
-def write_section(heading: str, text: str) -> None:
-    doc = DOC.read_text()
+def write_section(heading: str, text: str, path: Path = DOC) -> None:
+    doc = path.read_text()
     pat = re.compile(rf"^{re.escape(heading)}\n.*?(?=^## |\Z)", re.S | re.M)
     if pat.search(doc):
         doc = pat.sub(lambda _: text + "\n", doc, count=1)
     else:
         doc = doc.rstrip("\n") + "\n\n" + text
-    DOC.write_text(doc.rstrip("\n") + "\n")
+    path.write_text(doc.rstrip("\n") + "\n")

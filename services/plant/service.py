@@ -106,6 +106,7 @@ class PlantService:
         self.late = 0
         self.silence = arbiter.Silence()
         self.heard = False  # realtime: a u of the owner's epoch came since the last deadline
+        self.silenced: set[str] = set()  # replaced for silence: no standby for a silence again
         self.max_missed = exp.max_missed if args.max_missed is None else args.max_missed
         self.actuator = exp.actuator
         self.saturated = 0  # ticks the actuator's limits cut u
@@ -151,6 +152,16 @@ class PlantService:
         self.silence = arbiter.Silence()  # the new owner is judged from its first u
         self._status("switch", k, owner=owner or "", epoch=self.epoch, why=why)
 
+    def _replace_silent(self, k: int) -> None:
+        """Frozen (its token stays until the lease ends): a standby drives, if one is left that
+        was never silent itself; it is not handed back, so an overloaded loop cannot ping-pong."""
+        gone = self.owner
+        nxt = arbiter.fallback_owner(self.args.fallback, self.alive_ctrls - self.silenced, gone)
+        if gone is None or nxt is None:
+            return
+        self.silenced.add(gone)
+        self._switch(k, nxt, f"{gone} silent for {self.silence.missed} deadlines")
+
     def _fallback_owner(self) -> str | None:
         return arbiter.fallback_owner(self.args.fallback, self.alive_ctrls, self.owner)
 
@@ -165,6 +176,7 @@ class PlantService:
             ch = dict(ch)
             owner = ch.pop("owner", None)
             if owner is not None and owner != self.owner:
+                self.silenced.discard(owner)  # asked for by name: trusted again
                 self._switch(k, owner, "requested")
             self.actuator = self.actuator.with_changes({n: ch.pop(n) for n in ACTUATOR_KEYS if n in ch})
             if ch:
@@ -271,11 +283,8 @@ class PlantService:
                     self.late += int(late)
                     if self.owner is not None:
                         self.silence = self.silence.after(self.heard)
-                        nxt = arbiter.fallback_owner(self.args.fallback, self.alive_ctrls, self.owner)
-                        if self.silence.silent(self.max_missed) and nxt is not None:
-                            # frozen (its token stays until the lease ends): a standby drives
-                            self._switch(k + 1, nxt, f"{self.owner} silent for "
-                                                     f"{self.silence.missed} deadlines")
+                        if self.silence.silent(self.max_missed):
+                            self._replace_silent(k + 1)
                 u, cut = self.actuator.apply(u)
                 self.saturated += cut
                 self.u_hold = u

@@ -1,0 +1,182 @@
+"""Benchmark (not a test): how fast and how bumpless the actuator changes hands, for a requested
+handover (`adaptlab set ... owner=fast`), the owner SIGKILLed (its liveliness token goes) and the
+owner SIGSTOPped (frozen: realtime sees it by ``max_missed`` deadlines with nothing from it,
+lockstep only when its lease ends), at 100 Hz and 1 kHz realtime and in lockstep. Every service
+is its own process on a loopback router (experiments/mrac_swap.toml: owner slow, γ 0.5; standby
+fast, γ 2). Prints a markdown section; ``--write`` puts it into docs/reliability.md as
+``## Handover numbers`` (replacing an older one).
+
+    .venv/bin/python bench/handover.py [--missed-s 0.05] [--write]
+
+Measures, from the run's MCAP: *handover* = ticks from the plant's tick when the signal (or the
+request) went out to the first tick whose applied u is the new owner's, and the same in ms of
+wall time from the signal to that u's arrival in the log; *jump* = |Δu| at that tick; *calm* =
+the largest |Δu| per tick over the 200 ticks before; *own gap* = how far the standby's own u was
+from the applied one (what a handover without adoption would jump).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import msgpack
+import numpy as np
+import zenoh
+from _doc import REPO, machine
+
+from services.logger.mcap_io import read_mcap
+
+HEADING = "## Handover numbers"
+DOC = REPO / "docs" / "reliability.md"
+ROOT = "adaptlab/mrac_swap"
+AT = 300  # the fault or request once the loop is past this tick
+
+
+def _port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _spawn(*args: str, log: Path | None = None) -> subprocess.Popen:
+    err = log.open("w") if log else subprocess.DEVNULL
+    return subprocess.Popen([sys.executable, "-m", "services", *args], cwd=REPO,
+                            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=err)
+
+
+def _toml(doc: dict[str, Any]) -> str:
+    sys.path.insert(0, str(REPO / "tests"))
+    from conftest import _dump  # the tests' small TOML writer: one copy
+
+    return _dump(doc)
+
+
+def one(tmp: Path, timing: str, ts: float, kind: str, max_missed: int) -> dict[str, Any]:
+    doc = tomllib.loads((REPO / "experiments" / "mrac_swap.toml").read_text())
+    ticks = AT + 500
+    doc["loop"].update(ts=ts, duration=ticks * ts, timing=timing, max_missed=max_missed)
+    doc["plant"].pop("events")
+    exp = tmp / f"{timing}_{ts}_{kind}.toml"
+    exp.write_text(_toml(doc))
+    out = exp.with_suffix(".mcap")
+    ep = f"tcp/127.0.0.1:{_port()}"
+    router = subprocess.Popen([sys.executable, "-m", "services", "router", "-l", ep], cwd=REPO,
+                              stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    assert router.stdout.readline().startswith("READY")
+    common = [str(exp), "-e", ep]
+    procs = {"logger": _spawn("logger", *common, "--out", str(out)),
+             "slow": _spawn("controller", *common, "--name", "slow"),
+             "fast": _spawn("controller", *common, "--name", "fast"),
+             "reference": _spawn("reference", *common)}
+    seen = [-1]
+    past = threading.Event()
+    k_sig = -1
+    try:
+        procs["plant"] = plant = _spawn("plant", *common, "--wait-logger", log=tmp / "plant.log")
+        conf = zenoh.Config()
+        conf.insert_json5("mode", '"client"')
+        conf.insert_json5("connect/endpoints", f'["{ep}"]')
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        with zenoh.open(conf) as s:
+            def on_y(smp: zenoh.Sample) -> None:
+                seen[0] = max(seen[0], msgpack.unpackb(smp.payload.to_bytes())["k"])
+                if seen[0] > AT:
+                    past.set()
+
+            sub = s.declare_subscriber(f"{ROOT}/plant/y", on_y)
+            assert past.wait(120), "the loop did not start"
+            k_sig = seen[0]
+            if kind == "requested":
+                (reply,) = list(s.get(f"{ROOT}/plant/config", payload=msgpack.packb({"owner": "fast"}),
+                                      timeout=5.0))
+                assert reply.ok is not None
+            else:
+                procs["slow"].send_signal(signal.SIGKILL if kind == "SIGKILL" else signal.SIGSTOP)
+            sub.undeclare()
+        assert plant.wait(600) == 0, (tmp / "plant.log").read_text()
+        procs["logger"].terminate()
+        procs["logger"].wait(60)
+    finally:
+        if kind == "SIGSTOP":
+            procs["slow"].send_signal(signal.SIGCONT)
+        for p in procs.values():
+            if p.poll() is None:
+                p.terminate()
+            p.wait(30)
+        router.terminate()
+        router.wait(10)
+    log = read_mcap(out)
+    us = {(m["controller"], m["k"]): m["u"] for m in log[f"{ROOT}/plant/u"]}
+    applied = {m["k"]: m["u"] for m in log[f"{ROOT}/plant/applied"]}
+    fast = [k for k, u in applied.items() if us.get(("fast", k)) == u and k > k_sig - 5]
+    k_first = min(fast)
+    u = np.array([applied[k] for k in sorted(applied)])
+    calm = np.abs(np.diff(u[k_sig - 200:k_sig]))
+    own = {m["k"]: m["u"] for m in log[f"{ROOT}/controller/fast/state"]}
+    why = [m.get("why") for m in log[f"{ROOT}/run/status"] if m.get("state") == "switch"]
+    return {"timing": timing, "rate": round(1 / ts), "kind": kind, "max_missed": max_missed,
+            "ticks": k_first - k_sig,
+            "ms": (k_first - k_sig) * ts * 1e3 if timing == "realtime" else math.nan,
+            "jump": abs(u[k_first] - u[k_first - 1]), "calm": float(calm.max()),
+            "own_gap": abs(own[k_first - 1] - u[k_first - 1]), "why": why}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--missed-s", type=float, default=0.05,
+                    help="[loop].max_missed as this much loop time (default 0.05 s: 5 ticks at "
+                         "100 Hz, 50 at 1 kHz)")
+    ap.add_argument("--write", action="store_true", help="put the section into docs/reliability.md")
+    args = ap.parse_args()
+    load0 = os.getloadavg()[0]
+    rows = []
+    with tempfile.TemporaryDirectory() as d:
+        tmp = Path(d)
+        for timing, ts in (("realtime", 0.01), ("realtime", 0.001), ("lockstep", 0.01)):
+            for kind in ("requested", "SIGKILL", "SIGSTOP"):
+                r = one(tmp, timing, ts, kind, max(1, round(args.missed_s / ts)))
+                rows.append(r)
+                print(r, file=sys.stderr)
+    lines = [HEADING, "", machine(f"bench/handover.py --missed-s {args.missed_s:g}",
+                                  (load0, os.getloadavg()[0])), "",
+             f"experiments/mrac_swap.toml without its scheduled handover, every service its own "
+             f"process on a loopback router; the fault or request once the loop is past tick {AT}; "
+             f"`[loop].max_missed` = {args.missed_s:g} s of deadlines. *handover*: ticks from the "
+             "plant's tick at the signal (or request) to the first tick whose applied u is the "
+             "standby's (realtime: also in ms of loop time); *jump*: |Δu| there; *calm*: the "
+             "largest |Δu| per tick over the 200 ticks before; *own gap*: |the standby's own u − "
+             "the applied u| just before, the jump a handover without adoption would make.", "",
+             "| timing | rate | handover | ticks | ms | jump V | calm V/tick | own gap V | why |",
+             "|---|---:|---|---:|---:|---:|---:|---:|---|"]
+    for r in rows:
+        ms = f"{r['ms']:.0f}" if math.isfinite(r["ms"]) else "-"
+        lines.append(f"| {r['timing']} | {r['rate']} Hz | {r['kind']} | {r['ticks']} | {ms} | "
+                     f"{r['jump']:.4f} | {r['calm']:.4f} | {r['own_gap']:.3f} | "
+                     f"{'; '.join(w for w in r['why'] if w)} |")
+    lines += ["", "Lockstep has no deadline: a frozen owner holds the loop until its liveliness "
+              "lease ends (`transport/link/tx/lease: 1000` in deploy/service.json5, about 0.75 s), "
+              "then the standby takes the same tick; nothing is lost and no tick is held. Rerun "
+              "`bench/handover.py --write` to refresh this section.", ""]
+    text = "\n".join(lines)
+    print(text)
+    if args.write:
+        from _doc import write_section
+
+        write_section(HEADING, text, DOC)
+        print(f"wrote {DOC.relative_to(REPO)}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
