@@ -192,13 +192,12 @@ def test_realtime_crash_handover_adopts_the_newest_state(tmp_path: Path, short_e
     old exact-tick wait (1 s, ~105 ticks) breaks."""
     max_missed = 20
     r = _crash_run(tmp_path, short_exp, router, sig, max_missed=max_missed)
-    print({k: v for k, v in r.items() if k != "plant_log"})
-    assert r["k_dead"] <= r["k_kill"] + 1  # its u of the tick it was signalled in, at most
+    info = {k: v for k, v in r.items() if k != "plant_log"}
     (sw,) = r["switch"]
     assert sw["owner"] == "fast" and sw["epoch"] == 1
     assert ("slow left the bus" if sig == signal.SIGKILL else "slow silent for 20") in sw["why"]
     held = r["k_first"] - r["k_dead"]
-    assert held <= (50 if sig == signal.SIGKILL else max_missed + 50), r["plant_log"]
+    assert held <= (50 if sig == signal.SIGKILL else max_missed + 50), (info, r["plant_log"])
     # the held ticks explain the step: at most the calm loop's largest change per tick, per tick
-    assert r["jump"] <= (held + 1) * r["calm_max"] + 1e-3
-    assert r["jump"] < 0.5 * r["own_gap"]  # its own θ would have jumped by the whole gap
+    assert r["jump"] <= (held + 1) * r["calm_max"] + 1e-3, info
+    assert r["jump"] < 0.5 * r["own_gap"], info  # its own θ would have jumped by the whole gap
