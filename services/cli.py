@@ -71,6 +71,13 @@ def build_parser() -> argparse.ArgumentParser:
     _exp_args(p)
     launcher.add_args(p)
 
+    from services import secure
+    p = sub.add_parser("certs", help="a lab CA and one certificate per service and the operator "
+                                     "(secure mode, docs/deploy.md)",
+                       description="Write a lab CA and an mTLS certificate per identity into DIR; "
+                                   "with --experiment also the router's config with the access control.")
+    secure.add_args(p)
+
     p = sub.add_parser("simulate", help="run the experiment in one process, no bus")
     _exp_args(p)
     p.add_argument("--out", metavar="RUN.mcap", help="write the same log the bus run would")
@@ -175,6 +182,7 @@ def main(argv: list[str] | None = None) -> int:
         from services.foxglove import bridge
         return bridge.main(argv[1:])
     args = build_parser().parse_args(argv)
+    from services.core.bus import SecureModeError
     try:
         return _dispatch(args)
     except ExperimentError as exc:
@@ -188,6 +196,9 @@ def main(argv: list[str] | None = None) -> int:
     except ConnectionError as exc:
         print(f"adaptlab: {exc}", file=sys.stderr)
         return 3
+    except SecureModeError as exc:
+        print(f"adaptlab: {exc}", file=sys.stderr)
+        return 2
     except NotALog as exc:
         print(f"adaptlab: {exc}", file=sys.stderr)
         return 2
@@ -213,6 +224,9 @@ def _dispatch(args: argparse.Namespace) -> int:
     if cmd == "up":
         from services import launcher
         return launcher.main(load_experiment(args), args)
+    if cmd == "certs":
+        from services import secure
+        return secure.main(args, load(args.experiment) if args.experiment else None)
     if cmd == "simulate":
         from services import tools
         return tools.simulate_cmd(load_experiment(args), args)

@@ -29,6 +29,11 @@ def main(args: argparse.Namespace) -> int:
     listen = args.listen or (None if args.zconfig else [bus.DEFAULT_ENDPOINT])
     conf = bus.make_config(file=args.zconfig, mode="router", listen=listen, connect=None)
     eps = json.loads(conf.get_json("listen/endpoints"))
+    eps = eps.get("router", []) if isinstance(eps, dict) else eps
+    if json.loads(conf.get_json("access_control/enabled")) and not all(e.startswith("tls/") for e in eps):
+        # identities come from the TLS handshake: a tcp/ listener would let anyone in as "everyone"
+        log.error("access control needs tls/ listen endpoints only, got %s", ", ".join(eps))
+        return 2
     try:
         s = zenoh.open(conf)
     except zenoh.ZError as exc:

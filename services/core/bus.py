@@ -2,6 +2,8 @@
 
 Precedence (lowest first): zenoh defaults, the json5 file (``-c``; ``up`` passes
 ``deploy/service.json5``), the experiment's ``[bus]`` table, the flags ``-m/-e/-l``.
+Secure mode (``--tls-ca/--tls-cert/--tls-key``): mTLS to a router that applies an access control
+(services/core/acl.py); client mode only, since peers would talk past the router's checks.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ import logging
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +25,7 @@ from services.core.codec import ENCODING
 log = logging.getLogger("adaptlab.bus")
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+DEFAULT_TLS_ENDPOINT = "tls/127.0.0.1:7447"
 REPO_DEPLOY = Path(__file__).resolve().parents[2] / "deploy"
 
 
@@ -38,11 +42,48 @@ def add_bus_flags(p: argparse.ArgumentParser) -> None:
                    help="Zenoh json5 config file (e.g. deploy/service.json5)")
     g.add_argument("--connect-timeout", type=float, default=30.0, metavar="S",
                    help="give up when the router cannot be reached for this long (default 30 s)")
+    g.add_argument("--tls-ca", metavar="CA.pem",
+                   help="secure mode: the lab CA (`adaptlab certs`); with --tls-cert/--tls-key, "
+                        "mTLS to a tls/ router endpoint, client mode only (docs/deploy.md)")
+    g.add_argument("--tls-cert", metavar="ID.pem", help="secure mode: this service's certificate")
+    g.add_argument("--tls-key", metavar="ID.key", help="secure mode: this service's private key")
+
+
+class SecureModeError(ValueError):
+    """A secure-mode setting that would open a hole (peer mode, a plain endpoint) or is incomplete."""
+
+
+@dataclass(frozen=True)
+class Tls:
+    """mTLS files: the CA that signed every certificate, and this process's own pair."""
+    ca: str
+    cert: str
+    key: str
+
+
+def tls_from_args(args: argparse.Namespace) -> Tls | None:
+    given = [getattr(args, n, None) for n in ("tls_ca", "tls_cert", "tls_key")]
+    if not any(given):
+        return None
+    if not all(given):
+        raise SecureModeError("secure mode needs all three of --tls-ca, --tls-cert and --tls-key")
+    for f in given:
+        if not Path(f).is_file():
+            raise SecureModeError(f"secure mode: no such file {f}")
+    return Tls(*given)
+
+
+def _insert_tls(conf: zenoh.Config, tls: Tls) -> None:
+    tree = {"root_ca_certificate": tls.ca, "enable_mtls": True,
+            "connect_certificate": tls.cert, "connect_private_key": tls.key}
+    for name, value in tree.items():
+        conf.insert_json5(f"transport/link/tls/{name}", json.dumps(value))
 
 
 def make_config(*, file: str | None = None, mode: str | None = None,
                 connect: list[str] | None = None, listen: list[str] | None = None,
-                bus: dict[str, Any] | None = None, default_mode: str = "client") -> zenoh.Config:
+                bus: dict[str, Any] | None = None, default_mode: str = "client",
+                tls: Tls | None = None) -> zenoh.Config:
     conf = zenoh.Config.from_file(file) if file else zenoh.Config()
     bus = bus or {}
     if not file:
@@ -55,18 +96,38 @@ def make_config(*, file: str | None = None, mode: str | None = None,
         conf.insert_json5("mode", json.dumps(mode))
     connect = connect or bus.get("connect")
     if not connect and not file and mode != "router":
-        connect = [DEFAULT_ENDPOINT]
+        connect = [DEFAULT_TLS_ENDPOINT if tls else DEFAULT_ENDPOINT]
     if connect:
         conf.insert_json5("connect/endpoints", json.dumps(connect))
     listen = listen or (bus.get("listen") if mode == "router" else None)
     if listen:
         conf.insert_json5("listen/endpoints", json.dumps(listen))
+    if tls:
+        _check_secure(conf)
+        _insert_tls(conf, tls)
     return conf
+
+
+def _check_secure(conf: zenoh.Config) -> None:
+    """Client mode and tls/ endpoints only: a peer meshes with other peers directly, past the
+    router's access control, and a tcp/ link would carry no identity."""
+    mode = json.loads(conf.get_json("mode"))
+    if mode != "client":
+        raise SecureModeError(f"secure mode is client-only (a {mode} talks to peers directly, past "
+                              "the router's access control); drop -m/--mode or [bus] mode")
+    for ep in _endpoints(conf, "connect") + _endpoints(conf, "listen"):
+        if not str(ep).startswith("tls/"):
+            raise SecureModeError(f"secure mode: endpoint {ep} is not tls/ (e.g. tls/127.0.0.1:7447)")
+
+
+def _endpoints(conf: zenoh.Config, which: str) -> list[str]:
+    eps = json.loads(conf.get_json(f"{which}/endpoints"))
+    return eps.get("client", []) if isinstance(eps, dict) else eps  # per-mode values are a map
 
 
 def config_from_args(args: argparse.Namespace, bus: dict[str, Any] | None = None) -> zenoh.Config:
     return make_config(file=args.zconfig, mode=args.zmode, connect=args.connect or None,
-                       listen=args.listen or None, bus=bus)
+                       listen=args.listen or None, bus=bus, tls=tls_from_args(args))
 
 
 def endpoints_of(conf: zenoh.Config) -> str:

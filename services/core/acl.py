@@ -1,0 +1,87 @@
+"""The router's access control for one experiment, generated from it (never a hand-kept list).
+
+Default deny; subjects are certificate common names (mTLS, services/core/certs.py):
+- everyone may subscribe (samples, liveliness, liveliness queries) under ``adaptlab/<loop>/**``;
+- the plant alone puts the plant's keys (y, applied, truth, clock, timing) and run/status;
+- controller ``<name>`` puts ``plant/u``, its own ``controller/<name>/*``, its token
+  ``alive/controller/<name>``; the others likewise their own keys and token;
+- each service answers queries on its own ``<service>/config`` only, and only the operator may
+  query config keys (the one exception: a precompensator reads the reference's window).
+Two rules of Zenoh's access control shape this (docs/deploy.md): a subscription passes only if a
+rule's key list contains its key expression, and the router forwards samples and declarations
+only where an egress rule allows them, so the delivery rules are egress for everyone.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from services.core.certs import OPERATOR, identity
+from services.core.experiment import Experiment
+from services.core.keys import Keys
+
+INGRESS, EGRESS = "ingress", "egress"
+
+
+def services_of(exp: Experiment) -> list[str]:
+    """Every service of the experiment by its liveliness name (``controller/<name>``, ...)."""
+    out = ["plant", "reference", "logger"] + [f"controller/{c.name}" for c in exp.controllers]
+    if exp.precomp is not None:
+        out.append(f"precomp/{exp.precomp.name}")
+    return out
+
+
+def identities_of(exp: Experiment) -> list[str]:
+    """The certificate names a deployment of the experiment needs (the router's aside)."""
+    return [identity(s) for s in services_of(exp)] + [OPERATOR]
+
+
+def _puts(service: str) -> list[str]:
+    """Keys (after ``adaptlab/<loop>/``) that ``service`` publishes."""
+    if service == "plant":
+        return ["plant/y", "plant/applied", "plant/truth", "plant/clock", "plant/timing",
+                "run/status", "rejects/plant"]
+    if service.startswith("controller/"):
+        return ["plant/u", f"{service}/*", f"rejects/{service}"]
+    if service.startswith("precomp/"):
+        return [f"{service}/*", f"rejects/{service}"]
+    if service == "reference":
+        return ["reference/r", "rejects/reference"]
+    return [f"rejects/{service}"]  # the logger
+
+
+def _rule(rid: str, messages: list[str], flows: list[str], keys: list[str]) -> dict[str, Any]:
+    return {"id": rid, "messages": messages, "flows": flows, "permission": "allow", "key_exprs": keys}
+
+
+def acl_for(exp: Experiment) -> dict[str, Any]:
+    """Zenoh's ``access_control`` table for a router serving the experiment's loop."""
+    root = Keys(exp.loop).root
+    under = [f"{root}/**"]
+    rules = [
+        _rule("read", ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"],
+              [INGRESS, EGRESS], under),
+        # what the router hands on to others: samples, tokens, replies, queries to queryables
+        _rule("deliver", ["put", "delete", "liveliness_token", "reply", "query", "declare_queryable"],
+              [EGRESS], under),
+        _rule("operate", ["query"], [INGRESS], [f"{root}/**/config"]),
+    ]
+    subjects: list[dict[str, Any]] = [{"id": "everyone"},
+                                      {"id": OPERATOR, "cert_common_names": [OPERATOR]}]
+    policies = [{"id": "everyone", "rules": ["read", "deliver"], "subjects": ["everyone"]},
+                {"id": OPERATOR, "rules": ["operate"], "subjects": [OPERATOR]}]
+    for svc in services_of(exp):
+        ident = identity(svc)
+        own = [f"own-{ident}"]
+        rules.append(_rule(own[0], ["put", "delete"], [INGRESS], [f"{root}/{k}" for k in _puts(svc)]))
+        rules.append(_rule(f"token-{ident}", ["liveliness_token"], [INGRESS], [f"{root}/alive/{svc}"]))
+        rules.append(_rule(f"serve-{ident}", ["declare_queryable", "reply"], [INGRESS],
+                           [f"{root}/{svc}/config"]))
+        own += [f"token-{ident}", f"serve-{ident}"]
+        if svc.startswith("precomp/"):  # m must fit the reference's window (services/precomp)
+            rules.append(_rule(f"window-{ident}", ["query"], [INGRESS], [f"{root}/reference/config"]))
+            own.append(f"window-{ident}")
+        subjects.append({"id": ident, "cert_common_names": [ident]})
+        policies.append({"id": ident, "rules": own, "subjects": [ident]})
+    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
+            "policies": policies}
