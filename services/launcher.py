@@ -19,7 +19,10 @@ import time
 from pathlib import Path
 from typing import IO
 
+from services import secure
 from services.core import bus, codec
+from services.core.acl import identities_of
+from services.core.certs import CA, OPERATOR, ROUTER, identity, lab_certs, write_certs
 from services.core.experiment import Experiment, ExperimentError
 from services.core.keys import Keys
 from services.core.runtime import Stop, alive_names, install_stop_handlers
@@ -48,6 +51,11 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--port", type=int, default=None,
                    help="port of the embedded router on 127.0.0.1 (0 = pick a free one; "
                         "default: the experiment's [bus].listen, else 7447)")
+    p.add_argument("--secure", action="store_true",
+                   help="mTLS and the router's access control (docs/deploy.md): certificates in "
+                        "<out>.logs/certs/ (or --certs), a tls/ router, every service its own identity")
+    p.add_argument("--certs", metavar="DIR",
+                   help="with --secure: use the certificates of `adaptlab certs DIR --experiment EXP`")
     p.add_argument("--no-logger", action="store_true", help="run without the logger")
     p.add_argument("--foxglove", nargs="?", type=int, const=8765, metavar="PORT",
                    help="also start the live view, `adaptlab foxglove`, on ws://127.0.0.1:PORT "
@@ -145,6 +153,11 @@ def main(exp: Experiment, args: argparse.Namespace) -> int:
     if args.zmode not in ("client", "peer"):
         raise ExperimentError(f"up: -m/--mode: expected client or peer, got {args.zmode!r}")
     args.peer = args.peer or args.zmode == "peer"
+    if args.secure and args.peer:
+        raise ExperimentError("up --secure is client-only: peers talk to each other directly, past "
+                              "the router's access control (docs/deploy.md)")
+    if args.certs and not args.secure:
+        raise ExperimentError("up --certs DIR goes with --secure")
     if args.foxglove is not None:
         from services.foxglove.bridge import port_problem
         if why := port_problem("127.0.0.1", args.foxglove):
@@ -158,14 +171,19 @@ def main(exp: Experiment, args: argparse.Namespace) -> int:
                                 else None)
     svc_conf = ["-c", svc_file] if svc_file else []
     keys = Keys(exp.loop)
+    certs = _certs(exp, args, logdir) if args.secure else None
     rc = 1
     try:
         if args.router:
             endpoint = args.router
         else:
             port = args.port if args.port is not None else _exp_port(exp)
-            endpoint = args.listen or f"tcp/127.0.0.1:{port or free_port()}"
+            scheme = "tls" if certs else "tcp"
+            endpoint = args.listen or f"{scheme}/127.0.0.1:{port or free_port()}"
             rconf = ["-c", str(DEPLOY / "router.json5")] if (DEPLOY / "router.json5").exists() else []
+            if certs:
+                rconf = ["-c", str(secure.write_router_config(logdir / secure.ROUTER_CONFIG, exp,
+                                                              certs, [endpoint]))]
             r = kids.start("router", ["router", *rconf, "-l", endpoint], stdout=subprocess.PIPE)
             line = r.stdout.readline().decode() if r.stdout else ""
             if not line.startswith("READY"):
@@ -174,24 +192,30 @@ def main(exp: Experiment, args: argparse.Namespace) -> int:
                       file=sys.stderr)
                 return 1
         common = [*svc_conf, "-e", endpoint] + (["-m", "peer"] if args.peer else [])
+
+        def bus_args(service: str) -> list[str]:  # secure: each service with its own identity
+            return common + (secure.tls_flags(certs, identity(service)) if certs else [])
+
+        me = secure.tls_of(certs, OPERATOR) if certs else None  # the launcher's own sessions
         if not args.no_logger:
-            kids.start("logger", ["logger", *exp_args, *common, "--out", str(out)])
+            kids.start("logger", ["logger", *exp_args, *bus_args("logger"), "--out", str(out)])
         if args.foxglove is not None:
-            kids.start("foxglove", ["foxglove", exp.loop, *common, "--port", str(args.foxglove),
-                                    "--wait", "120"])
+            kids.start("foxglove", ["foxglove", exp.loop, *bus_args(OPERATOR),
+                                    "--port", str(args.foxglove), "--wait", "120"])
         realtime = (args.run_mode or exp.mode) == "realtime"
         rf_wait = ["--rf-wait", str(exp.ts / 4)] if realtime else []
         for c in exp.controllers:
-            kids.start(f"controller/{c.name}",
-                       ["controller", *exp_args, *common, "--name", c.name, *rf_wait])
-        kids.start("reference", ["reference", *exp_args, *common])
+            svc = f"controller/{c.name}"
+            kids.start(svc, ["controller", *exp_args, *bus_args(svc), "--name", c.name, *rf_wait])
+        kids.start("reference", ["reference", *exp_args, *bus_args("reference")])
         pre = exp.precomp_on
         if pre is not None:
-            kids.start(f"precomp/{pre.name}", ["precomp", *exp_args, *common])
+            svc = f"precomp/{pre.name}"
+            kids.start(svc, ["precomp", *exp_args, *bus_args(svc)])
             # before the plant's tick 0, so the controller uses rf from the first tick (simulate)
-            if not _wait_token(kids, endpoint, keys, f"precomp/{pre.name}"):
-                return kids.dead().get(f"precomp/{pre.name}") or 1  # 2: bad [precomp] for the bus
-        plant_args = ["plant", *exp_args, *common]
+            if not _wait_token(kids, endpoint, keys, svc, me):
+                return kids.dead().get(svc) or 1  # 2: bad [precomp] for the bus
+        plant_args = ["plant", *exp_args, *bus_args("plant")]
         if args.run_mode:
             plant_args += ["--timing", args.run_mode]
         if not args.no_logger:
@@ -201,7 +225,7 @@ def main(exp: Experiment, args: argparse.Namespace) -> int:
         print(f"adaptlab: loop {exp.loop!r}, {exp.ticks} ticks of {exp.ts} s, "
               f"{args.run_mode or exp.mode} mode, router {endpoint}, logs in {logdir}/",
               file=sys.stderr)
-        rc = _watch(exp, kids, endpoint, keys, args)
+        rc = _watch(exp, kids, endpoint, keys, args, me)
     except (Stop, KeyboardInterrupt):
         print("\nadaptlab: interrupted; stopping the services", file=sys.stderr)
         rc = 130
@@ -227,8 +251,23 @@ def main(exp: Experiment, args: argparse.Namespace) -> int:
     return rc
 
 
-def _wait_token(kids: Children, endpoint: str, keys: Keys, service: str) -> bool:
-    with bus.session(bus.make_config(connect=[endpoint]), "launcher", 10.0) as s:
+def _certs(exp: Experiment, args: argparse.Namespace, logdir: Path) -> Path:
+    """The run's certificates: --certs DIR as given (checked), else a fresh lab CA in the logs."""
+    if args.certs:
+        d = Path(args.certs)
+        missing = [f"{i}.{x}" for i in [ROUTER, *identities_of(exp)] for x in ("pem", "key")
+                   if not (d / f"{i}.{x}").is_file()]
+        if missing or not (d / f"{CA}.pem").is_file():
+            raise ExperimentError(f"up --certs {d}: missing {', '.join(missing) or 'ca.pem'}; "
+                                  f"write them with `adaptlab certs {d} --experiment {exp.path}`")
+        return d
+    d = logdir / "certs"
+    write_certs(d, lab_certs(identities_of(exp)))
+    return d
+
+
+def _wait_token(kids: Children, endpoint: str, keys: Keys, service: str, tls: bus.Tls | None) -> bool:
+    with bus.session(bus.make_config(connect=[endpoint], tls=tls), "launcher", 10.0) as s:
         deadline = time.monotonic() + 60.0
         while service not in alive_names(s, keys.alive(), f"{keys.root}/alive/"):
             if service in kids.dead() or time.monotonic() > deadline:
@@ -246,9 +285,9 @@ def _exp_port(exp: Experiment) -> int | None:
 
 
 def _watch(exp: Experiment, kids: Children, endpoint: str, keys: Keys,
-           args: argparse.Namespace) -> int:
+           args: argparse.Namespace, tls: bus.Tls | None) -> int:
     """Follow the run's status until the plant is done; fail fast if a service dies."""
-    conf = bus.make_config(connect=[endpoint])
+    conf = bus.make_config(connect=[endpoint], tls=tls)
     t0 = time.monotonic()
     last = [0.0, 0.0]
     with bus.session(conf, "launcher", 10.0) as s:
