@@ -15,7 +15,7 @@ from pathlib import Path
 import msgpack
 import numpy as np
 import pytest
-from conftest import adaptlab, free_port, spawn, wait_past_tick
+from conftest import EXPERIMENTS, REPO, adaptlab, free_port, spawn, wait_past_tick
 
 from services.core import bus
 from services.core.certs import Pem, issue, lab_certs, write_certs
@@ -152,3 +152,13 @@ def test_intruders_cannot_drive_configure_or_impersonate(tmp_path: Path, short_e
     assert {m["source"] for m in applied} <= {"slow", ""}
     assert all(m["b"] == 1.01 for m in log["adaptlab/mrac_swap/plant/truth"])
     assert not answered
+
+
+def test_deploy_example_has_the_generated_access_control():
+    """deploy/secure/router.json5 is an example of what `adaptlab certs --experiment` writes."""
+    from services.core.acl import acl_for
+
+    text = (REPO / "deploy" / "secure" / "router.json5").read_text()
+    doc = json.loads("\n".join(ln for ln in text.splitlines() if not ln.lstrip().startswith("//")))
+    assert doc["access_control"] == acl_for(load(EXPERIMENTS / "mrac_demo.toml")), \
+        "regenerate deploy/secure/router.json5 (its header says how)"
