@@ -158,6 +158,9 @@ def main(exp: Experiment, args: argparse.Namespace) -> int:
                               "the router's access control (docs/deploy.md)")
     if args.certs and not args.secure:
         raise ExperimentError("up --certs DIR goes with --secure")
+    if args.secure and args.router and not args.certs:
+        raise ExperimentError("up --secure --router ENDPOINT: pass --certs DIR, the certificates "
+                              "that router trusts (fresh ones would come from another CA)")
     if args.foxglove is not None:
         from services.foxglove.bridge import port_problem
         if why := port_problem("127.0.0.1", args.foxglove):
