@@ -45,6 +45,17 @@ def test_secure_lockstep_loop_equals_simulate(tmp_path: Path, short_exp):
     assert (tmp_path / "secure.logs" / "certs" / "plant.key").stat().st_mode & 0o077 == 0
 
 
+def test_secure_precomp_reads_the_reference_window(tmp_path: Path, short_exp):
+    """The precompensator's one query (the reference's window) passes the access control."""
+    exp_path = short_exp("precomp_sim.toml", loop={"duration": 10.0})
+    out = tmp_path / "pre.mcap"
+    adaptlab("up", str(exp_path), "--secure", "--port", "0", "--out", str(out))
+    sim = simulate(load(exp_path))
+    u = {m["k"]: m["u"] for m in read_mcap(out)["adaptlab/precomp/plant/applied"]}
+    assert np.array_equal([u[k] for k in range(len(sim.u))], sim.u)
+    assert "did not say its window" not in (tmp_path / "pre.logs" / "precomp_precomp.log").read_text()
+
+
 def test_secure_mode_is_client_only(tmp_path: Path):
     exp = "experiments/mrac_demo.toml"
     adaptlab("certs", str(tmp_path), "--services", "plant")
