@@ -5,7 +5,7 @@ alternate within every round; medians over rounds). The sweep: experiments/mrac_
 diverge and stop early, as in a real sweep. Prints a markdown section; ``--write`` puts it into
 docs/benchmarks.md as ``## Sweep throughput`` (replacing an older one).
 
-    .venv/bin/python bench/sweep_rate.py [--rounds 3] [--runs 240] [--write]
+    .venv/bin/python bench/sweep_rate.py [--rounds 3] [--runs 2000] [--write]
 """
 
 from __future__ import annotations
@@ -138,7 +138,7 @@ def section(res: dict[str, list[float]], start: float, diverged: int, rounds: in
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--rounds", type=int, default=3)
-    ap.add_argument("--runs", type=int, default=240)
+    ap.add_argument("--runs", type=int, default=2000)
     ap.add_argument("--write", action="store_true", help="put the section into docs/benchmarks.md")
     args = ap.parse_args()
     load0 = os.getloadavg()[0]
