@@ -126,8 +126,8 @@ def section(res: dict[str, list[float]], start: float, diverged: int, rounds: in
         lines.append(f"| {labels.get(k, k)} | {1 / v:,.0f} | {v * 1e3:.2f} | {over} | {rel} |")
     lines += ["", f"A run costs {med['in_process'] / med['bare']:.1f} times the bare kernel: the "
               "parse and validation of the experiment (it builds the plant and controller once to "
-              "check them, then `simulate` builds them again), the reference evaluated tick by tick "
-              "in Python, and the step metrics. On 2 cores the pool gives "
+              "check them, then `simulate` builds them again), the reference as a vector "
+              "(`Reference.series`) and the step metrics, all in Python. On 2 cores the pool gives "
               f"{med['1 worker'] / med['2 workers']:.2f} times one worker and Dask "
               f"{med['1 worker'] / med['dask 2 workers']:.2f}; the parent process (table, progress, "
               "and for Dask the scheduler) shares the same two cores. Rerun "
