@@ -174,7 +174,15 @@ def _crash_run(tmp_path: Path, short_exp, router: str, sig: signal.Signals, max_
     u = np.array([applied[k] for k in sorted(applied)])
     calm = np.abs(np.diff(u[k_dead - 200:k_dead]))
     own = by_k(log[f"{ROOT}/controller/fast/state"], "u")
-    return {"k_kill": k_kill, "k_dead": k_dead, "k_first": k_first, "jump": abs(u[k_first] - u[k_first - 1]),
+    # the same loop with a requested handover at that tick, in `simulate`: its step in u is what
+    # changing between these two controllers costs anyway (their γ differ)
+    from dataclasses import replace as _replace
+
+    from services.core.experiment import Event
+    exp = load(exp_path)
+    req = simulate(_replace(exp, plant_events=(Event(k_first * exp.ts, {"owner": "fast"}),)))
+    return {"requested_jump": abs(req.u[k_first] - req.u[k_first - 1]),
+            "k_kill": k_kill, "k_dead": k_dead, "k_first": k_first, "jump": abs(u[k_first] - u[k_first - 1]),
             "calm_p99": float(np.percentile(calm, 99)), "calm_max": float(calm.max()),
             "own_gap": abs(own[k_first - 1] - u[k_first - 1]),
             "switch": [m for m in log[f"{ROOT}/run/status"] if m.get("state") == "switch"],
@@ -193,11 +201,13 @@ def test_realtime_crash_handover_adopts_the_newest_state(tmp_path: Path, short_e
     max_missed = 20
     r = _crash_run(tmp_path, short_exp, router, sig, max_missed=max_missed)
     info = {k: v for k, v in r.items() if k != "plant_log"}
+    print(info)
     (sw,) = r["switch"]
     assert sw["owner"] == "fast" and sw["epoch"] == 1
     assert ("slow left the bus" if sig == signal.SIGKILL else "slow silent for 20") in sw["why"]
     held = r["k_first"] - r["k_dead"]
     assert held <= (50 if sig == signal.SIGKILL else max_missed + 50), (info, r["plant_log"])
-    # the held ticks explain the step: at most the calm loop's largest change per tick, per tick
-    assert r["jump"] <= (held + 1) * r["calm_max"] + 1e-3, info
+    # no larger than a requested handover's (simulate) plus what the held ticks explain: the
+    # calm loop's largest change per tick, per tick held and one more (realtime is not simulate)
+    assert r["jump"] <= r["requested_jump"] + (held + 1) * r["calm_max"] + 1e-3, info
     assert r["jump"] < 0.5 * r["own_gap"], info  # its own θ would have jumped by the whole gap
