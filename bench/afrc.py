@@ -15,7 +15,6 @@ import argparse
 import math
 import os
 import platform
-import re
 import statistics
 import subprocess
 import sys
@@ -24,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 import scipy
+from _doc import write_section
 
 from services.algorithms.controllers.afrc import AfrcController
 from services.algorithms.plants.fopdt import FopdtPlant
@@ -145,16 +145,6 @@ def section(rows: list[dict], rounds: int, steps: int, load: tuple[float, float]
     return "\n".join(lines)
 
 
-def write(text: str) -> None:
-    doc = DOC.read_text()
-    pat = re.compile(rf"^{re.escape(HEADING)}\n.*?(?=^## |\Z)", re.S | re.M)
-    if pat.search(doc):
-        doc = pat.sub(lambda _: text + "\n", doc, count=1)
-    else:
-        doc = doc.rstrip("\n") + "\n\n" + text
-    DOC.write_text(doc.rstrip("\n") + "\n")
-
-
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--rounds", type=int, default=5)
@@ -166,7 +156,7 @@ def main() -> int:
     text = section(rows, args.rounds, args.steps, (load0, os.getloadavg()[0]))
     print(text)
     if args.write:
-        write(text)
+        write_section(HEADING, text)
         print(f"wrote {DOC.relative_to(REPO)}", file=sys.stderr)
     return 0
 
