@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import os
+import signal
 
 import msgpack
 import numpy as np
@@ -151,3 +153,29 @@ def test_codec_round_trip_and_rejections():
         with pytest.raises(codec.Reject) as ei:
             codec.decode(raw, codec.Y_FIELDS)
         assert ei.value.reason == reason, raw
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_a_stop_signal_during_a_decode_stops_the_service(monkeypatch, sig: signal.Signals) -> None:
+    """The handler runs wherever the main thread is; inside decode_any's catch-all for msgpack's
+    garbage errors it must not become a "malformed" reject (it did: a controller resumed from
+    SIGSTOP with a backlog to decode swallowed its SIGTERM and never exited)."""
+    from services.core import runtime
+
+    real = msgpack.unpackb
+
+    def unpack_then_signal(*a, **kw):  # the signal arrives while the payload is decoded
+        out = real(*a, **kw)
+        os.kill(os.getpid(), sig)
+        return out
+
+    before = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT)}
+    monkeypatch.setattr(codec.msgpack, "unpackb", unpack_then_signal)
+    try:
+        runtime.install_stop_handlers()
+        with pytest.raises(runtime.Stop):
+            for _ in range(100):  # the handler runs at the next bytecode: inside the try
+                codec.decode_any(codec.encode({"k": 1}))
+    finally:
+        for s, h in before.items():
+            signal.signal(s, h)

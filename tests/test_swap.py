@@ -159,10 +159,19 @@ def _crash_run(tmp_path: Path, short_exp, router: str, sig: signal.Signals, max_
     finally:
         if sig == signal.SIGSTOP:
             procs["slow"].send_signal(signal.SIGCONT)
-        for p in procs.values():
+        for name, p in procs.items():
             if p.poll() is None:
                 p.terminate()
-            p.wait(20)
+            try:
+                p.wait(20)
+            except subprocess.TimeoutExpired:  # a bug: show where it hangs (runtime.py, SIGUSR1)
+                p.send_signal(signal.SIGUSR1)
+                time.sleep(1.0)
+                p.kill()
+                p.wait()
+                log_file = tmp_path / f"{name}.log"
+                raise AssertionError(f"{name} ignored SIGTERM for 20 s:\n"
+                                     f"{log_file.read_text() if log_file.exists() else ''}") from None
     log = read_mcap(out)
     us = {(m["controller"], m["k"]): m["u"] for m in log[f"{ROOT}/plant/u"]}
     applied = by_k(log[f"{ROOT}/plant/applied"], "u")

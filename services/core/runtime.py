@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import faulthandler
 import logging
 import math
 import signal
@@ -16,8 +17,13 @@ import zenoh
 from services.core import codec
 
 
-class Stop(Exception):
-    """Raised in the main thread by SIGTERM/SIGINT so blocking receives unwind cleanly."""
+class Stop(BaseException):
+    """Raised in the main thread by SIGTERM/SIGINT so blocking receives unwind cleanly.
+
+    A BaseException, as KeyboardInterrupt is: the signal can land anywhere in the main thread,
+    inside an ``except Exception`` that counts garbage too (codec.decode_any), and must not be
+    counted as a malformed message there (the handler ignores a second signal, so a swallowed
+    Stop left a controller that no SIGTERM could end: CI, stop 15)."""
 
 
 def setup_logging(name: str, verbose: bool = False) -> logging.Logger:
@@ -38,6 +44,8 @@ def install_stop_handlers() -> None:
 
     signal.signal(signal.SIGTERM, _raise)
     signal.signal(signal.SIGINT, _raise)
+    # `kill -USR1 PID`: every thread's stack to the service's log, for a process that hangs
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
 
 
 def declare_alive(s: zenoh.Session, key: str) -> zenoh.LivelinessToken:
