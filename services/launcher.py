@@ -19,14 +19,18 @@ import time
 from pathlib import Path
 from typing import IO
 
+import zenoh
+
 from services import secure
 from services.core import bus, codec
 from services.core.acl import identities_of
 from services.core.certs import CA, OPERATOR, ROUTER, identity, lab_certs, write_certs
-from services.core.experiment import Experiment, ExperimentError
+from services.core.experiment import EXTRA_SERVICES, Experiment, ExperimentError
 from services.core.keys import Keys
 from services.core.runtime import Stop, alive_names, install_stop_handlers
+from services.core.supervision import SuperviseError, with_flags
 from services.logger.service import output_path
+from services.supervisor import Supervisor, join_parts
 
 DEPLOY = bus.REPO_DEPLOY
 STOP_TIMEOUT_S = 10.0
@@ -70,6 +74,16 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--verbose", "-v", action="store_true", help="show the services' logs live")
     p.add_argument("--timeout", type=float, default=None, metavar="S",
                    help="abort if the run takes longer than S seconds of wall time")
+    g = p.add_argument_group("supervision (the experiment's [supervise], docs/reliability.md)")
+    g.add_argument("--restart", action="append", default=[], metavar="[SERVICE=]POLICY",
+                   help="never | on-failure: for every service (POLICY) or one (e.g. "
+                        "controller/slow=never); repeatable. A dead controller or logger never "
+                        "ends the run; the plant's death always does (default: on-failure)")
+    g.add_argument("--max-restarts", type=int, default=None, metavar="N",
+                   help="restarts per service at most (default [supervise].max_restarts, else 3)")
+    g.add_argument("--backoff", type=float, default=None, metavar="S",
+                   help="wait S s before a service's first restart, doubled before each next "
+                        "(default [supervise].backoff, else 0.5)")
 
 
 def free_port() -> int:
@@ -88,6 +102,7 @@ def _die_with_parent() -> None:
 class Children:
     def __init__(self, logdir: Path, verbose: bool) -> None:
         self.procs: dict[str, subprocess.Popen] = {}
+        self.argv: dict[str, tuple[list[str], int | None]] = {}  # how each was started
         self.logdir = logdir
         self.verbose = verbose
         self._files: list[IO] = []
@@ -95,9 +110,11 @@ class Children:
 
     def start(self, name: str, argv: list[str], stdout: int | None = None) -> subprocess.Popen:
         err: IO | None = None
-        if not self.verbose:
-            err = open(self.logdir / f"{name.replace('/', '_')}.log", "w")  # noqa: SIM115
+        if not self.verbose:  # a restart appends: the log of the death stays above it
+            err = open(self.logdir / f"{name.replace('/', '_')}.log",  # noqa: SIM115
+                       "a" if name in self.procs else "w")
             self._files.append(err)
+        self.argv[name] = (argv, stdout)
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
         p = subprocess.Popen([sys.executable, "-m", "services", *argv], stdout=stdout,
                              stderr=err, stdin=subprocess.DEVNULL, start_new_session=True,
@@ -174,6 +191,11 @@ def main(exp: Experiment, args: argparse.Namespace) -> int:
                                 else None)
     svc_conf = ["-c", svc_file] if svc_file else []
     keys = Keys(exp.loop)
+    try:
+        sup = Supervisor(with_flags(exp.supervision, args.restart, [*exp.services, *EXTRA_SERVICES],
+                                    args.max_restarts, args.backoff), kids, out)
+    except SuperviseError as exc:
+        raise ExperimentError(f"up: {exc}") from None
     certs = _certs(exp, args, logdir) if args.secure else None
     rc = 1
     try:
@@ -228,7 +250,7 @@ def main(exp: Experiment, args: argparse.Namespace) -> int:
         print(f"adaptlab: loop {exp.loop!r}, {exp.ticks} ticks of {exp.ts} s, "
               f"{args.run_mode or exp.mode} mode, router {endpoint}, logs in {logdir}/",
               file=sys.stderr)
-        rc = _watch(exp, kids, endpoint, keys, args, me)
+        rc = _watch(exp, kids, endpoint, keys, args, me, sup)
     except (Stop, KeyboardInterrupt):
         print("\nadaptlab: interrupted; stopping the services", file=sys.stderr)
         rc = 130
@@ -241,6 +263,10 @@ def main(exp: Experiment, args: argparse.Namespace) -> int:
         kids.stop(["router"])
         kids.close()
         signal.signal(signal.SIGINT, signal.default_int_handler)
+    if sup.parts and not args.no_logger:
+        print(join_parts(out, sup.parts), file=sys.stderr)
+    if report := sup.report():
+        print(report, file=sys.stderr)
     if rc == 0 and not args.no_logger:
         from services.offline.summary import summarize
         from services.tools import format_summary
@@ -288,41 +314,43 @@ def _exp_port(exp: Experiment) -> int | None:
 
 
 def _watch(exp: Experiment, kids: Children, endpoint: str, keys: Keys,
-           args: argparse.Namespace, tls: bus.Tls | None) -> int:
-    """Follow the run's status until the plant is done; fail fast if a service dies."""
+           args: argparse.Namespace, tls: bus.Tls | None, sup: Supervisor) -> int:
+    """Follow the run's status until the plant is done; a dead service is the supervisor's."""
     conf = bus.make_config(connect=[endpoint], tls=tls)
     t0 = time.monotonic()
     last = [0.0, 0.0]
+    k = 0
     with bus.session(conf, "launcher", 10.0) as s:
         sub = s.declare_subscriber(keys.status)
-        while True:
-            while (sample := sub.try_recv()) is not None:
-                try:
-                    st = codec.decode_any(sample.payload.to_bytes())
-                except codec.Reject:
-                    continue
-                if st.get("service") == "plant" and isinstance(st.get("k"), int):
-                    _progress(st["k"], exp.ticks, t0, last)
-                    if st.get("state") == "done":
-                        extra = {k: v for k, v in st.items()
-                                 if k not in ("state", "k", "service", "ticks")}
-                        print(f"adaptlab: run done in {time.monotonic() - t0:.2f} s  "
-                              f"{json.dumps(extra)}", file=sys.stderr)
-            dead = kids.dead()
-            if "plant" in dead:
-                if dead["plant"] == 0:
-                    return 0
-                print(f"adaptlab: the plant exited with {dead['plant']}:\n{kids.tail('plant')}",
-                      file=sys.stderr)
-                return 1
-            # a precompensator that left on schedule ([precomp].leave_t) exits 0 mid-run
-            others = {n: c for n, c in dead.items()
-                      if n != "plant" and not (n.startswith("precomp/") and c == 0)}
-            if others:
-                n, c = next(iter(others.items()))
-                print(f"adaptlab: {n} exited early with code {c}:\n{kids.tail(n)}", file=sys.stderr)
-                return 1
-            if args.timeout and time.monotonic() - t0 > args.timeout:
-                print(f"adaptlab: run exceeded --timeout {args.timeout} s", file=sys.stderr)
-                return 1
-            time.sleep(0.05)
+        sup.pub = s.declare_publisher(keys.supervisor, encoding=zenoh.Encoding(codec.ENCODING))
+        try:
+            while True:
+                while (sample := sub.try_recv()) is not None:
+                    try:
+                        st = codec.decode_any(sample.payload.to_bytes())
+                    except codec.Reject:
+                        continue
+                    if st.get("service") == "plant" and isinstance(st.get("k"), int):
+                        k = st["k"]
+                        _progress(k, exp.ticks, t0, last)
+                        if st.get("state") == "done":
+                            extra = {n: v for n, v in st.items()
+                                     if n not in ("state", "k", "service", "ticks")}
+                            print(f"adaptlab: run done in {time.monotonic() - t0:.2f} s  "
+                                  f"{json.dumps(extra)}", file=sys.stderr)
+                code = kids.procs["plant"].poll()
+                if code is not None:
+                    if code == 0:
+                        return 0
+                    print(f"adaptlab: the plant exited with {code}:\n{kids.tail('plant')}",
+                          file=sys.stderr)
+                    return 1
+                if (why := sup.check(k)) is not None:
+                    print(why, file=sys.stderr)
+                    return 1
+                if args.timeout and time.monotonic() - t0 > args.timeout:
+                    print(f"adaptlab: run exceeded --timeout {args.timeout} s", file=sys.stderr)
+                    return 1
+                time.sleep(0.05)
+        finally:
+            sup.pub = None

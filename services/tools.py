@@ -135,6 +135,15 @@ def format_summary(s: dict[str, Any]) -> str:
             f"{num(tm.get('lateness_max_us'))} µs; period jitter p50/p99/max "
             f"{num(tm.get('jitter_p50_us'))}/{num(tm.get('jitter_p99_us'))}/"
             f"{num(tm.get('jitter_max_us'))} µs")
+    hand = s.get("handovers", [])
+    if hand:
+        lines.append(f"  handovers           {len(hand)} (tick, from -> to, why; ticks the old owner's "
+                     "u was missing before it, ticks until the new owner's u)")
+        lines += [f"    {h['k']:>8}  {h['from'] or '(none)'} -> {h['to'] or '(none: fallback)'}  "
+                  f"{str(h['why'])[:60]}; silent {num(h['silent'])}, held {num(h['held'])}"
+                  for h in hand[:20]]
+        if len(hand) > 20:
+            lines.append(f"    ... {len(hand) - 20} more (--json lists them all)")
     if s.get("iae") is None and s.get("plateaus"):  # loops that track r itself (P, PI, precomp)
         lines.append("  steady-state error r - y per reference plateau:")
         lines += [f"    {p['t_start']:7.2f} .. {p['t_end']:7.2f} s  r = {p['r']:<8.4g} "

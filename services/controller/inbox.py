@@ -57,6 +57,23 @@ class ReferenceBuffer:
                 self.first = msg["k"]
             self._cv.notify_all()
 
+    def backfill(self, start: int, values: list[Any]) -> int:
+        """r of ticks [start, start + len) from the reference's history (we joined late): the
+        ticks before the first one received, where nothing is held. Returns how many were new."""
+        with self._cv:
+            end = min(start + len(values), self.first if self.first is not None else start)
+            new = 0
+            for j in range(max(start, self.floor), end):
+                v = values[j - start]
+                if j not in self._r and isinstance(v, int | float) and not isinstance(v, bool) \
+                        and math.isfinite(v):
+                    self._r[j] = float(v)
+                    new += 1
+            if new and self.first is not None:
+                self.first = min(self.first, start)
+            self._cv.notify_all()
+            return new
+
     # a missed r_k may still come late and is kept; a missed rf_k is abandoned (the controller
     # has fallen back to r for that tick)
     forget_missed = False

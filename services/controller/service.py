@@ -34,6 +34,7 @@ MAX_AHEAD = 1000  # a y this many ticks past the last one is not the plant's nex
 # (it keeps the run = simulate); realtime takes the newest it has: the predecessor published
 # k-1 a period ago if it lived, and waiting for a dead one's would miss deadlines (issue 10).
 HANDOVER_WAIT_LOCKSTEP_S = 5.0
+HISTORY_WAIT_S = 2.0  # the reference's reply with the r a late joiner missed
 
 
 class ControllerService:
@@ -41,6 +42,7 @@ class ControllerService:
                  args: argparse.Namespace) -> None:
         self.exp = exp
         self.spec = spec
+        self.s = s
         self.log = setup_logging(spec.name[:10], args.verbose)
         self.keys = k = Keys(exp.loop)
         self.ctrl = build_controller(spec.algorithm, exp.ts, spec.params, spec.arith)
@@ -134,6 +136,9 @@ class ControllerService:
                     continue
 
                 r = self.refs.get(k, R_WAIT_S)
+                if r is None and self.refs.first is not None and k < self.refs.first \
+                        and self._backfill(k):
+                    r = self.refs.get(k, 0.0)
                 if r is None:
                     joining = self.refs.first is not None and k < self.refs.first
                     self.rejects.add(key_y, "before_join" if joining else "no_reference",
@@ -170,6 +175,27 @@ class ControllerService:
             # time out: stop receiving y first
             self.sub_y.undeclare()
             self.token.undeclare()
+
+    def _backfill(self, k: int) -> bool:
+        """Joined a running loop (a restart): ask the reference for r_k up to the first r
+        received, so this controller can step, and drive, from the tick it is at."""
+        first = self.refs.first
+        assert first is not None
+        try:
+            replies = self.s.get(self.keys.r_history, payload=codec.encode({"from": k, "to": first}),
+                                 timeout=HISTORY_WAIT_S)
+            for reply in replies:
+                if reply.ok is None:
+                    continue
+                msg = codec.decode(reply.ok.payload.to_bytes(), {"from": "int"})
+                rs = codec.decode_any(reply.ok.payload.to_bytes()).get("r")
+                if isinstance(rs, list) and self.refs.backfill(msg["from"], rs):
+                    self.log.info("tick %d: joined late; r_%d..r_%d from the reference's history",
+                                  k, msg["from"], msg["from"] + len(rs) - 1)
+                    return True
+        except codec.Reject as r:
+            self.rejects.add(self.keys.r_history, r.reason, str(r))
+        return False
 
     def _publish_rejects(self, k: int) -> None:
         self.pub_rejects.put(codec.encode({"k": max(k, 0), "t": max(k, 0) * self.exp.ts,

@@ -6,7 +6,8 @@ Default deny; subjects are certificate common names (mTLS, services/core/certs.p
 - controller ``<name>`` puts ``plant/u``, its own ``controller/<name>/*``, its token
   ``alive/controller/<name>``; the others likewise their own keys and token;
 - each service answers queries on its own ``<service>/config`` only, and only the operator may
-  query config keys (the one exception: a precompensator reads the reference's window).
+  query config keys (the exceptions: a precompensator reads the reference's window, a
+  controller the r it missed, ``reference/history``).
 Two rules of Zenoh's access control shape this (docs/deploy.md): a subscription passes only if a
 rule's key list contains its key expression, and the router forwards samples and declarations
 only where an egress rule allows them, so the delivery rules are egress for everyone.
@@ -23,17 +24,9 @@ from services.core.keys import Keys
 INGRESS, EGRESS = "ingress", "egress"
 
 
-def services_of(exp: Experiment) -> list[str]:
-    """Every service of the experiment by its liveliness name (``controller/<name>``, ...)."""
-    out = ["plant", "reference", "logger"] + [f"controller/{c.name}" for c in exp.controllers]
-    if exp.precomp is not None:
-        out.append(f"precomp/{exp.precomp.name}")
-    return out
-
-
 def identities_of(exp: Experiment) -> list[str]:
     """The certificate names a deployment of the experiment needs (the router's aside)."""
-    return [identity(s) for s in services_of(exp)] + [OPERATOR]
+    return [identity(s) for s in exp.services] + [OPERATOR]
 
 
 def _puts(service: str) -> list[str]:
@@ -65,19 +58,23 @@ def acl_for(exp: Experiment) -> dict[str, Any]:
         _rule("deliver", ["put", "delete", "liveliness_token", "reply", "query", "declare_queryable"],
               [EGRESS], under),
         _rule("operate", ["query"], [INGRESS], [f"{root}/**/config"]),
+        _rule("supervise", ["put"], [INGRESS], [f"{root}/run/supervisor"]),  # `up`'s own events
     ]
     subjects: list[dict[str, Any]] = [{"id": "everyone"},
                                       {"id": OPERATOR, "cert_common_names": [OPERATOR]}]
     policies = [{"id": "everyone", "rules": ["read", "deliver"], "subjects": ["everyone"]},
-                {"id": OPERATOR, "rules": ["operate"], "subjects": [OPERATOR]}]
-    for svc in services_of(exp):
+                {"id": OPERATOR, "rules": ["operate", "supervise"], "subjects": [OPERATOR]}]
+    for svc in exp.services:
         ident = identity(svc)
         own = [f"own-{ident}"]
         rules.append(_rule(own[0], ["put", "delete"], [INGRESS], [f"{root}/{k}" for k in _puts(svc)]))
         rules.append(_rule(f"token-{ident}", ["liveliness_token"], [INGRESS], [f"{root}/alive/{svc}"]))
-        rules.append(_rule(f"serve-{ident}", ["declare_queryable", "reply"], [INGRESS],
-                           [f"{root}/{svc}/config"]))
+        serves = [f"{root}/{svc}/config"] + ([f"{root}/reference/history"] if svc == "reference" else [])
+        rules.append(_rule(f"serve-{ident}", ["declare_queryable", "reply"], [INGRESS], serves))
         own += [f"token-{ident}", f"serve-{ident}"]
+        if svc.startswith("controller/"):  # r missed before it joined (services/reference)
+            rules.append(_rule(f"history-{ident}", ["query"], [INGRESS], [f"{root}/reference/history"]))
+            own.append(f"history-{ident}")
         if svc.startswith("precomp/"):  # m must fit the reference's window (services/precomp)
             rules.append(_rule(f"window-{ident}", ["query"], [INGRESS], [f"{root}/reference/config"]))
             own.append(f"window-{ident}")

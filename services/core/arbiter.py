@@ -5,8 +5,9 @@ owner and epoch only. A controller that does not own it still steps on every tic
 with its algorithm's ``standby_step`` (MRAC: adaptation frozen); at the tick it takes over it
 ``adopt``s the previous owner's outputs of the tick before, so u does not jump. When the owner
 leaves, the fallback policy decides: the first standby controller, hold the last u, or a safe
-value. The plant service, the controller service and ``simulate`` all decide through these
-functions (docs/architecture.md, docs/topics.md "owner/epoch").
+value; when controllers come back, ``returning_owner`` gives the actuator back. The plant
+service, the controller service and ``simulate`` all decide through these functions
+(docs/architecture.md, docs/topics.md "owner/epoch").
 """
 
 from __future__ import annotations
@@ -65,6 +66,23 @@ def fallback_owner(policy: str, alive: set[str], leaving: str | None) -> str | N
     if policy == "standby":
         standby = sorted(alive - {leaving})
         return standby[0] if standby else None
+    return None
+
+
+def returning_owner(policy: str, reclaim: bool, designated: str, owner: str | None,
+                    alive: set[str]) -> str | None:
+    """Who should drive now that a controller (re)joined the bus, or None for no change.
+
+    Nobody driving (every controller gone, e.g. a router restart): the designated owner (the
+    experiment's, or the last one asked for by name) if it is back, else under the ``standby``
+    policy the first one alive. A standby driving for a designated owner that came back keeps
+    the actuator unless ``reclaim`` ([loop].reclaim: one more bump, the owner's tuning back)."""
+    if owner is None:
+        if designated in alive:
+            return designated
+        return fallback_owner(policy, alive, None)
+    if reclaim and owner != designated and designated in alive:
+        return designated
     return None
 
 

@@ -2,7 +2,8 @@
 
 An experiment is one loop: ``[loop]`` (name, sample time, duration, mode), ``[bus]`` (Zenoh
 endpoints), ``[plant]``, ``[reference]``, ``[controller]`` (or several ``[[controllers]]``),
-``[logger]``. The format is documented in docs/experiments.md; this module is its checker.
+``[logger]``, ``[precomp]``, ``[supervise]``. The format is documented in docs/experiments.md;
+this module is its checker.
 """
 
 from __future__ import annotations
@@ -17,7 +18,9 @@ from typing import Any
 
 from services.algorithms.precomp.transitions import RAMP_S
 from services.algorithms.references.signals import Reference
+from services.core import supervision
 from services.core.arbiter import ACTUATOR_KEYS, Actuator
+from services.core.supervision import Supervision
 
 
 class ExperimentError(ValueError):
@@ -29,8 +32,10 @@ def did_you_mean(word: str, known: Any) -> str:
     return f" (did you mean {close[0]!r}?)" if close else ""
 
 
-TABLES = ("loop", "bus", "plant", "reference", "controller", "controllers", "logger", "precomp")
-LOOP_KEYS = ("name", "ts", "duration", "timing", "owner", "max_missed")
+TABLES = ("loop", "bus", "plant", "reference", "controller", "controllers", "logger", "precomp",
+          "supervise")
+EXTRA_SERVICES = ("router", "foxglove")  # what `up` may also start
+LOOP_KEYS = ("name", "ts", "duration", "timing", "owner", "max_missed", "reclaim")
 MISSED_S = 0.5  # realtime: an owner silent this long (at least 5 deadlines) is replaced
 
 
@@ -84,6 +89,7 @@ class Experiment:
     precomp: PrecompSpec | None = None
     actuator: Actuator = field(default_factory=Actuator)  # [plant] u_min, u_max
     max_missed_set: int | None = None  # [loop].max_missed as written (None: the default)
+    reclaim: bool = False  # [loop].reclaim: the owner takes the actuator back when it returns
 
     @property
     def max_missed(self) -> int:
@@ -92,6 +98,19 @@ class Experiment:
         if self.max_missed_set is not None:
             return self.max_missed_set
         return max(5, math.ceil(MISSED_S / self.ts))
+
+    @property
+    def services(self) -> list[str]:
+        """Every service of the experiment by its liveliness name (``controller/<name>``, ...)."""
+        out = ["plant", "reference", "logger"] + [f"controller/{c.name}" for c in self.controllers]
+        if self.precomp is not None:
+            out.append(f"precomp/{self.precomp.name}")
+        return out
+
+    @property
+    def supervision(self) -> Supervision:
+        """``[supervise]``: what ``up`` does when a service dies (services/core/supervision.py)."""
+        return supervision.parse(self.raw.get("supervise", {}), [*self.services, *EXTRA_SERVICES])
 
     @property
     def precomp_on(self) -> PrecompSpec | None:
@@ -228,6 +247,11 @@ def parse(doc: dict[str, Any], path: Path) -> Experiment:
         raise ck.fail("[loop].max_missed", "an integer from 0 (never) to 1000000 (deadlines)",
                       max_missed)
 
+    reclaim = loop.get("reclaim", False)
+    if not isinstance(reclaim, bool):
+        raise ck.fail("[loop].reclaim", "true (the owner takes the actuator back when it returns) "
+                      "or false (the standby that took over keeps it)", reclaim)
+
     bus = ck.table(doc, "bus", "[bus]", required=False)
     ck.only(bus, ("connect", "listen", "mode"), "[bus]")
     for key in ("connect", "listen"):
@@ -304,8 +328,12 @@ def parse(doc: dict[str, Any], path: Path) -> Experiment:
         plant_model=model, plant_params=pparams, plant_events=plant_events, actuator=actuator,
         reference=tuple(comps), reference_events=ref_events, controllers=tuple(ctrls),
         owner=owner, logger_out=out, raw=doc, precomp=_precomp(ck, doc),
-        max_missed_set=max_missed,
+        max_missed_set=max_missed, reclaim=reclaim,
     )
+    try:
+        exp.supervision  # noqa: B018 (checked at load: a typo must not wait for a death)
+    except supervision.SuperviseError as exc:
+        raise ExperimentError(f"{path}: {exc}") from None
     _build_check(exp, ck)
     return exp
 

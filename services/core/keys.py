@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 # keys (after ``adaptlab/<loop>/``) that carry k but are not published once per tick: tick-gap
 # counts (logger, summary) skip them, and every ``rejects/...`` key
-SPARSE = ("plant/truth", "plant/clock", "plant/timing", "run/status")
+SPARSE = ("plant/truth", "plant/clock", "plant/timing", "run/status", "run/supervisor")
 
 
 def is_per_tick(rest: str) -> bool:
@@ -55,8 +55,17 @@ class Keys:
         return f"{self.root}/reference/r"
 
     @property
+    def r_history(self) -> str:
+        """The reference's queryable for r it already published (a controller joining late)."""
+        return f"{self.root}/reference/history"
+
+    @property
     def status(self) -> str:
         return f"{self.root}/run/status"
+
+    @property
+    def supervisor(self) -> str:
+        return f"{self.root}/run/supervisor"
 
     def state(self, controller: str) -> str:
         return f"{self.root}/controller/{controller}/state"

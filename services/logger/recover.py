@@ -26,25 +26,57 @@ from services.logger.mcap_io import COMPRESSION, LIBRARY, TRUNCATED, Ending, ope
 def recover(src: str | Path, dst: str | Path) -> tuple[Ending, int]:
     """Copy every complete record of ``src`` into a complete MCAP file ``dst``; returns where
     ``src`` ends and the number of channels written."""
-    src, dst = Path(src), Path(dst)
-    if dst.exists() and dst.resolve() == src.resolve():
-        raise NotALog(f"{dst}: the output would overwrite the file being recovered")
+    ends, n_channels = join([src], dst)
+    return ends[0], n_channels
+
+
+def join(srcs: list[str | Path], dst: str | Path) -> tuple[list[Ending], int]:
+    """Every complete record of ``srcs``, in order, as one complete MCAP file ``dst`` (the parts
+    a logger restarted by ``up`` wrote: services/supervisor.py). A topic is one channel however
+    many parts declare it. Returns where each source ends and the number of channels written."""
+    dst = Path(dst)
+    paths = [Path(p) for p in srcs]
+    for src in paths:
+        if dst.exists() and dst.resolve() == src.resolve():
+            raise NotALog(f"{dst}: the output would overwrite the file being recovered")
+    ends: list[Ending] = []
+    schema_ids: dict[tuple[str, str, bytes], int] = {}
+    channel_ids: dict[tuple[str, str, int], int] = {}
+    try:
+        with open(dst, "wb") as out:
+            w = Writer(out, compression=COMPRESSION)
+            w.start(profile="", library=LIBRARY)
+            for src in paths:
+                ends.append(_copy(src, w, schema_ids, channel_ids))
+            w.finish()
+    except BaseException:  # a source that is no MCAP file: no half-written output left behind
+        dst.unlink(missing_ok=True)
+        raise
+    return ends, len(channel_ids)
+
+
+def _copy(src: Path, w: Writer, schema_ids: dict[tuple[str, str, bytes], int],
+          channel_ids: dict[tuple[str, str, int], int]) -> Ending:
     end = Ending()
     schemas: dict[int, int] = {0: 0}  # id in src -> id in dst (0: no schema)
     channels: dict[int, int] = {}
     plant_y: set[int] = set()  # channels whose messages say the plant's tick
-    with open_log(src) as f, open(dst, "wb") as out:
+    with open_log(src) as f:
         end.size = src.stat().st_size
-        w = Writer(out, compression=COMPRESSION)
-        w.start(profile="", library=LIBRARY)
         try:
             for rec in StreamReader(f).records:
                 end.end_byte = f.tell()
                 if isinstance(rec, Schema) and rec.id not in schemas:
-                    schemas[rec.id] = w.register_schema(rec.name, rec.encoding, rec.data)
+                    key = (rec.name, rec.encoding, bytes(rec.data))
+                    if key not in schema_ids:
+                        schema_ids[key] = w.register_schema(rec.name, rec.encoding, rec.data)
+                    schemas[rec.id] = schema_ids[key]
                 elif isinstance(rec, Channel) and rec.id not in channels:
-                    channels[rec.id] = w.register_channel(rec.topic, rec.message_encoding,
-                                                          schemas.get(rec.schema_id, 0), rec.metadata)
+                    ckey = (rec.topic, rec.message_encoding, schemas.get(rec.schema_id, 0))
+                    if ckey not in channel_ids:
+                        channel_ids[ckey] = w.register_channel(rec.topic, rec.message_encoding,
+                                                               ckey[2], rec.metadata)
+                    channels[rec.id] = channel_ids[ckey]
                     if rec.topic.endswith("/plant/y"):
                         plant_y.add(rec.id)
                 elif isinstance(rec, Message):
@@ -67,10 +99,9 @@ def recover(src: str | Path, dst: str | Path) -> tuple[Ending, int]:
         except TRUNCATED as exc:
             end.complete = False
             end.cause = f"{type(exc).__name__}: {exc}".rstrip(": ")
-        w.finish()
     if not end.complete and not end.cause:
         end.cause = "no footer"
-    return end, len(channels)
+    return end
 
 
 def _track(end: Ending, data: bytes) -> None:

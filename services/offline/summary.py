@@ -14,6 +14,7 @@ import numpy as np
 from services.core.keys import is_per_tick
 from services.core.topics import topic_of
 from services.logger.mcap_io import MAX_TICK, scan_mcap
+from services.offline.handovers import handovers
 from services.offline.metrics import Step, iae, plateaus, step_overshoots
 from services.offline.runs import loop_arrays, loops, split_key, tick_limit, tick_problem
 
@@ -89,11 +90,12 @@ def summarize(path: str | Path, loop: str | None = None) -> dict[str, Any]:
     Keys: loop, n_ticks, duration_s, iae (of y - ym, trapezoid, V*s), overshoot_y_pct,
     overshoot_ym_pct, settling_y_s, settling_ym_s (max over reference steps), steps (per step: t,
     r_from, r_to, overshoot_y_pct, overshoot_ym_pct, settling_y_s, settling_ym_s), final (theta1,
-    theta2, bhat, static_gain), counts (messages per topic, whole file), gaps (tick_gaps per
-    tick-keyed topic, over the ticks of the run), ignored (per tick-keyed topic, the messages
-    whose tick is no tick of the run, by ``runs.tick_problem`` reason, and ``duplicate_tick``: a
-    tick that came again; none of them is read) and truncated (None, or where a file the logger
-    could not close ends: last_k, last_t, messages, end_byte, size, note).
+    theta2, bhat, static_gain), handovers (services/offline/handovers.py), supervisor (the
+    run/supervisor events of `up`: deaths and restarts), counts (messages per topic, whole file),
+    gaps (tick_gaps per tick-keyed topic, over the ticks of the run), ignored (per tick-keyed topic,
+    the messages whose tick is no tick of the run, by ``runs.tick_problem`` reason, and
+    ``duplicate_tick``: a tick that came again; none of them is read) and truncated (None, or where
+    a file the logger could not close ends: last_k, last_t, messages, end_byte, size, note).
     """
     log, end = scan_mcap(path)
     a = loop_arrays(log, loop=loop)
@@ -125,6 +127,8 @@ def summarize(path: str | Path, loop: str | None = None) -> dict[str, Any]:
     out["plateaus"] = plateaus(t, y, r) if r is not None and y is not None else []
     out["final"] = {name: _last_finite(a.get(name))
                     for name in ("theta1", "theta2", "bhat", "bstar", "static_gain") if name in a}
+    out["handovers"] = handovers(log, out["loop"]) if out["loop"] else []
+    out["supervisor"] = log.get(f"adaptlab/{out['loop']}/run/supervisor", [])[:1000]
     timing = log.get(f"adaptlab/{out['loop']}/plant/timing", [])
     if timing:  # realtime: the plant's last word on its periods
         out["timing"] = {k: v for k, v in timing[-1].items() if k not in ("k", "t")}

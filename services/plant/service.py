@@ -98,15 +98,23 @@ class PlantService:
                                      fixed=FIXED)
         self.epoch = 0
         self.owner_lost = threading.Event()
+        self.joined = threading.Event()  # a controller (re)declared its token: give it back?
+        self.designated = exp.owner  # who should drive: the experiment's, or the last asked for
+        self.reclaim = exp.reclaim
+        self.silenced: set[str] = set()  # replaced for silence: no standby for a silence again
         self.alive_ctrls = {n.removeprefix("controller/") for n in
                             alive_names(s, k.alive("controller/*"), f"{k.root}/alive/")}
         self.sub_alive = s.liveliness().declare_subscriber(k.alive("controller/*"), self._on_alive,
                                                            history=True)
+        self.loggers: set[str] = set()  # --wait-logger, lockstep: no tick while none is alive
+        self.logger_back = threading.Event()
+        if args.wait_logger:
+            self.sub_loggers = s.liveliness().declare_subscriber(k.alive("logger"), self._on_logger,
+                                                                 history=True)
         self.token = declare_alive(s, k.alive("plant"))
         self.late = 0
         self.silence = arbiter.Silence()
         self.heard = False  # realtime: a u of the owner's epoch came since the last deadline
-        self.silenced: set[str] = set()  # replaced for silence: no standby for a silence again
         self.max_missed = exp.max_missed if args.max_missed is None else args.max_missed
         self.actuator = exp.actuator
         self.saturated = 0  # ticks the actuator's limits cut u
@@ -133,13 +141,40 @@ class PlantService:
         name = str(sample.key_expr).rsplit("/controller/", 1)[-1]
         if sample.kind == zenoh.SampleKind.PUT:
             self.alive_ctrls.add(name)
+            self.joined.set()
             return
         self.alive_ctrls.discard(name)
+        self.silenced.discard(name)  # if it comes back it is a new process (or woke up): judged anew
         if name == self.owner:
             self.owner_lost.set()
             # wake the main loop if it is blocked waiting for this controller's u
             self.s.put(self.keys.u, b"", attachment=WAKE,
                        allowed_destination=zenoh.Locality.SESSION_LOCAL)
+
+    def _on_logger(self, sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.PUT:
+            self.loggers.add(str(sample.key_expr))
+            self.logger_back.set()
+        else:
+            self.loggers.discard(str(sample.key_expr))
+
+    def _wait_logger(self, k: int) -> None:
+        """Lockstep costs nothing to pause: the ticks a restarted logger would miss are kept
+        from happening until it is back (or --startup-timeout has passed, then unlogged)."""
+        self.logger_back.clear()
+        if self.loggers:
+            return
+        self.log.warning("tick %d: no logger on the bus; pausing until one is back", k)
+        self._status("paused", k, why="no logger")
+        t0 = time.monotonic()
+        while not self.loggers and time.monotonic() - t0 < self.args.startup_timeout:
+            self.logger_back.wait(0.1)
+        if self.loggers:
+            self.log.info("tick %d: a logger is back after %.2f s; going on", k, time.monotonic() - t0)
+            self._status("running", k, why="logger back")
+        else:
+            self.log.warning("tick %d: no logger after %.0f s; going on unlogged", k,
+                             self.args.startup_timeout)
 
     def _switch(self, k: int, owner: str | None, why: str) -> None:
         if owner is not None and owner not in self.alive_ctrls:
@@ -147,10 +182,10 @@ class PlantService:
             owner = self._fallback_owner()
         self.log.info("tick %d: actuator %s -> %s (%s)", k, self.owner, owner or "(none: "
                       f"{self.args.fallback})", why)
-        self.owner = owner
+        previous, self.owner = self.owner, owner
         self.epoch += 1
         self.silence = arbiter.Silence()  # the new owner is judged from its first u
-        self._status("switch", k, owner=owner or "", epoch=self.epoch, why=why)
+        self._status("switch", k, owner=owner or "", epoch=self.epoch, why=why, **{"from": previous or ""})
 
     def _replace_silent(self, k: int) -> None:
         """Frozen (its token stays until the lease ends): a standby drives, if one is left that
@@ -170,11 +205,19 @@ class PlantService:
             self.owner_lost.clear()
             if self.owner is not None and self.owner not in self.alive_ctrls:
                 self._switch(k, self._fallback_owner(), f"{self.owner} left the bus")
+        if self.joined.is_set():
+            self.joined.clear()
+            back = arbiter.returning_owner(self.args.fallback, self.reclaim, self.designated,
+                                           self.owner, self.alive_ctrls - self.silenced)
+            if back is not None:
+                self._switch(k, back, f"{back} reclaims" if self.owner else f"{back} is back")
 
     def _apply(self, k: int) -> None:
         for ch in self.events.pop(k, []) + self.config.take():
             ch = dict(ch)
             owner = ch.pop("owner", None)
+            if owner is not None:
+                self.designated = owner  # the one a returning-owner rule gives it back to
             if owner is not None and owner != self.owner:
                 self.silenced.discard(owner)  # asked for by name: trusted again
                 self._switch(k, owner, "requested")
@@ -254,6 +297,8 @@ class PlantService:
         t_start = time.monotonic()  # the plant's own timing of the run (bench/loop_rate.py)
         try:
             for k in range(n):
+                if resender is not None and self.args.wait_logger and not self.loggers:
+                    self._wait_logger(k)
                 t = k * exp.ts
                 self._apply(k)
                 self._check_owner(k)

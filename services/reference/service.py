@@ -4,12 +4,15 @@ It follows the plant's ``plant/clock`` (a tick every ``every`` ticks), publishin
 ``k + window + every`` on each, so it never runs away from a slow loop, wakes only once per
 ``every`` ticks, and a precompensator can read ``r_{k+m}`` for ``m <= window``. The signal can
 be replaced while running: a config put ``{"signal": [...]}`` takes effect from the first tick
-not yet published.
+not yet published. A query on ``reference/history`` with ``{"from": K, "to": J}`` answers
+``{"from": K, "r": [r_K, ...]}`` for the ticks of [K, J) already published (at most
+``HISTORY_MAX``): what a controller restarted mid-run missed, the same numbers as on the bus.
 """
 
 from __future__ import annotations
 
 import argparse
+import threading
 from typing import Any
 
 import zenoh
@@ -21,6 +24,7 @@ from services.core.keys import Keys
 from services.core.runtime import ConfigEndpoint, Stop, declare_alive, setup_logging
 
 MAX_EVERY = 1000  # a clock claiming more would make us publish far ahead for nothing
+HISTORY_MAX = 4096  # r values in one history reply
 
 
 class ReferenceService:
@@ -36,6 +40,8 @@ class ReferenceService:
         self.pub_rejects = bus.publisher(s, k.rejects("reference"))
         self.sub_clock = s.declare_subscriber(k.clock)
         self.config = ConfigEndpoint(s, k.config("reference"), self._params, self._validate, self.log)
+        self.lock = threading.Lock()  # the signal's schedule: replaced here, read by history
+        self.history = s.declare_queryable(k.r_history, self._on_history)
         self.token = declare_alive(s, k.alive("reference"))
 
     def _params(self) -> dict[str, Any]:
@@ -49,6 +55,23 @@ class ReferenceService:
         except ValueError as exc:
             raise ValueError(f"signal{exc}") from None
         return {"signal": changes["signal"], "window": self.window}
+
+    def _on_history(self, query: zenoh.Query) -> None:
+        key = self.keys.r_history
+        try:
+            req = codec.decode(query.payload.to_bytes() if query.payload else b"",
+                               {"from": "int", "to": "int"})
+            lo, hi = req["from"], min(req["to"], self.next_k, req["from"] + HISTORY_MAX)
+            if lo < 0:
+                raise codec.Reject("negative_tick", str(lo))
+            with self.lock:
+                rs = [self.ref.at(j) for j in range(lo, max(lo, hi))]
+            query.reply(key, codec.encode({"from": lo, "r": rs}),
+                        encoding=zenoh.Encoding(codec.ENCODING))
+        except codec.Reject as r:
+            self.rejects.add(key, r.reason, str(r))
+            query.reply_err(codec.encode({"error": f"{r.reason}: {r}", "key": key}),
+                            encoding=zenoh.Encoding(codec.ENCODING))
 
     def run(self) -> int:
         last = self.exp.ticks + self.window
@@ -64,7 +87,8 @@ class ReferenceService:
                     self.rejects.add(self.keys.clock, "bad_every", str(clock["every"]))
                     continue
                 for ch in self.config.take():
-                    self.ref.replace_from(self.next_k, ch["signal"])
+                    with self.lock:
+                        self.ref.replace_from(self.next_k, ch["signal"])
                     self.log.info("signal replaced from tick %d", self.next_k)
                 while self.next_k <= min(clock["k"] + self.window + clock["every"], last):
                     j = self.next_k

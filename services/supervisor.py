@@ -1,0 +1,112 @@
+"""``adaptlab up``'s supervisor: notices a dead child, restarts it by its policy, says so.
+
+The policy is services/core/supervision.py (pure); this side owns the processes. Each death and
+restart is printed, published on ``run/supervisor`` (so it is in the log), and listed at the end.
+A restarted logger writes into ``<out>.partN.mcap``; ``join_parts`` makes one log again.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from services.core import codec
+from services.core.supervision import Supervision
+
+# without these the loop cannot go on: not restarting them ends the run
+VITAL = ("reference", "router")
+
+
+class Supervisor:
+    def __init__(self, sup: Supervision, kids: Any, out: Path) -> None:
+        self.sup = sup
+        self.kids = kids
+        self.out = out
+        self.restarts: Counter[str] = Counter()
+        self.handled: set[int] = set()  # pids whose death was dealt with
+        self.pending: dict[str, tuple[float, float]] = {}  # name -> (due, delay)
+        self.events: list[dict[str, Any]] = []
+        self.parts: list[Path] = []  # the logger's part files, in order
+        self.pub: zenoh.Publisher | None = None
+
+    def _event(self, state: str, service: str, k: int, **extra: Any) -> None:
+        ev = {"state": state, "service": service, "k": k, **extra}
+        self.events.append(ev)
+        if self.pub is not None:
+            self.pub.put(codec.encode(ev))
+
+    def check(self, k: int) -> str | None:
+        """Deal with children that died since the last call and restarts that are due; returns
+        why the run must end, or None."""
+        now = time.monotonic()
+        for name, p in list(self.kids.procs.items()):
+            code = p.poll()
+            if code is None or p.pid in self.handled or name == "plant":
+                continue
+            self.handled.add(p.pid)
+            if name.startswith("precomp/") and code == 0:
+                continue  # a precompensator that left on schedule ([precomp].leave_t)
+            delay = self.sup.delay(name, code, self.restarts[name])
+            self._event("died", name, k, code=code)
+            if delay is None:
+                why = ("it exited cleanly" if code == 0 else
+                       f"its policy is {self.sup.policy(name)}" if self.sup.policy(name) == "never"
+                       else f"it was restarted {self.restarts[name]} times already (max_restarts)")
+                self._event("not_restarted", name, k, why=why)
+                msg = f"adaptlab: {name} exited with code {code}; not restarted: {why}"
+                if name in VITAL:
+                    return f"{msg}; the loop cannot go on without it:\n{self.kids.tail(name)}"
+                print(f"{msg}; the run goes on without it", file=sys.stderr)
+                continue
+            print(f"adaptlab: {name} exited with code {code} at tick {k}; restarting it in "
+                  f"{delay:g} s ({self.restarts[name] + 1} of {self.sup.max_restarts})",
+                  file=sys.stderr)
+            self.pending[name] = (now + delay, delay)
+        for name, (due, delay) in list(self.pending.items()):
+            if now >= due:
+                del self.pending[name]
+                self._restart(name, k, delay)
+        return None
+
+    def _restart(self, name: str, k: int, delay: float) -> None:
+        argv, stdout = self.kids.argv[name]
+        if name == "logger":  # never over the file it left: a part, joined at the end
+            part = self.out.with_name(f"{self.out.stem}.part{len(self.parts) + 1}{self.out.suffix}")
+            self.parts.append(part)
+            argv = [*argv[:argv.index("--out") + 1], str(part), *argv[argv.index("--out") + 2:]]
+        self.restarts[name] += 1
+        self.kids.start(name, argv, stdout=stdout)
+        self._event("restart", name, k, restart=self.restarts[name], delay=delay)
+
+    def report(self) -> str:
+        """One line per death, for the end of the run."""
+        lines = []
+        for ev in self.events:
+            if ev["state"] == "died":
+                lines.append(f"  {ev['service']:<22} died at tick {ev['k']} (code {ev['code']})")
+            elif ev["state"] == "restart":
+                lines.append(f"  {ev['service']:<22} restarted at tick {ev['k']} after "
+                             f"{ev['delay']:g} s ({ev['restart']} of {self.sup.max_restarts})")
+            else:
+                lines.append(f"  {ev['service']:<22} not restarted: {ev['why']}")
+        return "supervision:\n" + "\n".join(lines) if lines else ""
+
+
+def join_parts(out: Path, parts: list[Path]) -> str:
+    """The log and the parts a restarted logger wrote, as one complete file at ``out``."""
+    from services.logger.recover import join
+
+    existing = [p for p in [out, *parts] if p.exists()]
+    tmp = out.with_name(f"{out.stem}.joined{out.suffix}")
+    ends = join(existing, tmp)
+    tmp.replace(out)
+    for p in parts:
+        p.unlink(missing_ok=True)
+    cut = [f"{p.name} {e.note()}" for p, e in zip(existing, ends, strict=True) if not e.complete]
+    return (f"log: joined {len(existing)} parts written by {len(existing)} loggers" +
+            (f"; {'; '.join(cut)}" if cut else ""))

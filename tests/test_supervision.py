@@ -1,0 +1,119 @@
+"""The restart policy of `up`, the returning-owner rule and the handover table: pure, no processes
+(the processes: tests/test_supervise_bus.py)."""
+
+from __future__ import annotations
+
+import pytest
+
+from services.core.arbiter import returning_owner
+from services.core.experiment import ExperimentError, loads
+from services.core.supervision import SuperviseError, Supervision, parse, with_flags
+from services.offline.handovers import handovers
+
+SERVICES = ["plant", "reference", "logger", "controller/slow", "controller/fast", "router"]
+
+
+def test_defaults_restart_everything_but_the_plant_with_a_doubling_backoff() -> None:
+    sup = parse({}, SERVICES)
+    assert sup == Supervision("on-failure", 3, 0.5, {})
+    assert [sup.delay("controller/slow", -9, n) for n in range(4)] == [0.5, 1.0, 2.0, None]
+    assert sup.delay("logger", 0, 0) is None  # a clean exit is not a failure
+    assert sup.delay("plant", 1, 0) is None and sup.policy("plant") == "never"
+
+
+def test_per_service_policy_and_command_line_flags() -> None:
+    sup = parse({"restart": "on-failure", "max_restarts": 1, "backoff": 0.0,
+                 "controller/fast": "never"}, SERVICES)
+    assert sup.delay("controller/fast", 1, 0) is None and sup.delay("controller/slow", 1, 0) == 0.0
+    assert sup.delay("controller/slow", 1, 1) is None
+    flags = with_flags(sup, ["never", "logger=on-failure"], SERVICES, max_restarts=5, backoff=2)
+    assert flags.policy("controller/fast") == flags.policy("controller/slow") == "never"
+    assert flags.delay("logger", 1, 4) == pytest.approx(min(2 * 16, 30.0))
+    assert flags.delay("logger", 1, 5) is None
+
+
+@pytest.mark.parametrize(("table", "needle"), [
+    ({"restart": "always"}, "[supervise].restart: expected one of never, on-failure"),
+    ({"max_restarts": -1}, "max_restarts: expected an integer"),
+    ({"max_restarts": True}, "max_restarts: expected an integer"),
+    ({"backoff": float("nan")}, "backoff: expected seconds"),
+    ({"controller/slwo": "never"}, "'controller/slwo' is neither"),
+    ({"plant": "on-failure"}, "the plant is never restarted"),
+    ({"logger": 3}, "[supervise].logger: expected one of"),
+])
+def test_bad_tables_name_the_field(table: dict, needle: str) -> None:
+    with pytest.raises(SuperviseError, match=None) as exc:
+        parse(table, SERVICES)
+    assert needle in str(exc.value)
+
+
+def test_a_bad_supervise_table_is_refused_when_the_experiment_loads() -> None:
+    text = """
+[loop]
+name = "x"
+ts = 0.01
+duration = 1.0
+[plant]
+model = "first_order"
+a = 0.7
+b = 1.0
+[[reference.signal]]
+kind = "constant"
+value = 1.0
+[controller]
+algorithm = "mrac"
+[supervise]
+"controller/nope" = "never"
+"""
+    with pytest.raises(ExperimentError, match=r"x.toml: \[supervise\]: 'controller/nope'"):
+        loads(text, "x.toml")
+    assert loads(text.replace('"controller/nope"', '"controller/mrac"'), "x.toml").supervision \
+        .policy("controller/mrac") == "never"
+
+
+@pytest.mark.parametrize(("policy", "reclaim", "owner", "alive", "expected"), [
+    # nobody drives (all gone, e.g. the router restarted): the designated owner first
+    ("standby", False, None, {"slow", "fast"}, "slow"),
+    ("hold", False, None, {"slow"}, "slow"),
+    ("standby", False, None, {"fast"}, "fast"),  # the standby policy takes whoever is there
+    ("hold", False, None, {"fast"}, None),  # hold/safe wait for the designated owner
+    ("safe", False, None, set(), None),
+    # a standby drives and the owner returns: only with reclaim
+    ("standby", False, "fast", {"slow", "fast"}, None),
+    ("standby", True, "fast", {"slow", "fast"}, "slow"),
+    ("standby", True, "slow", {"slow", "fast"}, None),  # the owner drives: nothing to do
+    ("standby", True, "fast", {"fast"}, None),  # not back yet
+])
+def test_returning_owner(policy: str, reclaim: bool, owner: str | None, alive: set[str],
+                         expected: str | None) -> None:
+    assert returning_owner(policy, reclaim, "slow", owner, alive) == expected
+
+
+def _log(applied: list[tuple[int, float]], sent: list[tuple[str, int, float]],
+         switches: list[dict]) -> dict[str, list[dict]]:
+    root = "adaptlab/l"
+    return {f"{root}/plant/applied": [{"k": k, "t": k * 0.01, "u": u} for k, u in applied],
+            f"{root}/plant/u": [{"k": k, "controller": c, "u": u} for c, k, u in sent],
+            f"{root}/run/status": [{"service": "plant", "state": "switch", **s} for s in switches]}
+
+
+def test_handovers_count_the_silent_and_the_held_ticks() -> None:
+    # slow drives 0..4, dies; u 0.4 held at 5..7; the switch at 7; fast's u first applied at 8
+    applied = [(k, 0.1 * k) for k in range(5)] + [(5, 0.4), (6, 0.4), (7, 0.4), (8, 0.9), (9, 1.0)]
+    sent = [("slow", k, 0.1 * k) for k in range(5)] + [("fast", 8, 0.9), ("fast", 9, 1.0),
+                                                       ("fast", 7, 0.75)]  # 7 came too late
+    log = _log(applied, sent, [{"k": 7, "owner": "fast", "from": "slow", "why": "slow left the bus",
+                                "epoch": 1}])
+    (h,) = handovers(log, "l")
+    assert (h["k"], h["from"], h["to"], h["silent"], h["held"]) == (7, "slow", "fast", 2, 1)
+    assert h["t"] == pytest.approx(0.07)
+
+
+def test_handovers_to_nobody_and_forged_switches() -> None:
+    applied = [(k, 0.5) for k in range(4)]
+    log = _log(applied, [("a", 0, 0.5), ("a", 1, 0.5)],
+               [{"k": 2, "owner": "", "from": "a", "why": "a left the bus"},
+                {"k": 2**62, "owner": "x"}, {"k": 1, "owner": 5}, {"k": -1, "owner": "a"}])
+    log["adaptlab/l/run/status"].append({"service": "ghost", "state": "switch", "k": 1, "owner": "a"})
+    (h,) = handovers(log, "l")
+    assert (h["to"], h["silent"], h["held"]) == ("", 0, None)
