@@ -323,6 +323,7 @@ def _watch(exp: Experiment, kids: Children, endpoint: str, keys: Keys,
     with bus.session(conf, "launcher", 10.0) as s:
         sub = s.declare_subscriber(keys.status)
         sup.pub = s.declare_publisher(keys.supervisor, encoding=zenoh.Encoding(codec.ENCODING))
+        alive = s.liveliness().declare_subscriber(keys.alive("logger"), sup.on_logger, history=True)
         try:
             while True:
                 while (sample := sub.try_recv()) is not None:
@@ -354,3 +355,4 @@ def _watch(exp: Experiment, kids: Children, endpoint: str, keys: Keys,
                 time.sleep(0.05)
         finally:
             sup.pub = None
+            alive.undeclare()

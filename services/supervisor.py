@@ -33,12 +33,28 @@ class Supervisor:
         self.events: list[dict[str, Any]] = []
         self.parts: list[Path] = []  # the logger's part files, in order
         self.pub: zenoh.Publisher | None = None
+        self.loggers: set[str] = set()  # alive (their tokens): events wait for one to log them
+        self.unsent: list[dict[str, Any]] = []
+
+    def on_logger(self, sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.PUT:
+            self.loggers.add(str(sample.key_expr))
+        else:
+            self.loggers.discard(str(sample.key_expr))
+
+    def _flush(self) -> None:
+        """Events are kept until a logger is on the bus (a logger's own death and restart are
+        published once the next one listens)."""
+        if self.pub is not None and self.loggers:
+            for ev in self.unsent:
+                self.pub.put(codec.encode(ev))
+            self.unsent.clear()
 
     def _event(self, state: str, service: str, k: int, **extra: Any) -> None:
         ev = {"state": state, "service": service, "k": k, **extra}
         self.events.append(ev)
-        if self.pub is not None:
-            self.pub.put(codec.encode(ev))
+        self.unsent.append(ev)
+        self._flush()
 
     def check(self, k: int) -> str | None:
         """Deal with children that died since the last call and restarts that are due; returns
@@ -71,6 +87,7 @@ class Supervisor:
             if now >= due:
                 del self.pending[name]
                 self._restart(name, k, delay)
+        self._flush()
         return None
 
     def _restart(self, name: str, k: int, delay: float) -> None:

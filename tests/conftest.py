@@ -154,19 +154,24 @@ def wait_until(pred, timeout: float = 10.0, what: str = "condition") -> None:
     raise AssertionError(f"timed out waiting for {what}")
 
 
-def have_procs_matching(text: str) -> list[str]:
-    """Command lines of live processes containing ``text`` (for the no-orphans checks)."""
-    out = []
+def _cmdlines() -> Iterator[tuple[int, str]]:
     for pid in os.listdir("/proc"):
         if not pid.isdigit() or int(pid) == os.getpid():
             continue
         try:
-            cmd = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+            yield int(pid), Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
         except OSError:
             continue
-        if text in cmd:
-            out.append(cmd)
-    return out
+
+
+def have_procs_matching(text: str) -> list[str]:
+    """Command lines of live processes containing ``text`` (for the no-orphans checks)."""
+    return [cmd for _, cmd in _cmdlines() if text in cmd]
+
+
+def pids_matching(*texts: str) -> list[int]:
+    """Live processes whose command line holds every one of ``texts`` (a service under `up`)."""
+    return [pid for pid, cmd in _cmdlines() if all(t in cmd for t in texts)]
 
 
 __all__ = ["adaptlab", "spawn", "free_port", "wait_until", "have_procs_matching", "shutil"]

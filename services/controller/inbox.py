@@ -32,6 +32,7 @@ class ReferenceBuffer:
         self._rejects = rejects
         self.floor = 0  # ticks below this are no longer needed
         self.first: int | None = None  # the first tick received: earlier ones were never ours
+        self.last: int | None = None  # the latest tick received: a missing earlier one was lost
 
     def on_sample(self, sample: zenoh.Sample) -> None:
         try:
@@ -55,13 +56,23 @@ class ReferenceBuffer:
             self._r[msg["k"]] = msg[self._field]
             if self.first is None:
                 self.first = msg["k"]
+            if self.last is None or msg["k"] > self.last:
+                self.last = msg["k"]
             self._cv.notify_all()
 
+    def lost(self, k: int) -> bool:
+        """Whether ``k`` will not come: it was published before we joined, or a later tick came
+        (a router restart drops what was sent while it was down). The reference's history has it."""
+        return (self.first is not None and k < self.first) or (self.last is not None and k < self.last
+                                                                 and self._lossy)
+
+    _lossy = True  # r has one publisher, in tick order; rf (several precompensators) may not
+
     def backfill(self, start: int, values: list[Any]) -> int:
-        """r of ticks [start, start + len) from the reference's history (we joined late): the
-        ticks before the first one received, where nothing is held. Returns how many were new."""
+        """r of ticks [start, start + len) from the reference's history (they will not come on
+        the bus): those not held already. Returns how many were new."""
         with self._cv:
-            end = min(start + len(values), self.first if self.first is not None else start)
+            end = start + len(values)
             new = 0
             for j in range(max(start, self.floor), end):
                 v = values[j - start]
@@ -84,8 +95,8 @@ class ReferenceBuffer:
 
     def get(self, k: int, timeout: float) -> float | None:
         with self._cv:
-            if self.first is not None and k < self.first:
-                return None  # published before we subscribed (we joined a running loop)
+            if k not in self._r and self.lost(k):
+                return None  # before we joined, or a later tick came: this one is not coming
             if k not in self._r:
                 self._cv.wait_for(lambda: k in self._r or self._gave_up(), timeout)
             v = self._r.get(k)
@@ -112,6 +123,7 @@ class SetpointBuffer(ReferenceBuffer):
             self._cv.notify_all()
 
     forget_missed = True
+    _lossy = False
 
     def _gave_up(self) -> bool:
         return not self.alive

@@ -122,7 +122,7 @@ class ControllerService:
                         continue
                     state = before  # handed the actuator at this tick (the owner died): redo it
                     prev_owner = owner_before
-                if active and prev_owner not in (None, name):
+                if active and prev_owner not in (None, "", name):  # "": nobody drove
                     prev = (self.peers.get(prev_owner, k - 1, HANDOVER_WAIT_LOCKSTEP_S)
                             if self.exact_handover else self.peers.newest(prev_owner, k - 1))
                     if prev is None:
@@ -136,8 +136,7 @@ class ControllerService:
                     continue
 
                 r = self.refs.get(k, R_WAIT_S)
-                if r is None and self.refs.first is not None and k < self.refs.first \
-                        and self._backfill(k):
+                if r is None and self.refs.lost(k) and self._backfill(k):
                     r = self.refs.get(k, 0.0)
                 if r is None:
                     joining = self.refs.first is not None and k < self.refs.first
@@ -177,12 +176,12 @@ class ControllerService:
             self.token.undeclare()
 
     def _backfill(self, k: int) -> bool:
-        """Joined a running loop (a restart): ask the reference for r_k up to the first r
-        received, so this controller can step, and drive, from the tick it is at."""
-        first = self.refs.first
-        assert first is not None
+        """r_k will not come (we joined a running loop, or a router restart lost it): ask the
+        reference for it and the ticks after it up to the latest received, the same numbers."""
+        last = self.refs.last
+        assert last is not None
         try:
-            replies = self.s.get(self.keys.r_history, payload=codec.encode({"from": k, "to": first}),
+            replies = self.s.get(self.keys.r_history, payload=codec.encode({"from": k, "to": last}),
                                  timeout=HISTORY_WAIT_S)
             for reply in replies:
                 if reply.ok is None:
@@ -190,8 +189,8 @@ class ControllerService:
                 msg = codec.decode(reply.ok.payload.to_bytes(), {"from": "int"})
                 rs = codec.decode_any(reply.ok.payload.to_bytes()).get("r")
                 if isinstance(rs, list) and self.refs.backfill(msg["from"], rs):
-                    self.log.info("tick %d: joined late; r_%d..r_%d from the reference's history",
-                                  k, msg["from"], msg["from"] + len(rs) - 1)
+                    self.log.info("tick %d: r_%d..r_%d missed (joined late, or lost); from the "
+                                  "reference's history", k, msg["from"], msg["from"] + len(rs) - 1)
                     return True
         except codec.Reject as r:
             self.rejects.add(self.keys.r_history, r.reason, str(r))

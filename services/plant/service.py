@@ -36,6 +36,9 @@ PROGRESS_EVERY_S = 0.5
 FIXED = ("ts", "kind")  # structural: the loop's sample time and the model are set at start
 CLOCK_EVERY = 10  # ticks between plant/clock messages (the reference runs ahead on them)
 WAKE = b"adaptlab-wake"  # attachment of the local sample that wakes a plant waiting for u
+# ticks a (re)joined controller shadows the loop before it may be given the actuator: it then
+# knows who drove before it, and adopts that one's state (services/controller/service.py)
+JOIN_SETTLE = 10
 
 
 class _Resender:
@@ -99,6 +102,7 @@ class PlantService:
         self.epoch = 0
         self.owner_lost = threading.Event()
         self.joined = threading.Event()  # a controller (re)declared its token: give it back?
+        self.settled_at: int | None = None  # the tick at which to decide that
         self.designated = exp.owner  # who should drive: the experiment's, or the last asked for
         self.reclaim = exp.reclaim
         self.silenced: set[str] = set()  # replaced for silence: no standby for a silence again
@@ -106,11 +110,13 @@ class PlantService:
                             alive_names(s, k.alive("controller/*"), f"{k.root}/alive/")}
         self.sub_alive = s.liveliness().declare_subscriber(k.alive("controller/*"), self._on_alive,
                                                            history=True)
-        self.loggers: set[str] = set()  # --wait-logger, lockstep: no tick while none is alive
+        # alive loggers: with --wait-logger, lockstep makes no tick while there is none; events
+        # on run/status wait for one (a router restart would otherwise lose the switches it made)
+        self.loggers: set[str] = set()
         self.logger_back = threading.Event()
-        if args.wait_logger:
-            self.sub_loggers = s.liveliness().declare_subscriber(k.alive("logger"), self._on_logger,
-                                                                 history=True)
+        self.unsent: list[bytes] = []
+        self.sub_loggers = s.liveliness().declare_subscriber(k.alive("logger"), self._on_logger,
+                                                             history=True)
         self.token = declare_alive(s, k.alive("plant"))
         self.late = 0
         self.silence = arbiter.Silence()
@@ -201,12 +207,17 @@ class PlantService:
         return arbiter.fallback_owner(self.args.fallback, self.alive_ctrls, self.owner)
 
     def _check_owner(self, k: int) -> None:
+        if self.unsent:
+            self._flush_status()
         if self.owner_lost.is_set():
             self.owner_lost.clear()
             if self.owner is not None and self.owner not in self.alive_ctrls:
                 self._switch(k, self._fallback_owner(), f"{self.owner} left the bus")
         if self.joined.is_set():
             self.joined.clear()
+            self.settled_at = k + JOIN_SETTLE
+        if self.settled_at is not None and k >= self.settled_at:
+            self.settled_at = None
             back = arbiter.returning_owner(self.args.fallback, self.reclaim, self.designated,
                                            self.owner, self.alive_ctrls - self.silenced)
             if back is not None:
@@ -352,6 +363,8 @@ class PlantService:
         finally:
             if resender is not None:
                 resender.close()
+            for payload in self.unsent:  # no logger came back: said anyway, for other listeners
+                self.pub_status.put(payload)
             self.token.undeclare()
 
     def _publish_side(self, k: int, pacer: Pacer | None) -> dict[str, Any]:
@@ -364,7 +377,18 @@ class PlantService:
         return stats
 
     def _status(self, state: str, k: int, **extra: Any) -> None:
-        self.pub_status.put(codec.encode({"state": state, "k": k, "service": "plant", **extra}))
+        payload = codec.encode({"state": state, "k": k, "service": "plant", **extra})
+        if state == "running" and "why" not in extra:  # progress: the next one says the same
+            self.pub_status.put(payload)
+            return
+        self.unsent.append(payload)
+        self._flush_status()
+
+    def _flush_status(self) -> None:
+        if self.loggers or not self.args.wait_logger:  # without a logger to wait for: at once
+            for payload in self.unsent:
+                self.pub_status.put(payload)
+            self.unsent.clear()
 
 
 def add_args(p: argparse.ArgumentParser) -> None:

@@ -1,0 +1,106 @@
+"""`adaptlab up` supervising its services (issue 10, item 3), real processes on loopback: a killed
+owner is restarted and reclaims the actuator; a killed logger is restarted and its log joined."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import EXPERIMENTS, _dump, client_session, free_port, pids_matching, spawn, wait_past_tick
+
+from services.core.experiment import load
+from services.logger.mcap_io import read_mcap, scan_mcap
+from services.offline.simulate import simulate
+
+pytestmark = pytest.mark.bus
+ROOT = "adaptlab/mrac_swap"
+
+
+def _twins(tmp_path: Path, duration: float, **loop: object) -> Path:
+    """mrac_swap without its scheduled handover and both γ = 1: any handover changes no number,
+    so the run must equal `simulate` of the same file wherever the owner had its own state."""
+    doc = tomllib.loads((EXPERIMENTS / "mrac_swap.toml").read_text())
+    doc["loop"].update(duration=duration, timing="lockstep", **loop)
+    doc["plant"].pop("events")
+    for c in doc["controllers"]:
+        c["params"]["gamma"] = 1.0
+    path = tmp_path / "sup.toml"
+    path.write_text(_dump(doc))
+    return path
+
+
+def _up_and_kill(tmp_path: Path, exp_path: Path, who: list[str], past: int, *flags: str
+                 ) -> tuple[subprocess.CompletedProcess, Path]:
+    out = tmp_path / "sup.mcap"
+    port = free_port()
+    up = spawn("up", str(exp_path), "--port", str(port), "--out", str(out), "--backoff", "0.2",
+               *flags, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        with client_session(f"tcp/127.0.0.1:{port}") as s:
+            wait_past_tick(s, ROOT, past, 120)
+        (pid,) = pids_matching(str(exp_path), *who)
+        os.kill(pid, signal.SIGKILL)
+        stdout, stderr = up.communicate(timeout=300)
+    finally:
+        if up.poll() is None:
+            up.send_signal(signal.SIGINT)
+            up.communicate(timeout=60)
+    return subprocess.CompletedProcess(up.args, up.returncode, stdout, stderr), out
+
+
+def test_a_killed_owner_is_restarted_and_reclaims_the_actuator(tmp_path: Path) -> None:
+    exp_path = _twins(tmp_path, 80.0, reclaim=True)
+    r, out = _up_and_kill(tmp_path, exp_path, ["controller", "--name slow"], 1500)
+    assert r.returncode == 0, r.stderr
+    assert "controller/slow exited with code -9" in r.stderr and "restarting it in 0.2 s" in r.stderr
+    log = read_mcap(out)
+    switches = [(m["from"], m["owner"], m["why"], m["k"]) for m in log[f"{ROOT}/run/status"]
+                if m.get("state") == "switch"]
+    assert [s[:3] for s in switches] == [("slow", "fast", "slow left the bus"),
+                                         ("fast", "slow", "slow reclaims")], switches
+    k_back = switches[1][3]
+    sup = [(m["state"], m["service"]) for m in log[f"{ROOT}/run/supervisor"]]
+    assert sup == [("died", "controller/slow"), ("restart", "controller/slow")]
+    # the restarted slow joined late: the reference sent it the r it had missed
+    assert "from the reference's history" in (out.with_suffix(".logs") / "controller_slow.log").read_text()
+    sim = simulate(load(exp_path))
+    applied = {m["k"]: m["u"] for m in log[f"{ROOT}/plant/applied"]}
+    assert sorted(applied) == list(range(len(sim.u)))  # lockstep: not one tick lost
+    u = np.array([applied[k] for k in range(len(sim.u))])
+    # up to the reclaim every number is simulate's (the handover to the standby adopted slow's θ)
+    assert np.array_equal(u[:k_back], sim.u[:k_back])
+    # after it the restarted slow drives from fast's θ (adopted), with its own model and filters
+    # restarted at its join: within a few mV of simulate, not the 1 V of starting from θ = 0
+    assert np.max(np.abs(u[k_back:] - sim.u[k_back:])) < 0.01
+    assert "handovers           2" in r.stdout and "slow reclaims" in r.stdout
+
+
+def test_a_killed_logger_is_restarted_and_nothing_after_its_death_is_lost(tmp_path: Path) -> None:
+    exp_path = _twins(tmp_path, 80.0)
+    r, out = _up_and_kill(tmp_path, exp_path, ["logger"], 2000)
+    assert r.returncode == 0, r.stderr
+    assert "logger exited with code -9" in r.stderr and "log: joined 2 parts" in r.stderr
+    assert not list(tmp_path.glob("sup.part*.mcap"))  # joined into sup.mcap, then removed
+    log, end = scan_mcap(out)
+    assert end.complete  # one complete file (summary and footer): any MCAP reader opens it
+    from mcap.reader import make_reader  # the standard reader, which seeks to the summary
+    with out.open("rb") as f:
+        assert make_reader(f).get_summary() is not None
+    n = int(round(80.0 / 0.01))
+    ks = sorted(m["k"] for m in log[f"{ROOT}/plant/y"])
+    missing = sorted(set(range(n)) - set(ks))
+    # lost: only what the dead logger had not flushed, one stretch before its death; the plant
+    # paused (lockstep) until the new logger was on the bus, so every tick after is there
+    assert missing and missing == list(range(missing[0], missing[-1] + 1)), missing[:5]
+    assert missing[0] > 0 and ks[-1] == n - 1
+    assert "no logger on the bus; pausing" in (out.with_suffix(".logs") / "plant.log").read_text()
+    sup = [(m["state"], m["service"]) for m in log[f"{ROOT}/run/supervisor"]]
+    assert sup == [("died", "logger"), ("restart", "logger")]  # kept until the new logger listened
+    sim = simulate(load(exp_path))
+    y = {m["k"]: m["y"] for m in log[f"{ROOT}/plant/y"]}
+    assert all(y[k] == sim.y[k] for k in ks)
