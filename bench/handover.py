@@ -1,7 +1,8 @@
 """Benchmark (not a test): how fast and how bumpless the actuator changes hands, for a requested
 handover (`adaptlab set ... owner=fast`), the owner SIGKILLed (its liveliness token goes) and the
 owner SIGSTOPped (frozen: realtime sees it by ``max_missed`` deadlines with nothing from it,
-lockstep only when its lease ends), at 100 Hz and 1 kHz realtime and in lockstep. Every service
+lockstep only when its lease ends), and the router killed and started again (every service
+reconnects, the owner gets the actuator back), at 100 Hz and 1 kHz realtime and in lockstep. Every service
 is its own process on a loopback router (experiments/mrac_swap.toml: owner slow, γ 0.5; standby
 fast, γ 2). Prints a markdown section; ``--write`` puts it into docs/reliability.md as
 ``## Handover numbers`` (replacing an older one).
@@ -26,6 +27,7 @@ import subprocess
 import sys
 import tempfile
 import threading
+import time
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -41,6 +43,8 @@ HEADING = "## Handover numbers"
 DOC = REPO / "docs" / "reliability.md"
 ROOT = "adaptlab/mrac_swap"
 AT = 300  # the fault or request once the loop is past this tick
+DOWN_S = 1.0  # kind "router": how long the router stays down before it is started again
+SERVICE_CONF = str(REPO / "deploy" / "service.json5")  # fast reconnects, 1 s lease
 
 
 def _port() -> int:
@@ -62,6 +66,13 @@ def _toml(doc: dict[str, Any]) -> str:
     return _dump(doc)
 
 
+def _router(ep: str) -> subprocess.Popen:
+    router = subprocess.Popen([sys.executable, "-m", "services", "router", "-l", ep], cwd=REPO,
+                              stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    assert router.stdout is not None and router.stdout.readline().startswith("READY")
+    return router
+
+
 def one(tmp: Path, timing: str, ts: float, kind: str, max_missed: int) -> dict[str, Any]:
     doc = tomllib.loads((REPO / "experiments" / "mrac_swap.toml").read_text())
     ticks = AT + 500
@@ -71,10 +82,8 @@ def one(tmp: Path, timing: str, ts: float, kind: str, max_missed: int) -> dict[s
     exp.write_text(_toml(doc))
     out = exp.with_suffix(".mcap")
     ep = f"tcp/127.0.0.1:{_port()}"
-    router = subprocess.Popen([sys.executable, "-m", "services", "router", "-l", ep], cwd=REPO,
-                              stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-    assert router.stdout.readline().startswith("READY")
-    common = [str(exp), "-e", ep]
+    router = _router(ep)
+    common = [str(exp), "-c", SERVICE_CONF, "-e", ep]
     procs = {"logger": _spawn("logger", *common, "--out", str(out)),
              "slow": _spawn("controller", *common, "--name", "slow"),
              "fast": _spawn("controller", *common, "--name", "fast"),
@@ -101,9 +110,17 @@ def one(tmp: Path, timing: str, ts: float, kind: str, max_missed: int) -> dict[s
                 (reply,) = list(s.get(f"{ROOT}/plant/config", payload=msgpack.packb({"owner": "fast"}),
                                       timeout=5.0))
                 assert reply.ok is not None
-            else:
+            elif kind in ("SIGKILL", "SIGSTOP"):
                 procs["slow"].send_signal(signal.SIGKILL if kind == "SIGKILL" else signal.SIGSTOP)
             sub.undeclare()
+        down_s = 0.0
+        if kind == "router":  # killed, and on the same endpoint again DOWN_S later
+            router.kill()
+            router.wait(10)
+            t_down = time.monotonic()
+            time.sleep(DOWN_S)
+            router = _router(ep)
+            down_s = time.monotonic() - t_down
         assert plant.wait(600) == 0, (tmp / "plant.log").read_text()
         procs["logger"].terminate()
         procs["logger"].wait(60)
@@ -119,17 +136,25 @@ def one(tmp: Path, timing: str, ts: float, kind: str, max_missed: int) -> dict[s
     log = read_mcap(out)
     us = {(m["controller"], m["k"]): m["u"] for m in log[f"{ROOT}/plant/u"]}
     applied = {m["k"]: m["u"] for m in log[f"{ROOT}/plant/applied"]}
-    fast = [k for k, u in applied.items() if us.get(("fast", k)) == u and k > k_sig - 5]
-    k_first = min(fast)
+    if kind == "router":  # the owner's own u again, after the ticks it had none applied
+        def fresh(k: int) -> bool:
+            return k in applied and us.get(("slow", k)) == applied[k]
+        k_gap = next(k for k in range(k_sig - 5, max(applied) + 1) if not fresh(k))
+        k_first = next(k for k in range(k_gap, max(applied) + 1) if fresh(k))
+    else:
+        k_first = min(k for k, u in applied.items() if us.get(("fast", k)) == u and k > k_sig - 5)
     u = np.array([applied[k] for k in sorted(applied)])
     calm = np.abs(np.diff(u[k_sig - 200:k_sig]))
     own = {m["k"]: m["u"] for m in log[f"{ROOT}/controller/fast/state"]}
     why = [m.get("why") for m in log[f"{ROOT}/run/status"] if m.get("state") == "switch"]
     return {"timing": timing, "rate": round(1 / ts), "kind": kind, "max_missed": max_missed,
             "ticks": k_first - k_sig,
-            "ms": (k_first - k_sig) * ts * 1e3 if timing == "realtime" else math.nan,
-            "jump": abs(u[k_first] - u[k_first - 1]), "calm": float(calm.max()),
-            "own_gap": abs(own[k_first - 1] - u[k_first - 1]), "why": why}
+            "ms": (k_first - k_sig) * ts * 1e3 - down_s * 1e3 if timing == "realtime" else math.nan,
+            "jump": abs(applied[k_first] - applied[k_first - 1]) if k_first - 1 in applied else math.nan,
+            "calm": float(calm.max()),
+            "own_gap": abs(own[k_first - 1] - u[k_first - 1]) if kind != "router" else math.nan,
+            "down_s": down_s, "missing": sum(1 for k in range(k_sig, k_first) if k not in applied),
+            "why": why}
 
 
 def main() -> int:
@@ -144,7 +169,7 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
         for timing, ts in (("realtime", 0.01), ("realtime", 0.001), ("lockstep", 0.01)):
-            for kind in ("requested", "SIGKILL", "SIGSTOP"):
+            for kind in ("requested", "SIGKILL", "SIGSTOP", "router"):
                 r = one(tmp, timing, ts, kind, max(1, round(args.missed_s / ts)))
                 rows.append(r)
                 print(r, file=sys.stderr)
@@ -159,10 +184,24 @@ def main() -> int:
              "the applied u| just before, the jump a handover without adoption would make.", "",
              "| timing | rate | handover | ticks | ms | jump V | calm V/tick | own gap V | why |",
              "|---|---:|---|---:|---:|---:|---:|---:|---|"]
-    for r in rows:
-        ms = f"{r['ms']:.0f}" if math.isfinite(r["ms"]) else "-"
-        lines.append(f"| {r['timing']} | {r['rate']} Hz | {r['kind']} | {r['ticks']} | {ms} | "
-                     f"{r['jump']:.4f} | {r['calm']:.4f} | {r['own_gap']:.3f} | "
+    def f(v: float, fmt: str) -> str:
+        return format(v, fmt) if math.isfinite(v) else "-"
+
+    for r in (r for r in rows if r["kind"] != "router"):
+        lines.append(f"| {r['timing']} | {r['rate']} Hz | {r['kind']} | {r['ticks']} | "
+                     f"{f(r['ms'], '.0f')} | {f(r['jump'], '.4f')} | {r['calm']:.4f} | "
+                     f"{f(r['own_gap'], '.3f')} | {'; '.join(w for w in r['why'] if w)} |")
+    lines += ["", f"**Router restart.** The router SIGKILLed once the loop is past tick {AT} and "
+              f"started again on the same endpoint {DOWN_S:g} s later; every service with "
+              "deploy/service.json5 (reconnect every 0.1-0.5 s, 1 s lease). *recovery*: from the "
+              "router's return to the first tick whose applied u is the owner's own again (realtime; "
+              "lockstep pauses without a logger); *ticks*: from the kill to that tick; *not "
+              "logged*: ticks of that stretch missing from the log (counted by `summary` as gaps).",
+              "", "| timing | rate | down s | ticks | recovery ms | not logged | jump V | switches |",
+              "|---|---:|---:|---:|---:|---:|---:|---|"]
+    for r in (r for r in rows if r["kind"] == "router"):
+        lines.append(f"| {r['timing']} | {r['rate']} Hz | {r['down_s']:.2f} | {r['ticks']} | "
+                     f"{f(r['ms'], '.0f')} | {r['missing']} | {f(r['jump'], '.4f')} | "
                      f"{'; '.join(w for w in r['why'] if w)} |")
     lines += ["", "Lockstep has no deadline: a frozen owner holds the loop until its liveliness "
               "lease ends (`transport/link/tx/lease: 1000` in deploy/service.json5, about 0.75 s), "

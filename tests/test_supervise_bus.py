@@ -54,7 +54,7 @@ def _up_and_kill(tmp_path: Path, exp_path: Path, who: list[str], past: int, *fla
 
 
 def test_a_killed_owner_is_restarted_and_reclaims_the_actuator(tmp_path: Path) -> None:
-    exp_path = _twins(tmp_path, 80.0, reclaim=True)
+    exp_path = _twins(tmp_path, 120.0, reclaim=True)  # reclaims 10 s (1000 ticks) after its join
     r, out = _up_and_kill(tmp_path, exp_path, ["controller", "--name slow"], 1500)
     assert r.returncode == 0, r.stderr
     assert "controller/slow exited with code -9" in r.stderr and "restarting it in 0.2 s" in r.stderr
@@ -104,3 +104,40 @@ def test_a_killed_logger_is_restarted_and_nothing_after_its_death_is_lost(tmp_pa
     sim = simulate(load(exp_path))
     y = {m["k"]: m["y"] for m in log[f"{ROOT}/plant/y"]}
     assert all(y[k] == sim.y[k] for k in ks)
+
+
+def test_with_no_controller_left_lockstep_runs_open_loop_and_logs_every_tick(tmp_path: Path) -> None:
+    """The owner dies and is not restarted (`--restart controller/mrac=never`): nobody drives, the
+    plant holds the last u and runs as fast as it can, open loop; the logger must still get every
+    tick (the loop's publishers block, never drop: the plant waits for the logger)."""
+    doc = tomllib.loads((EXPERIMENTS / "mrac_demo.toml").read_text())
+    doc["loop"].update(duration=300.0, timing="lockstep")  # 30,000 ticks, most of them open loop
+    exp_path = tmp_path / "sup.toml"
+    exp_path.write_text(_dump(doc))
+    root = f"adaptlab/{doc['loop']['name']}"
+    out = tmp_path / "sup.mcap"
+    port = free_port()
+    up = spawn("up", str(exp_path), "--port", str(port), "--out", str(out),
+               "--restart", "controller/mrac=never", stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+               text=True)
+    try:
+        with client_session(f"tcp/127.0.0.1:{port}") as s:
+            wait_past_tick(s, root, 1000, 120)
+        (pid,) = pids_matching(str(exp_path), "controller")
+        os.kill(pid, signal.SIGKILL)
+        _, stderr = up.communicate(timeout=600)
+    finally:
+        if up.poll() is None:
+            up.send_signal(signal.SIGINT)
+            up.communicate(timeout=60)
+    assert up.returncode == 0, stderr
+    assert "not restarted: its policy is never; the run goes on without it" in stderr
+    log = read_mcap(out)
+    n = 30_000
+    for key in ("plant/y", "plant/applied"):
+        assert sorted(m["k"] for m in log[f"{root}/{key}"]) == list(range(n)), key
+    (sw,) = [m for m in log[f"{root}/run/status"] if m.get("state") == "switch"]
+    assert (sw["from"], sw["owner"], sw["why"]) == ("mrac", "", "mrac left the bus")
+    held = {m["u"] for m in log[f"{root}/plant/applied"] if m["k"] >= sw["k"]}
+    assert len(held) == 1 and all(m["source"] == "" for m in log[f"{root}/plant/applied"]
+                                  if m["k"] >= sw["k"])

@@ -35,8 +35,11 @@ def did_you_mean(word: str, known: Any) -> str:
 TABLES = ("loop", "bus", "plant", "reference", "controller", "controllers", "logger", "precomp",
           "supervise")
 EXTRA_SERVICES = ("router", "foxglove")  # what `up` may also start
-LOOP_KEYS = ("name", "ts", "duration", "timing", "owner", "max_missed", "reclaim")
+LOOP_KEYS = ("name", "ts", "duration", "timing", "owner", "max_missed", "reclaim", "reclaim_after")
 MISSED_S = 0.5  # realtime: an owner silent this long (at least 5 deadlines) is replaced
+# a returning owner shadows the loop this long before it reclaims the actuator: its model and
+# filters (MRAC: a_m/(p+a_m), 1.4 s) start again from zero and must settle first
+RECLAIM_AFTER_S = 10.0
 
 
 MODES = ("lockstep", "realtime")
@@ -90,6 +93,7 @@ class Experiment:
     actuator: Actuator = field(default_factory=Actuator)  # [plant] u_min, u_max
     max_missed_set: int | None = None  # [loop].max_missed as written (None: the default)
     reclaim: bool = False  # [loop].reclaim: the owner takes the actuator back when it returns
+    reclaim_after: float = RECLAIM_AFTER_S  # [loop].reclaim_after: s it shadows the loop first
 
     @property
     def max_missed(self) -> int:
@@ -251,6 +255,7 @@ def parse(doc: dict[str, Any], path: Path) -> Experiment:
     if not isinstance(reclaim, bool):
         raise ck.fail("[loop].reclaim", "true (the owner takes the actuator back when it returns) "
                       "or false (the standby that took over keeps it)", reclaim)
+    reclaim_after = ck.number(loop, "reclaim_after", "[loop]", RECLAIM_AFTER_S, nonneg=True)
 
     bus = ck.table(doc, "bus", "[bus]", required=False)
     ck.only(bus, ("connect", "listen", "mode"), "[bus]")
@@ -328,7 +333,7 @@ def parse(doc: dict[str, Any], path: Path) -> Experiment:
         plant_model=model, plant_params=pparams, plant_events=plant_events, actuator=actuator,
         reference=tuple(comps), reference_events=ref_events, controllers=tuple(ctrls),
         owner=owner, logger_out=out, raw=doc, precomp=_precomp(ck, doc),
-        max_missed_set=max_missed, reclaim=reclaim,
+        max_missed_set=max_missed, reclaim=reclaim, reclaim_after=reclaim_after,
     )
     try:
         exp.supervision  # noqa: B018 (checked at load: a typo must not wait for a death)

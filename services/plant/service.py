@@ -103,6 +103,8 @@ class PlantService:
         self.owner_lost = threading.Event()
         self.joined = threading.Event()  # a controller (re)declared its token: give it back?
         self.settled_at: int | None = None  # the tick at which to decide that
+        self.reclaim_at: int | None = None  # [loop].reclaim: when the returning owner takes over
+        self.reclaim_ticks = round(exp.reclaim_after / exp.ts)
         self.designated = exp.owner  # who should drive: the experiment's, or the last asked for
         self.reclaim = exp.reclaim
         self.silenced: set[str] = set()  # replaced for silence: no standby for a silence again
@@ -218,10 +220,22 @@ class PlantService:
             self.settled_at = k + JOIN_SETTLE
         if self.settled_at is not None and k >= self.settled_at:
             self.settled_at = None
-            back = arbiter.returning_owner(self.args.fallback, self.reclaim, self.designated,
-                                           self.owner, self.alive_ctrls - self.silenced)
-            if back is not None:
-                self._switch(k, back, f"{back} reclaims" if self.owner else f"{back} is back")
+            back = self._returning()
+            if back is not None and self.owner is None:  # anything is better than nobody
+                self._switch(k, back, f"{back} is back")
+            elif back is not None:  # the standby drives well: no hurry, let it settle first
+                self.reclaim_at = k + self.reclaim_ticks
+                self.log.info("tick %d: %s is back; it reclaims the actuator at tick %d", k, back,
+                              self.reclaim_at)
+        if self.reclaim_at is not None and k >= self.reclaim_at:
+            self.reclaim_at = None
+            back = self._returning()
+            if back is not None and self.owner is not None:
+                self._switch(k, back, f"{back} reclaims")
+
+    def _returning(self) -> str | None:
+        return arbiter.returning_owner(self.args.fallback, self.reclaim, self.designated,
+                                       self.owner, self.alive_ctrls - self.silenced)
 
     def _apply(self, k: int) -> None:
         for ch in self.events.pop(k, []) + self.config.take():

@@ -86,6 +86,11 @@ class ReferenceService:
                 if not 1 <= clock["every"] <= MAX_EVERY:
                     self.rejects.add(self.keys.clock, "bad_every", str(clock["every"]))
                     continue
+                if self.next_k == 0 and 0 < clock["k"] <= self.exp.ticks:
+                    # restarted in a running loop: what came before was published by the one
+                    # that died (a controller that lacks some asks our history for it)
+                    self.next_k = clock["k"]
+                    self.log.info("joined a running loop at tick %d", clock["k"])
                 for ch in self.config.take():
                     with self.lock:
                         self.ref.replace_from(self.next_k, ch["signal"])

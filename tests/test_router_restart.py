@@ -1,0 +1,77 @@
+"""The router killed (SIGKILL) and started again on the same endpoint while a realtime loop runs
+(issue 10, item 4): every service reconnects by itself (deploy/service.json5), the owner gets
+the actuator back, the gap is in the log and counted, and the switches the plant made while the
+router was down reach the log once a logger hears again. How fast: bench/handover.py."""
+
+from __future__ import annotations
+
+import subprocess
+import time
+import tomllib
+from pathlib import Path
+
+import pytest
+from conftest import EXPERIMENTS, REPO, _dump, client_session, free_port, spawn, wait_past_tick
+
+from services.logger.mcap_io import read_mcap
+from services.offline.summary import summarize
+
+pytestmark = pytest.mark.bus
+ROOT = "adaptlab/mrac_swap"
+DOWN_S = 1.0
+
+
+def _router(endpoint: str) -> subprocess.Popen:
+    p = spawn("router", "-l", endpoint, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert p.stdout is not None and p.stdout.readline().startswith("READY"), p.stderr
+    return p
+
+
+def test_the_loop_survives_a_router_restart(tmp_path: Path) -> None:
+    doc = tomllib.loads((EXPERIMENTS / "mrac_swap.toml").read_text())
+    doc["loop"].update(duration=12.0, timing="realtime")
+    doc["plant"].pop("events")
+    exp_path = tmp_path / "rr.toml"
+    exp_path.write_text(_dump(doc))
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    out = tmp_path / "rr.mcap"
+    common = [str(exp_path), "-c", str(REPO / "deploy" / "service.json5"), "-e", endpoint]
+    router = _router(endpoint)
+    logs = {n: (tmp_path / f"{n}.log").open("w") for n in ("slow", "fast", "plant", "logger", "ref")}
+    procs = {
+        "logger": spawn("logger", *common, "--out", str(out), stderr=logs["logger"]),
+        "slow": spawn("controller", *common, "--name", "slow", stderr=logs["slow"]),
+        "fast": spawn("controller", *common, "--name", "fast", stderr=logs["fast"]),
+        "reference": spawn("reference", *common, stderr=logs["ref"]),
+    }
+    try:
+        plant = procs["plant"] = spawn("plant", *common, "--wait-logger", stderr=logs["plant"])
+        with client_session(endpoint) as s:
+            wait_past_tick(s, ROOT, 300, 60)
+        router.kill()
+        router.wait(10)
+        time.sleep(DOWN_S)
+        router = _router(endpoint)
+        assert plant.wait(120) == 0, (tmp_path / "plant.log").read_text()
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.terminate()
+            p.wait(30)
+        router.terminate()
+        router.wait(10)
+    assert all(p.returncode == 0 for p in procs.values()), {n: p.returncode for n, p in procs.items()}
+    log = read_mcap(out)
+    switches = [(m.get("from"), m["owner"], m["why"]) for m in log[f"{ROOT}/run/status"]
+                if m.get("state") == "switch"]
+    # while it was down every controller left the plant's view, and the owner came back
+    assert switches and switches[-1] == ("", "slow", "slow is back"), switches
+    assert any(why == "slow left the bus" for _, _, why in switches), switches
+    applied = sorted(log[f"{ROOT}/plant/applied"], key=lambda m: m["k"])
+    assert applied[-1]["source"] == "slow" and applied[-1]["k"] == 1199
+    # the ticks of the outage are not in the log, and the summary counts them
+    s = summarize(out)
+    missing = s["gaps"][f"{ROOT}/plant/y"]["missing"]
+    assert missing > 0.5 * DOWN_S / 0.01, s["gaps"][f"{ROOT}/plant/y"]
+    for name in ("slow", "fast", "plant", "logger", "ref"):
+        assert "Traceback" not in (tmp_path / f"{name}.log").read_text(), name
