@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
 from services.core.arbiter import returning_owner
@@ -117,3 +119,34 @@ def test_handovers_to_nobody_and_forged_switches() -> None:
     log["adaptlab/l/run/status"].append({"service": "ghost", "state": "switch", "k": 1, "owner": "a"})
     (h,) = handovers(log, "l")
     assert (h["to"], h["silent"], h["held"]) == ("", 0, None)
+
+
+class _Sample:  # what a buffer reads of a zenoh.Sample: its payload's bytes
+    def __init__(self, msg: dict) -> None:
+        import zenoh
+
+        from services.core import codec
+        self.payload = zenoh.ZBytes(codec.encode(msg))
+
+
+def test_a_lost_r_is_known_at_once_and_backfilled_from_the_history() -> None:
+    """One publisher in tick order: once r_12 came, r_10 and r_11 are not coming (a router
+    restart dropped them), so the controller does not wait R_WAIT_S for them; the reference's
+    history fills them in, and the ticks it already holds are kept, not replaced."""
+    import logging
+    import time
+
+    from services.controller.inbox import ReferenceBuffer
+    from services.core.codec import Rejects
+    from services.core.keys import Keys
+
+    buf = ReferenceBuffer(Keys("l"), Rejects(logging.getLogger("t")))
+    for k in (8, 9, 12):
+        buf.on_sample(_Sample({"k": k, "t": 0.01 * k, "r": float(k)}))
+    assert buf.get(8, 1.0) == 8.0
+    t0 = time.monotonic()
+    assert buf.lost(10) and buf.get(10, 5.0) is None and time.monotonic() - t0 < 1.0
+    assert buf.lost(7)  # before the first one received: we joined after it
+    assert not buf.lost(13)  # still to come
+    assert buf.backfill(9, [90.0, 10.0, 11.0, 120.0, math.nan]) == 2  # r_10, r_11 only
+    assert [buf.get(k, 0.0) for k in (10, 11, 12)] == [10.0, 11.0, 12.0]
