@@ -309,6 +309,10 @@ class PlantService:
             {"logger"} if self.args.wait_logger else set())
         wait_alive(self.s, keys.alive(), f"{keys.root}/alive/", needed, self.log,
                    self.args.startup_timeout)
+        if self.args.wait_logger:  # seen by the query above; our subscriber's copy may lag it
+            t0 = time.monotonic()
+            while not self.loggers and time.monotonic() - t0 < 5.0:
+                self.logger_back.wait(0.05)
         n = exp.ticks
         self.log.info("running %d ticks of %g s in %s mode (owner %s)", n, exp.ts, self.mode, self.owner)
         self._status("running", 0, ticks=n, mode=self.mode, ts=exp.ts)
