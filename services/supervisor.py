@@ -120,7 +120,7 @@ def join_parts(out: Path, parts: list[Path]) -> str:
 
     existing = [p for p in [out, *parts] if p.exists()]
     tmp = out.with_name(f"{out.stem}.joined{out.suffix}")
-    ends = join(existing, tmp)
+    ends, _ = join(existing, tmp)
     tmp.replace(out)
     for p in parts:
         p.unlink(missing_ok=True)

@@ -101,7 +101,7 @@ def test_ten_thousand_hostile_payloads_are_counted_and_change_nothing(tmp_path: 
             for _ in range(CONFIG_QUERIES):
                 payload = rng.choice([
                     b"\xc1" + rng.randbytes(8), msgpack.packb([1, 2]), msgpack.packb({"nope": 1}),
-                    msgpack.packb({known: rng.choice(["x", None, math.nan, [1], 2**64])}),
+                    msgpack.packb({known: rng.choice(["x", None, math.nan, [1], 2**64 - 1])}),
                     msgpack.packb({"ts": 0.5})])
                 config_queries += 1
                 for reply in s.get(f"{ROOT}/{svc}/config", payload=payload, timeout=10.0):

@@ -11,7 +11,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import EXPERIMENTS, _dump, client_session, free_port, pids_matching, spawn, wait_past_tick
+from conftest import (
+    EXPERIMENTS,
+    _dump,
+    client_session,
+    free_port,
+    pids_matching,
+    spawn,
+    wait_past_tick,
+    wait_until,
+)
 
 from services.core.experiment import load
 from services.logger.mcap_io import read_mcap, scan_mcap
@@ -34,6 +43,11 @@ def _twins(tmp_path: Path, duration: float, **loop: object) -> Path:
     return path
 
 
+def _wait_running(out: Path) -> None:
+    plant_log = out.with_suffix(".logs") / "plant.log"
+    wait_until(lambda: plant_log.exists() and "running" in plant_log.read_text(), 120, "plant running")
+
+
 def _up_and_kill(tmp_path: Path, exp_path: Path, who: list[str], past: int, *flags: str
                  ) -> tuple[subprocess.CompletedProcess, Path]:
     out = tmp_path / "sup.mcap"
@@ -41,6 +55,7 @@ def _up_and_kill(tmp_path: Path, exp_path: Path, who: list[str], past: int, *fla
     up = spawn("up", str(exp_path), "--port", str(port), "--out", str(out), "--backoff", "0.2",
                *flags, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
+        _wait_running(out)
         with client_session(f"tcp/127.0.0.1:{port}") as s:
             wait_past_tick(s, ROOT, past, 120)
         (pid,) = pids_matching(str(exp_path), *who)
@@ -55,7 +70,7 @@ def _up_and_kill(tmp_path: Path, exp_path: Path, who: list[str], past: int, *fla
 
 def test_a_killed_owner_is_restarted_and_reclaims_the_actuator(tmp_path: Path) -> None:
     exp_path = _twins(tmp_path, 120.0, reclaim=True)  # reclaims 10 s (1000 ticks) after its join
-    r, out = _up_and_kill(tmp_path, exp_path, ["controller", "--name slow"], 1500)
+    r, out = _up_and_kill(tmp_path, exp_path, ["services controller", "--name slow"], 1500)
     assert r.returncode == 0, r.stderr
     assert "controller/slow exited with code -9" in r.stderr and "restarting it in 0.2 s" in r.stderr
     log = read_mcap(out)
@@ -82,7 +97,7 @@ def test_a_killed_owner_is_restarted_and_reclaims_the_actuator(tmp_path: Path) -
 
 def test_a_killed_logger_is_restarted_and_nothing_after_its_death_is_lost(tmp_path: Path) -> None:
     exp_path = _twins(tmp_path, 80.0)
-    r, out = _up_and_kill(tmp_path, exp_path, ["logger"], 2000)
+    r, out = _up_and_kill(tmp_path, exp_path, ["services logger"], 2000)
     assert r.returncode == 0, r.stderr
     assert "logger exited with code -9" in r.stderr and "log: joined 2 parts" in r.stderr
     assert not list(tmp_path.glob("sup.part*.mcap"))  # joined into sup.mcap, then removed
@@ -121,9 +136,10 @@ def test_with_no_controller_left_lockstep_runs_open_loop_and_logs_every_tick(tmp
                "--restart", "controller/mrac=never", stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                text=True)
     try:
+        _wait_running(out)
         with client_session(f"tcp/127.0.0.1:{port}") as s:
             wait_past_tick(s, root, 1000, 120)
-        (pid,) = pids_matching(str(exp_path), "controller")
+        (pid,) = pids_matching(str(exp_path), "services controller")
         os.kill(pid, signal.SIGKILL)
         _, stderr = up.communicate(timeout=600)
     finally:
@@ -134,8 +150,8 @@ def test_with_no_controller_left_lockstep_runs_open_loop_and_logs_every_tick(tmp
     assert "not restarted: its policy is never; the run goes on without it" in stderr
     log = read_mcap(out)
     n = 30_000
-    for key in ("plant/y", "plant/applied"):
-        assert sorted(m["k"] for m in log[f"{root}/{key}"]) == list(range(n)), key
+    for key in ("plant/y", "plant/applied"):  # (y_k comes twice at the switch: it names the new owner)
+        assert sorted({m["k"] for m in log[f"{root}/{key}"]}) == list(range(n)), key
     (sw,) = [m for m in log[f"{root}/run/status"] if m.get("state") == "switch"]
     assert (sw["from"], sw["owner"], sw["why"]) == ("mrac", "", "mrac left the bus")
     held = {m["u"] for m in log[f"{root}/plant/applied"] if m["k"] >= sw["k"]}

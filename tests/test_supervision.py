@@ -140,7 +140,7 @@ def test_a_lost_r_is_known_at_once_and_backfilled_from_the_history() -> None:
     from services.core.codec import Rejects
     from services.core.keys import Keys
 
-    buf = ReferenceBuffer(Keys("l"), Rejects(logging.getLogger("t")))
+    buf = ReferenceBuffer(Keys("l"), Rejects(logging.getLogger("t")), 1000)
     for k in (8, 9, 12):
         buf.on_sample(_Sample({"k": k, "t": 0.01 * k, "r": float(k)}))
     assert buf.get(8, 1.0) == 8.0
@@ -150,3 +150,28 @@ def test_a_lost_r_is_known_at_once_and_backfilled_from_the_history() -> None:
     assert not buf.lost(13)  # still to come
     assert buf.backfill(9, [90.0, 10.0, 11.0, 120.0, math.nan]) == 2  # r_10, r_11 only
     assert [buf.get(k, 0.0) for k in (10, 11, 12)] == [10.0, 11.0, 12.0]
+
+
+def test_a_late_joiner_takes_r_of_any_tick_of_the_run_and_refuses_forged_ones() -> None:
+    """Restarted at tick 7216, the first r it hears is r_7241 (the old rule, "4096 past a floor
+    of 0", refused it and the restarted controller stalled the loop); a tick past the run, or a
+    flood past the buffer, is refused and counted, and the farthest tick gives way first."""
+    import logging
+
+    from services.controller.inbox import CAP, ReferenceBuffer
+    from services.core.codec import Rejects
+    from services.core.keys import Keys, run_tick_limit
+
+    rejects = Rejects(logging.getLogger("t"))
+    limit = run_tick_limit(12_000)
+    buf = ReferenceBuffer(Keys("l"), rejects, limit)
+    for k in (7241, 7242, limit + 1, 2**62):
+        buf.on_sample(_Sample({"k": k, "t": 0.01 * k, "r": 1.0}))
+    assert buf.first == 7241 and buf.last == 7242
+    assert dict(rejects.counts) == {("adaptlab/l/reference/r", "beyond_run"): 2}
+    assert buf.lost(7216)  # before it joined: asked from the history
+    assert buf.backfill(7216, [0.5] * 25) == 25 and buf.get(7216, 0.0) == 0.5
+    for k in range(limit - CAP, limit + 1):  # a flood of forged far ticks inside the run
+        buf.on_sample(_Sample({"k": k, "t": 0.0, "r": 9.0}))
+    assert buf.get(7242, 0.0) == 1.0  # the tick needed next is still there
+    assert rejects.counts[("adaptlab/l/reference/r", "overflow")] > 0

@@ -190,33 +190,37 @@ def _crash_run(tmp_path: Path, short_exp, router: str, sig: signal.Signals, max_
     from services.core.experiment import Event
     exp = load(exp_path)
     req = simulate(_replace(exp, plant_events=(Event(k_first * exp.ts, {"owner": "fast"}),)))
-    return {"requested_jump": abs(req.u[k_first] - req.u[k_first - 1]),
+    slow_states = [m["k"] for m in log[f"{ROOT}/controller/slow/state"]]
+    switches = [m for m in log[f"{ROOT}/run/status"] if m.get("state") == "switch"]
+    return {"k_last_state": max(slow_states), "fast_log": (tmp_path / "fast.log").read_text(),
+            "k_first_y": switches[0]["k"] if switches else None,
+            "requested_jump": abs(req.u[k_first] - req.u[k_first - 1]),
             "k_kill": k_kill, "k_dead": k_dead, "k_first": k_first, "jump": abs(u[k_first] - u[k_first - 1]),
             "calm_p99": float(np.percentile(calm, 99)), "calm_max": float(calm.max()),
             "own_gap": abs(own[k_first - 1] - u[k_first - 1]),
-            "switch": [m for m in log[f"{ROOT}/run/status"] if m.get("state") == "switch"],
+            "switch": switches,
             "plant_log": (tmp_path / "plant.log").read_text()}
 
 
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGSTOP])
 def test_realtime_crash_handover_adopts_the_newest_state(tmp_path: Path, short_exp, router: str,
                                                          sig: signal.Signals) -> None:
-    """Issue 10, item 2, at 100 Hz realtime: a dead owner is seen by its liveliness token, a
-    frozen one (SIGSTOP: its token stays) by max_missed deadlines without its u; the standby
-    adopts the newest owner state it has instead of waiting for one that never comes, so the
-    step in u is what the held ticks explain, not the gap to its own θ. The latency itself is a
-    benchmark (bench/handover.py, docs/reliability.md: 3-5 ticks); here only a bound that the
-    old exact-tick wait (1 s, ~105 ticks) breaks."""
-    max_missed = 20
+    """Issue 10, item 2, at 100 Hz realtime: a dead owner is seen by its liveliness token (the
+    SIGKILL case runs with max_missed = 0, so that is the only way it can be seen), a frozen one
+    (SIGSTOP: its token stays) by max_missed deadlines without its u; the standby adopts the
+    newest state it has of the owner, which is the last one the owner published (the router
+    forwards it to the standby before the plant's y naming the standby), instead of waiting for
+    a state of tick k-1 that never comes (the old code waited 1 s, then started from its own θ).
+    How many ticks that takes is a benchmark (bench/handover.py, docs/reliability.md): under a
+    loaded machine it varies, so it is not asserted here."""
+    max_missed = 0 if sig == signal.SIGKILL else 20
     r = _crash_run(tmp_path, short_exp, router, sig, max_missed=max_missed)
-    info = {k: v for k, v in r.items() if k != "plant_log"}
+    info = {k: v for k, v in r.items() if k not in ("plant_log", "fast_log")}
     print(info)
     (sw,) = r["switch"]
-    assert sw["owner"] == "fast" and sw["epoch"] == 1
+    assert sw["owner"] == "fast" and sw["epoch"] == 1 and sw["from"] == "slow"
     assert ("slow left the bus" if sig == signal.SIGKILL else "slow silent for 20") in sw["why"]
-    held = r["k_first"] - r["k_dead"]
-    assert held <= (50 if sig == signal.SIGKILL else max_missed + 50), (info, r["plant_log"])
-    # adopted, not its own θ: the step is a small part of the gap to its own u. (How it compares
-    # with a requested handover's step, 0.015 V, is measured in bench/handover.py: a held u lets
-    # the error grow, so the held ticks explain more than their calm slope; 0.016-0.045 V seen.)
-    assert r["jump"] < 0.5 * r["own_gap"], info
+    # adopted: the state of the owner's last published tick, not its own (θ = θ_0) nor a wait
+    assert (f"tick {r['k_first_y']}: driving the actuator (after slow, its state of tick "
+            f"{r['k_last_state']})") in r["fast_log"], r["fast_log"][-3000:]
+    assert "starting from my own" not in r["fast_log"]

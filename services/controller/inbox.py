@@ -15,16 +15,16 @@ import zenoh
 from services.core import codec
 from services.core.keys import Keys
 
-RF_CAP = 4096  # rf ticks buffered at most (only a rogue publisher without a token fills it)
-AHEAD_CAP = 4096  # r ticks buffered at most beyond the floor (the reference sends ~30 ahead)
+CAP = 4096  # ticks buffered at most (the reference sends ~30 ahead; a flood of forged ones is cut)
 
 
 class ReferenceBuffer:
     """r values by tick, filled from Zenoh's thread, read by the loop."""
 
-    def __init__(self, keys: Keys, rejects: codec.Rejects, key: str | None = None,
+    def __init__(self, keys: Keys, rejects: codec.Rejects, limit: int, key: str | None = None,
                  fields: codec.Fields = codec.R_FIELDS, field: str = "r") -> None:
         self._r: dict[int, float] = {}
+        self._limit = limit  # the run's last tick and the reference's window (keys.run_tick_limit)
         self._cv = threading.Condition()
         self._key = key or keys.r
         self._fields = fields
@@ -47,12 +47,16 @@ class ReferenceBuffer:
             if msg["k"] in self._r:
                 self._rejects.add(self._key, "duplicate_tick", str(msg["k"]))
                 return
-            if len(self._r) >= RF_CAP and self._field != "r":
-                self._rejects.add(self._key, "overflow", str(msg["k"]))
+            if msg["k"] > self._limit:  # no tick of this run: forged
+                self._rejects.add(self._key, "beyond_run", str(msg["k"]))
                 return
-            if msg["k"] > self.floor + AHEAD_CAP:  # a forged far-future tick: never needed
-                self._rejects.add(self._key, "too_far_ahead", str(msg["k"]))
-                return
+            if len(self._r) >= CAP:  # flooded: the ticks needed soonest stay, the farthest goes
+                far = max(self._r)
+                if msg["k"] > far:
+                    self._rejects.add(self._key, "overflow", str(msg["k"]))
+                    return
+                del self._r[far]
+                self._rejects.add(self._key, "overflow", str(far))
             self._r[msg["k"]] = msg[self._field]
             if self.first is None:
                 self.first = msg["k"]
@@ -110,8 +114,8 @@ class ReferenceBuffer:
 class SetpointBuffer(ReferenceBuffer):
     """rf_k from precompensators; knows which are alive, and a wait ends when the last leaves."""
 
-    def __init__(self, keys: Keys, rejects: codec.Rejects) -> None:
-        super().__init__(keys, rejects, keys.rf(), codec.RF_FIELDS, "rf")
+    def __init__(self, keys: Keys, rejects: codec.Rejects, limit: int) -> None:
+        super().__init__(keys, rejects, limit, keys.rf(), codec.RF_FIELDS, "rf")
         self.alive: set[str] = set()
 
     def on_alive(self, sample: zenoh.Sample) -> None:

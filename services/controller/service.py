@@ -25,7 +25,7 @@ from services.controller.inbox import ReferenceBuffer, SetpointBuffer, StateBuff
 from services.core import bus, codec, messages
 from services.core.arbiter import shadow_step, take_over
 from services.core.experiment import ControllerSpec, Experiment
-from services.core.keys import Keys
+from services.core.keys import Keys, run_tick_limit
 from services.core.runtime import ConfigEndpoint, Stop, declare_alive, setup_logging
 
 R_WAIT_S = 5.0  # how long a y_k waits for its r_k before the tick is reported stuck
@@ -39,10 +39,15 @@ HISTORY_WAIT_S = 2.0  # the reference's reply with the r a late joiner missed
 
 class ControllerService:
     def __init__(self, exp: Experiment, spec: ControllerSpec, s: zenoh.Session,
-                 args: argparse.Namespace) -> None:
+                 args: argparse.Namespace, conf: zenoh.Config) -> None:
         self.exp = exp
         self.spec = spec
         self.s = s
+        # the reference's history is asked on a session of its own: a late joiner's y queue is
+        # full (its receive task waits for room in it), so a reply on the loop's session would
+        # wait behind the y's for as long as we wait for the reply
+        self.conf = conf
+        self.history: zenoh.Session | None = None
         self.log = setup_logging(spec.name[:10], args.verbose)
         self.keys = k = Keys(exp.loop)
         self.ctrl = build_controller(spec.algorithm, exp.ts, spec.params, spec.arith)
@@ -50,10 +55,11 @@ class ControllerService:
         self.pub_u = bus.publisher(s, k.u)
         self.pub_state = bus.publisher(s, k.state(spec.name))
         self.pub_rejects = bus.publisher(s, k.rejects(f"controller/{spec.name}"))
-        self.refs = ReferenceBuffer(k, self.rejects)
+        limit = run_tick_limit(exp.ticks)
+        self.refs = ReferenceBuffer(k, self.rejects, limit)
         self.sub_r = s.declare_subscriber(k.r, self.refs.on_sample)
         self.sub_y = s.declare_subscriber(k.y)
-        self.rfs = SetpointBuffer(k, self.rejects)
+        self.rfs = SetpointBuffer(k, self.rejects, limit)
         self.sub_rf = s.declare_subscriber(k.rf(), self.rfs.on_sample)
         self.sub_pre = s.liveliness().declare_subscriber(k.alive("precomp/**"), self.rfs.on_alive,
                                                          history=True)
@@ -169,6 +175,8 @@ class ControllerService:
                           steps, last_k, self.rejects.total)
             return 0
         finally:
+            if self.history is not None:
+                self.history.close()
             # a loop that goes on without us (a standby or a swapped-out controller leaving) fills
             # an unread queue, which blocks Zenoh's receive task and makes the session's close
             # time out: stop receiving y first
@@ -181,8 +189,10 @@ class ControllerService:
         last = self.refs.last
         assert last is not None
         try:
-            replies = self.s.get(self.keys.r_history, payload=codec.encode({"from": k, "to": last}),
-                                 timeout=HISTORY_WAIT_S)
+            if self.history is None:  # see __init__
+                self.history = zenoh.open(self.conf)
+            replies = self.history.get(self.keys.r_history, timeout=HISTORY_WAIT_S,
+                                       payload=codec.encode({"from": k, "to": last}))
             for reply in replies:
                 if reply.ok is None:
                     continue
@@ -219,4 +229,4 @@ def main(exp: Experiment, args: argparse.Namespace) -> int:
         raise SystemExit(f"{exp.path}: no controller named {name!r}; have {sorted(specs)}")
     conf = bus.config_from_args(args, exp.bus)
     with bus.session(conf, f"controller {name}", args.connect_timeout) as s:
-        return ControllerService(exp, specs[name], s, args).run()
+        return ControllerService(exp, specs[name], s, args, conf).run()

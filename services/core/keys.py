@@ -9,6 +9,16 @@ from dataclasses import dataclass
 SPARSE = ("plant/truth", "plant/clock", "plant/timing", "run/status", "run/supervisor")
 
 
+MAX_TICK = 2**53  # the largest tick read as one (exact in a float64 and in any JSON reader)
+BEYOND_MIN = 1000  # ticks past the run's end still read as the run's (the reference runs ahead)
+
+
+def run_tick_limit(ticks: int) -> int:
+    """The largest tick a run of ``ticks`` ticks may carry (the reference publishes a window
+    past the end); a larger one is forged, whoever reads it (services, logger, summary)."""
+    return min(ticks + max(ticks, BEYOND_MIN), MAX_TICK)
+
+
 def is_per_tick(rest: str) -> bool:
     """Whether the key ``adaptlab/<loop>/<rest>`` is published once per tick."""
     return rest not in SPARSE and not rest.startswith("rejects/")

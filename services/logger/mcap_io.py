@@ -42,6 +42,7 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from services.core.errors import NotALog
+from services.core.keys import MAX_TICK
 from services.core.topics import json_schema, topic_of
 
 # what a file cut short (logger killed mid-chunk) raises while being read sequentially
@@ -64,7 +65,6 @@ MAX_CHANNELS = 65535  # MCAP channel and schema ids are uint16 (0 is no schema)
 SCHEMA_FIELDS = 64  # undeclared fields of the first message a schema lists
 SCHEMA_NAME_CHARS = 128  # longer field names are not listed in a schema
 INT_MIN, INT_MAX = -(2**63), 2**64 - 1  # what msgpack carries; JSON integers in this range
-MAX_TICK = 2**53  # the largest tick read as one (exact in a float64 and in any JSON reader)
 _SEQ_MAX = 2**32 - 1  # MCAP sequence numbers are uint32
 _TIME_MAX = 2**64 - 1  # and times uint64 ns
 

@@ -29,10 +29,10 @@ import zenoh
 
 from services.core import bus, codec
 from services.core.experiment import Experiment
-from services.core.keys import Keys, is_per_tick
+from services.core.keys import MAX_TICK, Keys, is_per_tick, run_tick_limit
 from services.core.runtime import Stop, declare_alive, setup_logging
 from services.core.topics import TOPICS
-from services.logger.mcap_io import MAX_TICK, LoopTime, McapLog, Unloggable, encode
+from services.logger.mcap_io import LoopTime, McapLog, Unloggable, encode
 
 QUEUE = 16384  # messages; a full queue back-pressures the bus instead of dropping
 QUIET_S = 0.2  # at stop: the bus is drained once nothing came for this long
@@ -149,7 +149,7 @@ class LoggerService:
         self.refused: Counter[str] = Counter()  # reason -> messages not written at all
         self.refused_keys: list[str] = []  # the first few keys refused
         self.extra = 0  # channels opened for keys that are not the experiment's own
-        self.ticks = Ticks(exp.ticks + max(exp.ticks, 1000))  # as services/offline/runs.tick_limit
+        self.ticks = Ticks(run_tick_limit(exp.ticks))
         self._status_at = 0.0
         self._status_seen = 0
         self._warned = False

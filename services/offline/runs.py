@@ -15,10 +15,9 @@ from typing import Any
 
 import numpy as np
 
-from services.logger.mcap_io import MAX_TICK, read_mcap
+from services.core.keys import MAX_TICK, run_tick_limit
+from services.logger.mcap_io import read_mcap
 from services.offline.metrics import forward_fill, loop_static_gain
-
-BEYOND_MIN = 1000  # ticks past the run's end still read as the run's (the reference runs ahead)
 
 
 def topic_arrays(
@@ -101,11 +100,10 @@ def run_ticks(log: Mapping[str, list[dict[str, Any]]], loop: str) -> int | None:
 
 
 def tick_limit(log: Mapping[str, list[dict[str, Any]]], loop: str) -> int:
-    """The largest tick read as one of the run's: ``N + max(N, BEYOND_MIN)`` for a run of N ticks
-    (the reference publishes a window ahead of the plant), ``MAX_TICK`` for a log without the
-    plant's status."""
+    """The largest tick read as one of the run's (``keys.run_tick_limit`` of the ticks its plant
+    said it has), ``MAX_TICK`` for a log without the plant's status."""
     n = run_ticks(log, loop)
-    return MAX_TICK if n is None else min(n + max(n, BEYOND_MIN), MAX_TICK)
+    return MAX_TICK if n is None else run_tick_limit(n)
 
 
 def tick_problem(k: Any, limit: int = MAX_TICK) -> str | None:

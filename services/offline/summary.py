@@ -11,9 +11,9 @@ from typing import Any
 
 import numpy as np
 
-from services.core.keys import is_per_tick
+from services.core.keys import MAX_TICK, is_per_tick
 from services.core.topics import topic_of
-from services.logger.mcap_io import MAX_TICK, scan_mcap
+from services.logger.mcap_io import scan_mcap
 from services.offline.handovers import handovers
 from services.offline.metrics import Step, iae, plateaus, step_overshoots
 from services.offline.runs import loop_arrays, loops, split_key, tick_limit, tick_problem

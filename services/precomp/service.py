@@ -35,7 +35,7 @@ from services.algorithms.registry import build_precomp
 from services.controller.inbox import ReferenceBuffer
 from services.core import bus, codec, messages
 from services.core.experiment import NAME_RE, Experiment, ExperimentError, PrecompSpec
-from services.core.keys import Keys
+from services.core.keys import Keys, run_tick_limit
 from services.core.runtime import ConfigEndpoint, Stop, alive_names, declare_alive, setup_logging, wait_alive
 
 R_WAIT_S = 5.0  # how long y_k waits for r_{k+m} before the tick is reported stuck
@@ -55,7 +55,7 @@ class PrecompService:
         self.pub_state = bus.publisher(s, k.precomp_state(spec.name))
         self.pub_rejects = bus.publisher(s, k.rejects(f"precomp/{spec.name}"))
         # subscribe before anything else, so a loop started after us is seen from r_0 and y_0
-        self.refs = ReferenceBuffer(k, self.rejects)
+        self.refs = ReferenceBuffer(k, self.rejects, run_tick_limit(exp.ticks))
         self.sub_r = s.declare_subscriber(k.r, self.refs.on_sample)
         self.sub_y = s.declare_subscriber(k.y)
         self.config = ConfigEndpoint(s, k.config(f"precomp/{spec.name}"), self.pre.params,
