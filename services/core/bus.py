@@ -80,11 +80,19 @@ def _insert_tls(conf: zenoh.Config, tls: Tls) -> None:
         conf.insert_json5(f"transport/link/tls/{name}", json.dumps(value))
 
 
+BLOCK_WAIT_US = 60_000_000
+
+
 def make_config(*, file: str | None = None, mode: str | None = None,
                 connect: list[str] | None = None, listen: list[str] | None = None,
                 bus: dict[str, Any] | None = None, default_mode: str = "client",
                 tls: Tls | None = None) -> zenoh.Config:
     conf = zenoh.Config.from_file(file) if file else zenoh.Config()
+    # Zenoh drops a "blocking" message that waited longer than this for room (default 5 s): a
+    # logger starved of CPU for 5 s lost 43 ticks that way under load. The loop's messages
+    # must block, so the link's lease (deploy/service.json5: 1 s) is what ends a frozen peer.
+    conf.insert_json5("transport/link/tx/queue/congestion_control/block/wait_before_close",
+                      str(BLOCK_WAIT_US))
     bus = bus or {}
     if not file:
         conf.insert_json5("scouting/multicast/enabled", "false")
