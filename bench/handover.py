@@ -75,7 +75,7 @@ def _router(ep: str) -> subprocess.Popen:
 
 def one(tmp: Path, timing: str, ts: float, kind: str, max_missed: int) -> dict[str, Any]:
     doc = tomllib.loads((REPO / "experiments" / "mrac_swap.toml").read_text())
-    ticks = AT + 500
+    ticks = AT + 500 + (round((DOWN_S + 3.0) / ts) if kind == "router" else 0)  # outlasts the outage
     doc["loop"].update(ts=ts, duration=ticks * ts, timing=timing, max_missed=max_missed)
     doc["plant"].pop("events")
     exp = tmp / f"{timing}_{ts}_{kind}.toml"
@@ -139,8 +139,17 @@ def one(tmp: Path, timing: str, ts: float, kind: str, max_missed: int) -> dict[s
     if kind == "router":  # the owner's own u again, after the ticks it had none applied
         def fresh(k: int) -> bool:
             return k in applied and us.get(("slow", k)) == applied[k]
-        k_gap = next(k for k in range(k_sig - 5, max(applied) + 1) if not fresh(k))
-        k_first = next(k for k in range(k_gap, max(applied) + 1) if fresh(k))
+        k_back = next((m["k"] for m in log[f"{ROOT}/run/status"]  # the plant gave it back here
+                       if m.get("state") == "switch" and str(m.get("why")).endswith("is back")),
+                      k_sig)  # (or it never took it away: the owner's token outlived the outage)
+        k_first = next((k for k in range(k_back, max(applied) + 1) if fresh(k)), None)
+        if k_first is None:  # its u never came in time again (1 kHz: see docs/benchmarks.md)
+            return {"timing": timing, "rate": round(1 / ts), "kind": kind, "ticks": math.nan,
+                    "ms": math.nan, "jump": math.nan, "calm": math.nan, "own_gap": math.nan,
+                    "down_s": down_s, "missing": sum(1 for k in range(k_sig, max(applied))
+                                                     if k not in applied),
+                    "why": [m.get("why") for m in log[f"{ROOT}/run/status"]
+                            if m.get("state") == "switch"]}
     else:
         k_first = min(k for k, u in applied.items() if us.get(("fast", k)) == u and k > k_sig - 5)
     u = np.array([applied[k] for k in sorted(applied)])
@@ -196,11 +205,14 @@ def main() -> int:
               "deploy/service.json5 (reconnect every 0.1-0.5 s, 1 s lease). *recovery*: from the "
               "router's return to the first tick whose applied u is the owner's own again (realtime; "
               "lockstep pauses without a logger); *ticks*: from the kill to that tick; *not "
-              "logged*: ticks of that stretch missing from the log (counted by `summary` as gaps).",
+              "logged*: ticks of that stretch missing from the log (counted by `summary` as gaps). "
+              "Lockstep pauses while no logger is on the bus, so it loses nothing and holds no tick; "
+              "at 1 kHz the owner's u did not come in time again after the outage (\"-\": the 1 kHz "
+              "loop misses its deadlines already, docs/benchmarks.md, issue 12).",
               "", "| timing | rate | down s | ticks | recovery ms | not logged | jump V | switches |",
               "|---|---:|---:|---:|---:|---:|---:|---|"]
     for r in (r for r in rows if r["kind"] == "router"):
-        lines.append(f"| {r['timing']} | {r['rate']} Hz | {r['down_s']:.2f} | {r['ticks']} | "
+        lines.append(f"| {r['timing']} | {r['rate']} Hz | {r['down_s']:.2f} | {f(r['ticks'], '.0f')} | "
                      f"{f(r['ms'], '.0f')} | {r['missing']} | {f(r['jump'], '.4f')} | "
                      f"{'; '.join(w for w in r['why'] if w)} |")
     lines += ["", "Lockstep has no deadline: a frozen owner holds the loop until its liveliness "
