@@ -68,6 +68,8 @@ class Supervisor:
             if name.startswith("precomp/") and code == 0:
                 continue  # a precompensator that left on schedule ([precomp].leave_t)
             delay = self.sup.delay(name, code, self.restarts[name])
+            if name == "logger":  # its token may not be gone yet: this event waits for the next
+                self.loggers.clear()
             self._event("died", name, k, code=code)
             if delay is None:
                 why = ("it exited cleanly" if code == 0 else
