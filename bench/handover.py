@@ -59,18 +59,8 @@ def _spawn(*args: str, log: Path | None = None) -> subprocess.Popen:
                             stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=err)
 
 
-def _toml(doc: dict[str, Any]) -> str:
-    sys.path.insert(0, str(REPO / "tests"))
-    from conftest import _dump  # the tests' small TOML writer: one copy
-
-    return _dump(doc)
-
-
-def _router(ep: str) -> subprocess.Popen:
-    router = subprocess.Popen([sys.executable, "-m", "services", "router", "-l", ep], cwd=REPO,
-                              stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-    assert router.stdout is not None and router.stdout.readline().startswith("READY")
-    return router
+sys.path.insert(0, str(REPO / "tests"))
+from conftest import _dump, start_router, terminate_all  # noqa: E402 (the tests' helpers: one copy)
 
 
 def one(tmp: Path, timing: str, ts: float, kind: str, max_missed: int) -> dict[str, Any]:
@@ -79,10 +69,10 @@ def one(tmp: Path, timing: str, ts: float, kind: str, max_missed: int) -> dict[s
     doc["loop"].update(ts=ts, duration=ticks * ts, timing=timing, max_missed=max_missed)
     doc["plant"].pop("events")
     exp = tmp / f"{timing}_{ts}_{kind}.toml"
-    exp.write_text(_toml(doc))
+    exp.write_text(_dump(doc))
     out = exp.with_suffix(".mcap")
     ep = f"tcp/127.0.0.1:{_port()}"
-    router = _router(ep)
+    router = start_router(ep)
     common = [str(exp), "-c", SERVICE_CONF, "-e", ep]
     procs = {"logger": _spawn("logger", *common, "--out", str(out)),
              "slow": _spawn("controller", *common, "--name", "slow"),
@@ -119,7 +109,7 @@ def one(tmp: Path, timing: str, ts: float, kind: str, max_missed: int) -> dict[s
             router.wait(10)
             t_down = time.monotonic()
             time.sleep(DOWN_S)
-            router = _router(ep)
+            router = start_router(ep)
             down_s = time.monotonic() - t_down
         assert plant.wait(600) == 0, (tmp / "plant.log").read_text()
         procs["logger"].terminate()
@@ -127,12 +117,7 @@ def one(tmp: Path, timing: str, ts: float, kind: str, max_missed: int) -> dict[s
     finally:
         if kind == "SIGSTOP":
             procs["slow"].send_signal(signal.SIGCONT)
-        for p in procs.values():
-            if p.poll() is None:
-                p.terminate()
-            p.wait(30)
-        router.terminate()
-        router.wait(10)
+        terminate_all([*procs.values(), router])
     log = read_mcap(out)
     us = {(m["controller"], m["k"]): m["u"] for m in log[f"{ROOT}/plant/u"]}
     applied = {m["k"]: m["u"] for m in log[f"{ROOT}/plant/applied"]}

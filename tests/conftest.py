@@ -8,7 +8,7 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 import pytest
@@ -39,13 +39,29 @@ def spawn(*args: str, **kw) -> subprocess.Popen:
                             stdin=subprocess.DEVNULL, **kw)
 
 
+def start_router(endpoint: str) -> subprocess.Popen:
+    """A real embedded router listening on ``endpoint``, once it says it is ready."""
+    p = spawn("router", "-l", endpoint, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    line = p.stdout.readline() if p.stdout else ""
+    assert line.startswith("READY"), p.stderr.read() if p.stderr else line
+    return p
+
+
+def terminate_all(procs: Iterable[subprocess.Popen], timeout: float = 30.0) -> None:
+    """SIGTERM every one still running, then wait for each (a test's or a bench's teardown)."""
+    procs = list(procs)
+    for p in procs:
+        if p.poll() is None:
+            p.terminate()
+    for p in procs:
+        p.wait(timeout)
+
+
 @pytest.fixture
 def router() -> Iterator[str]:
     """A real embedded router on 127.0.0.1:<free port>; yields its endpoint."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    p = spawn("router", "-l", endpoint, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    line = p.stdout.readline()
-    assert line.startswith("READY"), p.stderr.read()
+    p = start_router(endpoint)
     yield endpoint
     p.terminate()
     try:

@@ -5,13 +5,22 @@ router was down reach the log once a logger hears again. How fast: bench/handove
 
 from __future__ import annotations
 
-import subprocess
 import time
 import tomllib
 from pathlib import Path
 
 import pytest
-from conftest import EXPERIMENTS, REPO, _dump, client_session, free_port, spawn, wait_past_tick
+from conftest import (
+    EXPERIMENTS,
+    REPO,
+    _dump,
+    client_session,
+    free_port,
+    spawn,
+    start_router,
+    terminate_all,
+    wait_past_tick,
+)
 
 from services.logger.mcap_io import read_mcap
 from services.offline.summary import summarize
@@ -19,12 +28,6 @@ from services.offline.summary import summarize
 pytestmark = pytest.mark.bus
 ROOT = "adaptlab/mrac_swap"
 DOWN_S = 1.0
-
-
-def _router(endpoint: str) -> subprocess.Popen:
-    p = spawn("router", "-l", endpoint, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    assert p.stdout is not None and p.stdout.readline().startswith("READY"), p.stderr
-    return p
 
 
 def test_the_loop_survives_a_router_restart(tmp_path: Path) -> None:
@@ -36,7 +39,7 @@ def test_the_loop_survives_a_router_restart(tmp_path: Path) -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     out = tmp_path / "rr.mcap"
     common = [str(exp_path), "-c", str(REPO / "deploy" / "service.json5"), "-e", endpoint]
-    router = _router(endpoint)
+    router = start_router(endpoint)
     logs = {n: (tmp_path / f"{n}.log").open("w") for n in ("slow", "fast", "plant", "logger", "ref")}
     procs = {
         "logger": spawn("logger", *common, "--out", str(out), stderr=logs["logger"]),
@@ -51,15 +54,10 @@ def test_the_loop_survives_a_router_restart(tmp_path: Path) -> None:
         router.kill()
         router.wait(10)
         time.sleep(DOWN_S)
-        router = _router(endpoint)
+        router = start_router(endpoint)
         assert plant.wait(120) == 0, (tmp_path / "plant.log").read_text()
     finally:
-        for p in procs.values():
-            if p.poll() is None:
-                p.terminate()
-            p.wait(30)
-        router.terminate()
-        router.wait(10)
+        terminate_all([*procs.values(), router])
     assert all(p.returncode == 0 for p in procs.values()), {n: p.returncode for n, p in procs.items()}
     log = read_mcap(out)
     switches = [(m.get("from"), m["owner"], m["why"]) for m in log[f"{ROOT}/run/status"]

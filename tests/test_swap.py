@@ -180,24 +180,12 @@ def _crash_run(tmp_path: Path, short_exp, router: str, sig: signal.Signals, max_
         return [k for k, u in applied.items() if us.get((name, k)) == u]
 
     k_dead, k_first = max(used("slow")), min(used("fast"))
-    u = np.array([applied[k] for k in sorted(applied)])
-    calm = np.abs(np.diff(u[k_dead - 200:k_dead]))
-    own = by_k(log[f"{ROOT}/controller/fast/state"], "u")
-    # the same loop with a requested handover at that tick, in `simulate`: its step in u is what
-    # changing between these two controllers costs anyway (their γ differ)
-    from dataclasses import replace as _replace
-
-    from services.core.experiment import Event
-    exp = load(exp_path)
-    req = simulate(_replace(exp, plant_events=(Event(k_first * exp.ts, {"owner": "fast"}),)))
     slow_states = [m["k"] for m in log[f"{ROOT}/controller/slow/state"]]
     switches = [m for m in log[f"{ROOT}/run/status"] if m.get("state") == "switch"]
+    # (the step in u at the handover and how it compares are measured in bench/handover.py)
     return {"k_last_state": max(slow_states), "fast_log": (tmp_path / "fast.log").read_text(),
             "k_first_y": switches[0]["k"] if switches else None,
-            "requested_jump": abs(req.u[k_first] - req.u[k_first - 1]),
-            "k_kill": k_kill, "k_dead": k_dead, "k_first": k_first, "jump": abs(u[k_first] - u[k_first - 1]),
-            "calm_p99": float(np.percentile(calm, 99)), "calm_max": float(calm.max()),
-            "own_gap": abs(own[k_first - 1] - u[k_first - 1]),
+            "k_kill": k_kill, "k_dead": k_dead, "k_first": k_first,
             "switch": switches,
             "plant_log": (tmp_path / "plant.log").read_text()}
 

@@ -196,8 +196,9 @@ class ControllerService:
             for reply in replies:
                 if reply.ok is None:
                     continue
-                msg = codec.decode(reply.ok.payload.to_bytes(), {"from": "int"})
-                rs = codec.decode_any(reply.ok.payload.to_bytes()).get("r")
+                msg = codec.decode_any(reply.ok.payload.to_bytes())
+                codec.validate(msg, {"from": "int"})
+                rs = msg.get("r")
                 if isinstance(rs, list) and self.refs.backfill(msg["from"], rs):
                     self.log.info("tick %d: r_%d..r_%d missed (joined late, or lost); from the "
                                   "reference's history", k, msg["from"], msg["from"] + len(rs) - 1)
