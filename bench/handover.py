@@ -44,7 +44,7 @@ DOC = REPO / "docs" / "reliability.md"
 ROOT = "adaptlab/mrac_swap"
 AT = 300  # the fault or request once the loop is past this tick
 DOWN_S = 1.0  # kind "router": how long the router stays down before it is started again
-SERVICE_CONF = str(REPO / "deploy" / "service.json5")  # fast reconnects, 1 s lease
+SERVICE_CONF = str(REPO / "deploy" / "service.json5")  # fast reconnects, 3 s lease
 
 
 def _port() -> int:
@@ -187,7 +187,7 @@ def main() -> int:
                      f"{f(r['own_gap'], '.3f')} | {'; '.join(w for w in r['why'] if w)} |")
     lines += ["", f"**Router restart.** The router SIGKILLed once the loop is past tick {AT} and "
               f"started again on the same endpoint {DOWN_S:g} s later; every service with "
-              "deploy/service.json5 (reconnect every 0.1-0.5 s, 1 s lease). *recovery*: from the "
+              "deploy/service.json5 (reconnect every 0.1-0.5 s, 3 s lease). *recovery*: from the "
               "router's return to the first tick whose applied u is the owner's own again (realtime; "
               "lockstep pauses without a logger); *ticks*: from the kill to that tick; *not "
               "logged*: ticks of that stretch missing from the log (counted by `summary` as gaps). "
@@ -201,7 +201,8 @@ def main() -> int:
                      f"{f(r['ms'], '.0f')} | {r['missing']} | {f(r['jump'], '.4f')} | "
                      f"{'; '.join(w for w in r['why'] if w)} |")
     lines += ["", "Lockstep has no deadline: a frozen owner holds the loop until its liveliness "
-              "lease ends (`transport/link/tx/lease: 1000` in deploy/service.json5, about 0.75 s), "
+              "lease ends (`transport/link/tx/lease` in deploy/service.json5: 3 s now, 1 s when "
+              "this was measured), "
               "then the standby takes the same tick; nothing is lost and no tick is held. Rerun "
               "`bench/handover.py --write` to refresh this section.", ""]
     text = "\n".join(lines)

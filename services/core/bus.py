@@ -90,7 +90,7 @@ def make_config(*, file: str | None = None, mode: str | None = None,
     conf = zenoh.Config.from_file(file) if file else zenoh.Config()
     # Zenoh drops a "blocking" message that waited longer than this for room (default 5 s): a
     # logger starved of CPU for 5 s lost 43 ticks that way under load. The loop's messages
-    # must block, so the link's lease (deploy/service.json5: 1 s) is what ends a frozen peer.
+    # must block, so the link's lease (deploy/service.json5: 3 s) is what ends a frozen peer.
     conf.insert_json5("transport/link/tx/queue/congestion_control/block/wait_before_close",
                       str(BLOCK_WAIT_US))
     bus = bus or {}
