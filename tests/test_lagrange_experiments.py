@@ -80,7 +80,10 @@ def test_thermal_spec_fixed_controller_misses_on_both_throttles() -> None:
     ("pt326_lagrange_2_3_5.toml", {"plant.throttle": -1.0},
      r"throttle must be in \[0, 180\] degrees, got -1\.0"),
     ("pt326_thermal_fixed.toml", {"plant.events.0.set.throttle": 200.0},
-     r"throttle must be in \[0, 180\] degrees, got 200\.0"),
+     r"toml: \[plant\]\.events\[0\] \(t = 100 s\): throttle must be in \[0, 180\] degrees, got 200\.0"),
+    ("pt326_swap.toml", {"plant.events.0.set.owner": "nope"},
+     r"^[^:]*toml: \[plant\]\.events\[0\]\.set\.owner: expected one of the controllers "
+     r"\['mrac', 'lagrange'\], got 'nope'$"),
     ("pt326_lagrange_2_3_5.toml", {"plant.throttle": math.inf}, r"throttle: expected a finite number"),
     ("lagrange_2_3_5.toml", {"controller.params.omega": [0.5, 5.0]},
      r"omega\[0\] = 0\.5 rad/s: the frequency set must start at 0"),

@@ -387,19 +387,23 @@ def _build_check(exp: Experiment, ck: _Checker) -> None:
     from services.algorithms.registry import build_controller, build_plant
 
     names = [c.name for c in exp.controllers]
+    where = "[plant]"
     try:
         plant = build_plant(exp.plant_model, exp.ts, exp.plant_params)
         act = exp.actuator
         for i, ev in enumerate(exp.plant_events):
+            where = f"[plant].events[{i}] (t = {ev.t:g} s)"
             ch = dict(ev.set)
             owner = ch.pop("owner", None)
             if owner is not None and owner not in names:
                 raise ck.fail(f"[plant].events[{i}].set.owner", f"one of the controllers {names}", owner)
             act = act.with_changes({k: ch.pop(k) for k in ACTUATOR_KEYS if k in ch})  # checks them
             plant = plant.with_params(**ch)
+    except ExperimentError:
+        raise  # already says where
     except (TypeError, ValueError) as exc:
         hint = _hint(exc, lambda p: build_plant(exp.plant_model, exp.ts, p), exp.plant_params)
-        raise ExperimentError(f"{exp.path}: [plant]: {_clean(exc)}{hint}") from None
+        raise ExperimentError(f"{exp.path}: {where}: {_clean(exc)}{hint}") from None
     for c in exp.controllers:
         try:
             build_controller(c.algorithm, exp.ts, c.params, c.arith)
