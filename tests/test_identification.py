@@ -261,3 +261,20 @@ def test_cli_on_a_logged_open_loop_run(tmp_path, capsys) -> None:
     for b, g in zip(res["bands"], want, strict=True):
         assert abs(complex(b["A"], b["B"]) - g) < 1e-4
     assert isinstance(res["converged_1pct"], int)
+
+
+def test_cli_convergence_on_a_plant_with_a_zero_at_a_band_frequency(capsys) -> None:
+    """G = 0.5 - 0.5 q^-1 has G(1) = 0 at ω_0 = 0: the relative error of band 0 is undefined, its
+    absolute error counts (no division by zero, and the run does converge)."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        rc = identify_main(["--ts", "0.25", "--omega", "0,1,5,10", "--plant-num=0.5,-0.5",
+                            "--plant-den", "1", "--input", "sines", "--samples", "6000",
+                            "--gamma", "0.3", "--json"])
+    assert rc == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["bands"][0]["A_true"] == 0.0
+    assert abs(res["bands"][0]["A"]) < 1e-9
+    assert isinstance(res["converged_1pct"], int) and 0 < res["converged_1pct"] < 6000 - 1

@@ -34,7 +34,8 @@ gives biased estimates (docs/afrc.md); a constant input is not rich in the bands
 (Definition 3.1) and is refused. --mcap reads u (as applied) and y of the run's first loop; the
 plant flags are then optional and only give the true response to compare with.
 converged_X is the last sample (0-based) after whose update max_k |G^(k) - G(k)|/|G(k)| was still
->= X, -1 if none was, null if the last one is (it never settled below X).
+>= X, -1 if none was, null if the last one is (it never settled below X); a band whose true
+response is 0 (a plant zero at omega_k) counts with its absolute error |G^(k)|.
 Polynomials: comma-separated coefficients of q^-1, leading first; a list starting with a minus
 sign needs '=': --plant-den=1,-0.8825 is fine as is, --plant-num=-0.5,0.2 needs it."""
 
@@ -225,7 +226,9 @@ def identify(args: argparse.Namespace) -> dict[str, Any]:
             "A_avg": float(a_hist[half:, k].mean()), "B_avg": float(b_hist[half:, k].mean()) + 0.0})
     conv: dict[str, int | None] = {"converged_1pct": None, "converged_5pct": None}
     if g_true is not None:
-        err = np.max(np.abs(a_hist + 1j * b_hist - g_true) / np.abs(g_true), axis=1)
+        # a band where the true response is 0 has no relative error: its absolute one counts
+        scale = np.where(np.abs(g_true) > 0.0, np.abs(g_true), 1.0)
+        err = np.max(np.abs(a_hist + 1j * b_hist - g_true) / scale, axis=1)
         conv = {"converged_1pct": _last_at_least(err, 0.01), "converged_5pct": _last_at_least(err, 0.05)}
     return {"bands": bands, **conv, "_meta": {"samples": n, "updates": s.updates, "ts": ts}}
 
