@@ -278,3 +278,22 @@ def test_the_experiments_load_and_run(name) -> None:
     assert {"A0", "B3", "c1", "unstable_count", "clamp_hits"} <= set(res.outputs)
     first = simulate(exp)
     assert np.array_equal(first.u, res.u)  # deterministic to the bit
+
+
+def test_the_report_recovery_table_measures_each_segment() -> None:
+    """docs/afrc.md's recovery table (services/offline/afrc_report.py) on a made-up run: G_d r = 2,
+    y 50 % off until 10 s then 5 %; one 20 % sample at 130 s; the last sample 20 % off."""
+    from types import SimpleNamespace
+
+    from services.offline.afrc_report import segment_recovery
+
+    t = np.arange(1200) * TS
+    ym = np.full(t.size, 2.0)
+    y = ym * 1.05
+    y[t < 10.0] = 3.0
+    y[t == 130.0] = 2.4
+    y[-1] = 1.6
+    got = segment_recovery(SimpleNamespace(t=t, y=y, outputs={"ym": ym}))
+    assert got[0] == (10.0, pytest.approx(0.05))
+    assert got[1] == (30.25, pytest.approx(0.05))
+    assert got[2] == (None, pytest.approx(0.2))

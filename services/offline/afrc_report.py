@@ -4,12 +4,13 @@ controller on the thesis's PT326 runs (section 3.4), from ``simulate`` results.
     .venv/bin/python -m services.offline.afrc_report [--plots docs/img] [--startup]
 
 Prints markdown tables: IAE of ``y - G_d r`` per throttle segment (0-100, 100-200, 200-300 s) for
-each experiment pair and for ``γ`` variants of the adaptive runs; with ``--startup`` also the
-start-up table on the nominal FOPDT with another gain (γ against K). ``--plots DIR`` writes
-``afrc_throttle.png`` and ``afrc_range.png``: y of both controllers against G_d r, u, and the
-estimates A(k), B(k) with the plant's own values (band 0: the secant y/u of the static curve at
-the present temperature, which is what the loop's static gain needs; bands k >= 1: the
-linearization's response at ω_k).
+each experiment pair and for ``γ`` variants of the adaptive runs, and per segment the time until y
+stays within 10 % of ``G_d r`` with the largest relative error over its last 20 s; with
+``--startup`` also the start-up table on the nominal FOPDT with another gain (γ against K).
+``--plots DIR`` writes ``afrc_throttle.png`` and ``afrc_range.png``: y of both controllers against
+G_d r, u, and the estimates A(k), B(k) with the plant's own values (band 0: the secant y/u of the
+static curve at the present temperature, which is what the loop's static gain needs; bands k >= 1:
+the linearization's response at ω_k).
 """
 
 from __future__ import annotations
@@ -51,6 +52,35 @@ def segment_iae(res: SimResult) -> list[float]:
         m = (res.t >= a) & (res.t <= b)
         out.append(iae(res.t[m], res.y[m], res.outputs["ym"][m]))
     return out
+
+
+RECOVERY_BAND = 0.10  # |y - G_d r| within 10 % of G_d r
+LAST = 20.0  # s, the end of a segment whose largest relative error is reported
+
+
+def segment_recovery(res: SimResult) -> list[tuple[float | None, float]]:
+    """Per throttle segment: the time from its start to the first sample from which
+    ``|y - G_d r| <= 10 % |G_d r|`` holds to the segment's end (None: not by its end), and the
+    largest ``|y - G_d r|/|G_d r|`` over its last 20 s."""
+    t, y, ym = res.t, res.y, res.outputs["ym"]
+    out: list[tuple[float | None, float]] = []
+    for a, b in SEGMENTS:
+        m = (t >= a) & (t < b)
+        tt, err, ref = t[m], np.abs(y[m] - ym[m]), np.abs(ym[m])
+        bad = np.nonzero(~(err <= RECOVERY_BAND * ref))[0]
+        if bad.size == 0:
+            settle: float | None = 0.0
+        elif bad[-1] == tt.size - 1:
+            settle = None
+        else:
+            settle = float(tt[bad[-1] + 1] - a)
+        last = tt >= b - LAST
+        out.append((settle, float(np.max(err[last] / ref[last]))))
+    return out
+
+
+def _recovery_cell(settle: float | None, worst: float) -> str:
+    return f"{'never' if settle is None else f'{settle:.2f} s'}; {100 * worst:.1f} %"
 
 
 def plant_values(res: SimResult, omega: list[float], ts: float) -> np.ndarray:
@@ -109,8 +139,10 @@ def _fmt(v: float) -> str:
 
 def tables(plots: Path | None) -> str:
     lines = []
+    recovery: list[tuple[str, SimResult]] = []
     for name, (ad_path, fx_path) in PAIRS.items():
         fx = run(fx_path)
+        recovery.append((f"{name}, fixed", fx))
         lines += [f"### {name}: {ad_path} against {fx_path}", "",
                   "| controller | IAE 0-100 s | IAE 100-200 s | IAE 200-300 s | total | refused redesigns "
                   "(unstable / infeasible) | clamp hits |", "|---|---:|---:|---:|---:|---:|---:|"]
@@ -127,6 +159,8 @@ def tables(plots: Path | None) -> str:
                          f"{o['unstable_count'][-1]:.0f} / {o['infeasible_count'][-1]:.0f} | "
                          f"{o['clamp_hits'][-1]:.0f} |")
             i = VARIANTS.index(ov)
+            if i in (0, VARIANTS.index(SLOW_BAND0)):
+                recovery.append((f"{name}, adaptive " + ("γ = 0.1" if i == 0 else "γ(0) = 0.03"), ad))
             fname = f"afrc_{name}.png" if not ov else FIGURE_VARIANTS.get((name, i))
             if fname is not None and plots is not None:
                 exp = load(REPO / ad_path)
@@ -137,6 +171,13 @@ def tables(plots: Path | None) -> str:
                                          f"against {Path(fx_path).name}", plots / fname))
         lines.append("")
         lines += [f"(figure: {f})" for f in figures] + ([""] if figures else [])
+    lines += [f"Time from each segment's start until |y - G_d r| stays within "
+              f"{100 * RECOVERY_BAND:.0f} % of G_d r; the largest relative error over its last "
+              f"{LAST:.0f} s:", "", "| run | " + " | ".join(f"{a:.0f}-{b:.0f} s" for a, b in SEGMENTS)
+              + " |", "|---|" + "---|" * len(SEGMENTS)]
+    for what, res in recovery:
+        lines.append(f"| {what} | " + " | ".join(_recovery_cell(*c) for c in segment_recovery(res))
+                     + " |")
     return "\n".join(lines)
 
 
