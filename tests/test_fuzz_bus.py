@@ -1,4 +1,4 @@
-"""10,200 hostile payloads, seeded, on every key the services subscribe to and on every config
+"""10,205 hostile payloads, seeded, on every key the services subscribe to and on every config
 endpoint while a lockstep loop runs (issue 10): no service crashes, nothing is applied (the run
 is `simulate`'s bit for bit), every payload is counted once by the service that subscribes to
 it, and the logger keeps every one (as sent, or under _malformed/ or _oversize/)."""
@@ -24,7 +24,7 @@ from services.offline.simulate import simulate
 
 pytestmark = pytest.mark.bus
 ROOT = "adaptlab/mrac"
-PER_KEY = 1650
+PER_KEY = 1415
 CONFIG_QUERIES = 100  # per endpoint
 WRONG = {"num": ["1.0", None, [1.0], {"v": 1}, True, b"\x01"],
          "int": [1.5, "3", None, True, [1], {"k": 1}],
@@ -80,6 +80,8 @@ def test_ten_thousand_hostile_payloads_are_counted_and_change_nothing(tmp_path: 
         f"{ROOT}/reference/r": (codec.R_FIELDS, {"k": 1, "t": 0.0, "r": 0.5}, [-1, 0, *huge]),
         f"{ROOT}/plant/clock": (codec.CLOCK_FIELDS, {"k": 1, "t": 0.0, "every": 10}, [-1, -2**63]),
         f"{ROOT}/precomp/p/rf": (codec.RF_FIELDS, {"k": 1, "t": 0.0, "rf": 0.5}, [-1, *huge]),
+        # the logger's receipt, forged: the plant keeps pace with it (never of a tick not yet made)
+        f"{ROOT}/logger/written": (codec.WRITTEN_FIELDS, {"k": 1, "t": 0.0}, [-1, -2**63, *huge]),
         # a controller the experiment does not have: refused by name, whatever the payload
         f"{ROOT}/controller/intruder/state": ({"k": "int", "t": "num", "theta1": "num"},
                                               {"k": 1, "t": 0.0, "theta1": 0.5}, [-1, *huge]),
@@ -112,7 +114,7 @@ def test_ten_thousand_hostile_payloads_are_counted_and_change_nothing(tmp_path: 
         sub.undeclare()
     stdout, stderr = up.communicate(timeout=600)
     assert up.returncode == 0, stderr
-    assert sum(sent.values()) + config_queries == 10_200
+    assert sum(sent.values()) + config_queries == 10_205
     assert config_errors == config_queries  # every one refused, with a reply saying why
 
     log = read_mcap(out)
@@ -136,12 +138,13 @@ def test_ten_thousand_hostile_payloads_are_counted_and_change_nothing(tmp_path: 
                 if kr not in ("k", "t"):
                     c[kr.rsplit(":", 1)[0]] += v
             counted[key.rsplit("rejects/", 1)[1]] = c
-    u, y, r, clock, rf, intruder = targets
+    u, y, r, clock, rf, written, intruder = targets
     # the plant's own resends of y_k are answered again: stale u's the loop itself makes (one
     # that comes after the plant's last report is not in it)
     plant_y = [m["k"] for m in log[y] if "fuzz" not in m and "owner" in m]
     resent = len(plant_y) - len(set(plant_y))
-    assert set(counted["plant"]) == {u} and sent[u] <= counted["plant"][u] <= sent[u] + resent
+    assert set(counted["plant"]) == {u, written} and sent[u] <= counted["plant"][u] <= sent[u] + resent
+    assert counted["plant"][written] == sent[written]
     assert counted["reference"] == {clock: sent[clock]}
     assert counted["controller/mrac"] == {y: sent[y], r: sent[r], f"{ROOT}/precomp/*/rf": sent[rf],
                                           intruder: sent[intruder]}

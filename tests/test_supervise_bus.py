@@ -120,3 +120,43 @@ def test_a_killed_logger_is_restarted_and_nothing_after_its_death_is_lost(tmp_pa
     y = {m["k"]: m["y"] for m in log[f"{ROOT}/plant/y"]}
     assert all(y[k] == sim.y[k] for k in ks)
 
+
+
+def test_with_no_controller_left_lockstep_runs_open_loop_and_logs_every_tick(tmp_path: Path) -> None:
+    """The owner dies and is not restarted (`--restart controller/mrac=never`): nobody drives, the
+    plant holds the last u and runs open loop, as fast as it can and faster than a logger writes;
+    it keeps pace with the logger's receipts (logger/written), so every tick is in the log."""
+    doc = tomllib.loads((EXPERIMENTS / "mrac_demo.toml").read_text())
+    doc["loop"].update(duration=300.0, timing="lockstep")  # 30,000 ticks, most of them open loop
+    exp_path = tmp_path / "sup.toml"
+    exp_path.write_text(_dump(doc))
+    root = f"adaptlab/{doc['loop']['name']}"
+    out = tmp_path / "sup.mcap"
+    port = free_port()
+    up = spawn("up", str(exp_path), "--port", str(port), "--out", str(out),
+               "--restart", "controller/mrac=never", stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+               text=True)
+    try:
+        _wait_running(out)
+        with client_session(f"tcp/127.0.0.1:{port}") as s:
+            wait_past_tick(s, root, 1000, 120)
+        (pid,) = pids_matching(str(exp_path), "services controller")
+        os.kill(pid, signal.SIGKILL)
+        _, stderr = up.communicate(timeout=600)
+    finally:
+        if up.poll() is None:
+            up.send_signal(signal.SIGINT)
+            up.communicate(timeout=60)
+    assert up.returncode == 0, stderr
+    assert "not restarted: its policy is never; the run goes on without it" in stderr
+    log = read_mcap(out)
+    n = 30_000
+    for key in ("plant/y", "plant/applied"):  # (y_k comes twice at the switch: it names the new owner)
+        assert sorted({m["k"] for m in log[f"{root}/{key}"]}) == list(range(n)), key
+    (sw,) = [m for m in log[f"{root}/run/status"] if m.get("state") == "switch"]
+    assert (sw["from"], sw["owner"], sw["why"]) == ("mrac", "", "mrac left the bus")
+    held = {m["u"] for m in log[f"{root}/plant/applied"] if m["k"] >= sw["k"]}
+    assert len(held) == 1 and all(m["source"] == "" for m in log[f"{root}/plant/applied"]
+                                  if m["k"] >= sw["k"])
+    (done,) = [m for m in log[f"{root}/run/status"] if m.get("state") == "done"]
+    print(f"open loop: {done['rate_hz']:.0f} ticks/s, waited for the logger {done['log_waits']} times")

@@ -2,7 +2,8 @@
 
 Default deny; subjects are certificate common names (mTLS, services/core/certs.py):
 - everyone may subscribe (samples, liveliness, liveliness queries) under ``adaptlab/<loop>/**``;
-- the plant alone puts the plant's keys (y, applied, truth, clock, timing) and run/status;
+- the plant alone puts the plant's keys (y, applied, truth, clock, timing) and run/status; the
+  logger alone its receipt ``logger/written``;
 - controller ``<name>`` puts ``plant/u``, its own ``controller/<name>/*``, its token
   ``alive/controller/<name>``; the others likewise their own keys and token;
 - each service answers queries on its own ``<service>/config`` only, and only the operator may
@@ -40,7 +41,7 @@ def _puts(service: str) -> list[str]:
         return [f"{service}/*", f"rejects/{service}"]
     if service == "reference":
         return ["reference/r", "rejects/reference"]
-    return [f"rejects/{service}"]  # the logger
+    return ["logger/written", f"rejects/{service}"]  # the logger
 
 
 def _rule(rid: str, messages: list[str], flows: list[str], keys: list[str]) -> dict[str, Any]:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 import math
+import threading
 import time
 from collections import Counter
 from typing import Any
@@ -29,6 +30,7 @@ U_FIELDS: Fields = BY_KEY["plant/u"].kinds()
 R_FIELDS: Fields = BY_KEY["reference/r"].kinds()
 CLOCK_FIELDS: Fields = BY_KEY["plant/clock"].kinds()
 RF_FIELDS: Fields = BY_KEY["precomp/*/rf"].kinds()
+WRITTEN_FIELDS: Fields = BY_KEY["logger/written"].kinds()
 
 
 class Reject(ValueError):
@@ -92,22 +94,27 @@ class Rejects:
 
     def __init__(self, log: logging.Logger, every: float = 2.0) -> None:
         self.counts: Counter[tuple[str, str]] = Counter()
+        self._lock = threading.Lock()  # subscriber callbacks count from Zenoh's threads
         self._log = log
         self._every = every
         self._last_warn: dict[str, float] = {}
 
     def add(self, key: str, reason: str, detail: str = "") -> None:
-        self.counts[(key, reason)] += 1
+        with self._lock:
+            self.counts[(key, reason)] += 1
         now = time.monotonic()
         if now - self._last_warn.get(key, -math.inf) >= self._every:
             self._last_warn[key] = now
-            n = sum(c for (k, _), c in self.counts.items() if k == key)
+            with self._lock:
+                n = sum(c for (k, _), c in self.counts.items() if k == key)
             self._log.warning("rejected message on %s: %s %s (%d rejected on this key so far)",
                               key, reason, detail, n)
 
     @property
     def total(self) -> int:
-        return sum(self.counts.values())
+        with self._lock:
+            return sum(self.counts.values())
 
     def as_dict(self) -> dict[str, int]:
-        return {f"{k}:{r}": c for (k, r), c in sorted(self.counts.items())}
+        with self._lock:
+            return {f"{k}:{r}": c for (k, r), c in sorted(self.counts.items())}

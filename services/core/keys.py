@@ -6,11 +6,16 @@ from dataclasses import dataclass
 
 # keys (after ``adaptlab/<loop>/``) that carry k but are not published once per tick: tick-gap
 # counts (logger, summary) skip them, and every ``rejects/...`` key
-SPARSE = ("plant/truth", "plant/clock", "plant/timing", "run/status", "run/supervisor")
+SPARSE = ("plant/truth", "plant/clock", "plant/timing", "run/status", "run/supervisor",
+          "logger/written")
 
 
 MAX_TICK = 2**53  # the largest tick read as one (exact in a float64 and in any JSON reader)
 BEYOND_MIN = 1000  # ticks past the run's end still read as the run's (the reference runs ahead)
+# lockstep keeps pace with its logger: the logger says every WRITTEN_EVERY ticks (and at the last)
+# which plant/applied it wrote; the plant makes no tick more than LOG_WINDOW ahead of that
+WRITTEN_EVERY = 50
+LOG_WINDOW = 400
 
 
 def run_tick_limit(ticks: int) -> int:
@@ -68,6 +73,11 @@ class Keys:
     def r_history(self) -> str:
         """The reference's queryable for r it already published (a controller joining late)."""
         return f"{self.root}/reference/history"
+
+    @property
+    def written(self) -> str:
+        """The logger's receipt: the last plant/applied tick it wrote (lockstep keeps pace with it)."""
+        return f"{self.root}/logger/written"
 
     @property
     def status(self) -> str:

@@ -82,7 +82,8 @@ TOPICS: tuple[Topic, ...] = (
                     Field("from", "str", "switch: the previous owner; empty: none"),
                     Field("late", "int", "done"), Field("rejected", "int", "done"),
                     Field("saturated", "int", "done: ticks the actuator limits cut u"),
-                    Field("wall_s", "num", "done"), Field("rate_hz", "num", "done")),
+                    Field("wall_s", "num", "done"), Field("rate_hz", "num", "done"),
+                    Field("log_waits", "int", "done: times lockstep waited for the logger to catch up")),
           open="at done, the realtime timing fields of plant/timing"),
     Topic("run/supervisor", "`adaptlab up`", (Field("state", "str", "died, restart, not_restarted"),
                                               Field("service", "str", "as `up` names it"),
@@ -92,6 +93,9 @@ TOPICS: tuple[Topic, ...] = (
                     Field("restart", "int", "restart: how many so far"),
                     Field("delay", "num", "restart: s waited before it"),
                     Field("why", "str", "not_restarted: its policy or the limit"))),
+    Topic("logger/written", "logger", (Field("k", "int", "the last plant/applied tick it wrote"), T),
+          "every 50 ticks of plant/applied written and at the run's last; not in the log itself "
+          "(a lockstep plant keeps at most 400 ticks ahead of it, docs/reliability.md)"),
     Topic("rejects/*", "each service", (K, T), "periodically while there are any, and at the end",
           open="one int per `<key>:<reason>` counted"),
 )

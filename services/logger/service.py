@@ -29,7 +29,7 @@ import zenoh
 
 from services.core import bus, codec
 from services.core.experiment import Experiment
-from services.core.keys import MAX_TICK, Keys, is_per_tick, run_tick_limit
+from services.core.keys import MAX_TICK, WRITTEN_EVERY, Keys, is_per_tick, run_tick_limit
 from services.core.runtime import Stop, declare_alive, setup_logging
 from services.core.topics import TOPICS
 from services.logger.mcap_io import LoopTime, McapLog, Unloggable, encode
@@ -158,6 +158,10 @@ class LoggerService:
         self.pub_rejects = s.declare_publisher(
             self.keys.rejects("logger"), encoding=zenoh.Encoding(codec.ENCODING), express=True,
             congestion_control=zenoh.CongestionControl.BLOCK, allowed_destination=zenoh.Locality.REMOTE)
+        # the receipt a lockstep plant keeps pace with (services/plant/service.py, LOG_WINDOW)
+        self.pub_written = s.declare_publisher(
+            self.keys.written, encoding=zenoh.Encoding(codec.ENCODING), express=True,
+            congestion_control=zenoh.CongestionControl.BLOCK, allowed_destination=zenoh.Locality.REMOTE)
         # A Rust-side FIFO, not a Python callback: Zenoh's receive task then never waits for
         # the GIL. With a callback, a busy writer thread starved it for long enough under load
         # that the link's lease expired and seconds of messages were lost in the reconnect.
@@ -209,7 +213,15 @@ class LoggerService:
             self.counts[key] += 1
             if is_per_tick(key.split("/", 2)[-1]):
                 self.ticks.add(key, msg.get("k"))
+                if key == self.keys.applied:
+                    self._receipt(msg.get("k"))
         self.extra += new
+
+    def _receipt(self, k: object) -> None:
+        """Every WRITTEN_EVERY ticks of plant/applied, and at the run's last: written up to k."""
+        last = self.exp.ticks - 1
+        if isinstance(k, int) and 0 <= k <= last and (k % WRITTEN_EVERY == 0 or k == last):
+            self.pub_written.put(codec.encode({"k": k, "t": k * self.exp.ts}))
 
     def rejects(self) -> dict[str, int]:
         """``<key>:<reason>`` -> count of what the log does not hold as sent: payloads kept as a

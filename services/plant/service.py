@@ -22,7 +22,7 @@ from services.core import arbiter, bus, codec, messages
 from services.core.arbiter import ACTUATOR_KEYS
 from services.core.clock import Pacer
 from services.core.experiment import Experiment
-from services.core.keys import Keys
+from services.core.keys import LOG_WINDOW, Keys
 from services.core.runtime import (
     ConfigEndpoint,
     Stop,
@@ -39,6 +39,7 @@ WAKE = b"adaptlab-wake"  # attachment of the local sample that wakes a plant wai
 # ticks a (re)joined controller shadows the loop before it may be given the actuator: it then
 # knows who drove before it, and adopts that one's state (services/controller/service.py)
 JOIN_SETTLE = 10
+FINAL_RECEIPT_S = 30.0  # at the end, how long to wait for the logger to have written the last tick
 
 
 class _Resender:
@@ -119,6 +120,14 @@ class PlantService:
         self.unsent: list[bytes] = []
         self.sub_loggers = s.liveliness().declare_subscriber(k.alive("logger"), self._on_logger,
                                                              history=True)
+        # the logger's receipts (logger/written): lockstep keeps at most LOG_WINDOW ticks ahead
+        # of what is in the file
+        self.k_now = 0  # the tick being made: a receipt of it or later is forged
+        self.written = -1
+        self.written_ev = threading.Event()
+        self.log_waits = 0
+        self.sub_written = (s.declare_subscriber(k.written, self._on_written) if args.wait_logger
+                            else None)
         self.token = declare_alive(s, k.alive("plant"))
         self.late = 0
         self.silence = arbiter.Silence()
@@ -183,6 +192,39 @@ class PlantService:
         else:
             self.log.warning("tick %d: no logger after %.0f s; going on unlogged", k,
                              self.args.startup_timeout)
+
+    def _on_written(self, sample: zenoh.Sample) -> None:
+        try:
+            msg = codec.decode(sample.payload.to_bytes(), codec.WRITTEN_FIELDS)
+        except codec.Reject as r:
+            self.rejects.add(self.keys.written, r.reason, str(r))
+            return
+        if not 0 <= msg["k"] < self.k_now:  # not applied yet, so not written
+            self.rejects.add(self.keys.written, "future_tick" if msg["k"] > 0 else "negative_tick",
+                             f"got {msg['k']}, at {self.k_now}")
+        elif msg["k"] > self.written:
+            self.written = msg["k"]
+            self.written_ev.set()
+
+    def _wait_receipt(self, upto: int, timeout: float) -> bool:
+        """Wait until the logger has written plant/applied up to tick ``upto`` (while one is
+        alive, for at most ``timeout`` s); whether it has."""
+        t0 = time.monotonic()
+        while self.written < upto and self.loggers and time.monotonic() - t0 < timeout:
+            self.written_ev.clear()
+            if self.written < upto:
+                self.written_ev.wait(0.1)
+        return self.written >= upto
+
+    def _keep_pace(self, k: int) -> None:
+        """Lockstep never outruns its logger: tick k waits until tick k - LOG_WINDOW is written."""
+        if k - self.written <= LOG_WINDOW or not self.loggers:
+            return
+        self.log_waits += 1
+        if not self._wait_receipt(k - LOG_WINDOW, self.args.startup_timeout) and self.loggers:
+            self.log.warning("tick %d: the logger wrote nothing past tick %d for %.0f s; going on",
+                             k, self.written, self.args.startup_timeout)
+            self.written = k  # and wait again LOG_WINDOW ticks later
 
     def _switch(self, k: int, owner: str | None, why: str) -> None:
         if owner is not None and owner not in self.alive_ctrls:
@@ -326,8 +368,11 @@ class PlantService:
         t_start = time.monotonic()  # the plant's own timing of the run (bench/loop_rate.py)
         try:
             for k in range(n):
-                if resender is not None and self.args.wait_logger and not self.loggers:
-                    self._wait_logger(k)
+                self.k_now = k
+                if resender is not None and self.args.wait_logger:
+                    if not self.loggers:
+                        self._wait_logger(k)
+                    self._keep_pace(k)
                 t = k * exp.ts
                 self._apply(k)
                 self._check_owner(k)
@@ -370,7 +415,12 @@ class PlantService:
                     self._publish_side(k, pacer)
             k = n
             wall = time.monotonic() - t_start
-            stats = {**self._publish_side(k, pacer), "wall_s": wall, "rate_hz": n / max(wall, 1e-9)}
+            self.k_now = n
+            if self.sub_written is not None and n and not self._wait_receipt(n - 1, FINAL_RECEIPT_S):
+                self.log.warning("done, but the logger has written plant/applied only up to tick %d "
+                                 "of %d", self.written, n - 1)
+            stats = {**self._publish_side(k, pacer), "wall_s": wall, "rate_hz": n / max(wall, 1e-9),
+                     "log_waits": self.log_waits}
             self._status("done", n, ticks=n, **stats)
             self.log.info("done: %d ticks; %s", n, stats)
             return 0
