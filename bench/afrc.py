@@ -94,7 +94,7 @@ def measure(rounds: int, steps: int) -> list[dict]:
             r.setdefault("identify", []).append(per_call(
                 lambda ident=ident, st=st: ident.advance(st.ident, 1.0, 0.5)))
             ab = np.array(st.tried)
-            r.setdefault("redesign", []).append(per_call(lambda ctl=ctl, ab=ab: ctl._redesign(ab)))
+            r.setdefault("redesign", []).append(per_call(lambda ctl=ctl, ab=ab: ctl.redesign(ab)))
     rows = []
     for n in SIZES:
         rows.append({"n_freq": n, "taps": 2 * n - 1,

@@ -163,7 +163,7 @@ def test_an_unstable_redesign_is_not_applied_and_is_counted() -> None:
     assert s1.taps == s0.taps and out["unstable_count"] == 1.0 and out["infeasible_count"] == 0.0
     assert out["pole_radius"] < 1.0
     # the refused controller, by its interpolation conditions, on the nominal loop: it diverges
-    refused = c._redesign(np.concatenate([bad.real, bad.imag]))[0].controller_num
+    refused = c.redesign(np.concatenate([bad.real, bad.imag]))[0].controller_num
     assert np.max(np.abs(poly_at(refused) - G_O / bad)) < 1e-8
     b = np.concatenate([np.zeros(5), NOMINAL["plant_num"]])
     char = np.polyadd(np.asarray(NOMINAL["plant_den"])[::-1], np.convolve(b, refused)[::-1])[::-1]

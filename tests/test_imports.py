@@ -195,3 +195,25 @@ def test_the_cycle_finder_finds_a_lazy_circle():
     assert cycles({"a": {"b"}, "b": set()}) == []
     tree = ast.parse("def f():\n    from services.cli import main\n")
     assert _targets("services.tools", tree) == {"services.cli"}
+
+
+def private_reads(tree: ast.AST) -> list[tuple[int, str]]:
+    """``x._name`` where ``x`` is not ``self`` or ``cls``: a read of another object's private
+    attribute (dunders are Python's, not private)."""
+    return sorted((n.lineno, ast.unparse(n)) for n in ast.walk(tree)
+                  if isinstance(n, ast.Attribute) and n.attr.startswith("_")
+                  and not n.attr.startswith("__")
+                  and not (isinstance(n.value, ast.Name) and n.value.id in ("self", "cls")))
+
+
+def test_no_module_reads_another_objects_private_attribute():
+    """A module uses what another offers publicly (services/ and bench/, docs/architecture.md)."""
+    files = [*MODULES.values(), *sorted((ROOT.parent / "bench").glob("*.py"))]
+    found = [f"{p.relative_to(ROOT.parent)}:{line}: {text}" for p in files
+             for line, text in private_reads(ast.parse(p.read_text(), str(p)))]
+    assert not found, "private attributes read from outside:\n" + "\n".join(found)
+
+
+def test_the_private_read_finder_finds_one():
+    tree = ast.parse("self._a\ncls._b\nx.__dict__\nchip()._m\nobj._s.ram\n")
+    assert private_reads(tree) == [(4, "chip()._m"), (5, "obj._s")]

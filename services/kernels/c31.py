@@ -186,6 +186,11 @@ class C31Mrac:
         m.model_first = int(p.model_first)
         m.data_wait, m.prog_wait, m.overhead = p.data_wait, p.prog_wait, p.overhead
 
+    def snapshot(self) -> bytes:
+        """A copy of the data memory and registers (the ``c31_mrac`` struct), the state a pure
+        step function carries (services/algorithms/chips/c31_mrac.py)."""
+        return bytes(ffi.buffer(self._m))
+
     def set_reference(self, ent: float) -> None:
         self._m.ent = to_single(finite(ent, "ent"), nearest=True)[0]
 

@@ -194,6 +194,11 @@ class Hc11Precomp:
         out = int(lib.hc11_sbrdaout(self._s))
         return out
 
+    def snapshot(self) -> bytes:
+        """A copy of the emulated CPU (the ``hc11_state`` struct: RAM, registers, counters), the
+        state a pure step function carries (services/algorithms/chips/hc11_precomp.py)."""
+        return bytes(ffi.buffer(self._s))
+
     @property
     def portc(self) -> int:
         return int(self._s.portc)

@@ -45,7 +45,7 @@ class C31MracController(ListingConstants):
             period_s=self.ts))
 
     def initial_state(self) -> bytes:
-        return bytes(ffi.buffer(self._kernel()._m))
+        return self._kernel().snapshot()
 
     def step(self, state: bytes, r: float, y: float) -> tuple[bytes, dict[str, Any]]:
         m = ffi.new("c31_mrac *")

@@ -106,7 +106,7 @@ class Hc11PrecompAlgo(Params):
 
     def initial_state(self, rf0: float = 0.0) -> bytes:
         """The chip after reset; ``rf0`` is ignored (the delay line starts at 0)."""
-        return bytes(ffi.buffer(self._chip()._s))
+        return self._chip().snapshot()
 
     def step(self, state: bytes, r_ahead: float, y: float) -> tuple[bytes, dict[str, Any]]:
         """One TOC1 interrupt on ``y`` [V]; ``r_ahead`` is ignored (the chip's own square)."""

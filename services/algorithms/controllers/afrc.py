@@ -186,7 +186,7 @@ class AfrcController(ControllerBase):
         for name, v in (("identifier", ident), ("_desired", desired), ("_nominal", nominal),
                         ("_lo", lo), ("_hi", hi), ("_shift", shift)):
             object.__setattr__(self, name, v)
-        des, radius = self._redesign(np.concatenate([g0.real, g0.imag]))
+        des, radius = self.redesign(np.concatenate([g0.real, g0.imag]))
         if not radius < 1.0:
             raise ValueError(
                 f"the initial design (on the nominal plant) is unstable: closed-loop pole radius "
@@ -230,7 +230,7 @@ class AfrcController(ControllerBase):
                                  f"3.29) must contain it")
         return lo, hi
 
-    def _redesign(self, ab: np.ndarray) -> tuple[LagrangeDesign, float]:
+    def redesign(self, ab: np.ndarray) -> tuple[LagrangeDesign, float]:
         """Chapter II's design for the response ``A + jB`` at Ω and its closed-loop pole radius on
         the stability model (module docstring). ValueError when the design is infeasible."""
         n_b = self.identifier.n_bands
@@ -298,7 +298,7 @@ class AfrcController(ControllerBase):
         taps, radius, verdict = state.taps, state.radius, state.verdict
         if tried != state.tried or state.key != self._key:
             try:
-                des, rad = self._redesign(ab)
+                des, rad = self.redesign(ab)
             except ValueError:  # |A + jB| below gain_floor, an ill-posed loop
                 verdict = INFEASIBLE
             else:
