@@ -44,6 +44,26 @@ def test_every_controller_publishes_what_it_declares(entry: tuple[str, str]) -> 
         assert set(out) == declared | e.fields_for(bands)
 
 
+@pytest.mark.parametrize("entry", list(registry.CONTROLLERS), ids=lambda e: "/".join(e))
+def test_every_controller_has_the_whole_shape(entry: tuple[str, str]) -> None:
+    """Every hook of shapes.Controller is there (nothing is probed with hasattr), static_gain too:
+    a number, nan for a controller with no fixed DC gain (an adaptive one)."""
+    import math
+
+    from services.algorithms.shapes import Controller
+
+    c = registry.CONTROLLERS[entry].build(0.25, PARAMS.get(entry[0], {}))
+    hooks = {n for n in vars(Controller) if not n.startswith("_")} - {"algorithm"}
+    assert hooks >= {"step", "standby_step", "adopt", "static_gain", "params", "with_params"}
+    assert all(callable(getattr(c, n, None)) for n in hooks), hooks
+    gc = c.static_gain()
+    assert isinstance(gc, float)
+    if entry[0] in ("mrac", "afrc", "open"):
+        assert math.isnan(gc)
+    if entry[0] == "p":
+        assert gc == c.kp
+
+
 @pytest.mark.parametrize("arith", list(registry.PRECOMPS))
 def test_every_precompensator_publishes_what_it_declares(arith: str) -> None:
     e = registry.PRECOMPS[arith]

@@ -8,6 +8,7 @@ to a simulation. They are found by name through services/algorithms/registry.py.
 
 from __future__ import annotations
 
+import math
 from dataclasses import fields, replace
 from typing import Any, Protocol
 
@@ -46,6 +47,10 @@ class Controller(Protocol):
     def adopt(self, state: Any, owner_out: dict[str, Any]) -> Any:
         """Take over at a handover from the previous owner's outputs of the tick before."""
 
+    def static_gain(self) -> float:
+        """``G_c(1)``, the DC gain of a fixed linear controller, for the loop's ``b*`` (thesis
+        eq. 4.4); ``inf`` with integral action, ``nan`` for one that has none (an adaptive one)."""
+
     def with_params(self, **changes: Any) -> Controller: ...
 
     def params(self) -> dict[str, Any]: ...
@@ -80,8 +85,8 @@ class Params:
 
 
 class ControllerBase(Params):
-    """Controller defaults: standby is a normal step (a controller with nothing to freeze), and
-    a take-over keeps the own state (nothing to adopt)."""
+    """Controller defaults: standby is a normal step (a controller with nothing to freeze), a
+    take-over keeps the own state (nothing to adopt), and no fixed DC gain (``nan``)."""
 
     __slots__ = ()
 
@@ -90,3 +95,6 @@ class ControllerBase(Params):
 
     def adopt(self, state: Any, owner_out: dict[str, Any]) -> Any:
         return state
+
+    def static_gain(self) -> float:
+        return math.nan

@@ -48,7 +48,8 @@ def run_loop(
     """Run ``n`` ticks; returns arrays ``t r sp y u bhat e bstar``.
 
     ``sp`` is the controller's set-point (rf, or r); ``bhat``/``e`` are NaN without precompensator,
-    ``bstar`` (eq. 4.4) is NaN for controllers without ``static_gain()``.
+    ``bstar`` (eq. 4.4) is NaN for a controller without a fixed DC gain (``static_gain()``
+    is NaN, services/algorithms/shapes.py).
     """
     events = events or {}
     ps, cs = plant.initial_state(), controller.initial_state()
@@ -65,8 +66,7 @@ def run_loop(
             qs, qout = precomp.step(qs, reference(k + precomp.m), y)
             sp, bhat, e = qout["rf"], qout["bhat"], qout["e"]
         cs, cout = controller.step(cs, sp, y)
-        gc = controller.static_gain() if hasattr(controller, "static_gain") else math.nan
-        bstar = loop_static_gain(gc, plant.truth(ps)["static_gain"])
+        bstar = loop_static_gain(controller.static_gain(), plant.truth(ps)["static_gain"])
         for key, v in zip(rec, (r, sp, y, cout["u"], bhat, e, bstar), strict=True):
             rec[key].append(v)
         ps = plant.step(ps, cout["u"], k)
