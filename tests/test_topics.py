@@ -64,6 +64,21 @@ def test_every_controller_has_the_whole_shape(entry: tuple[str, str]) -> None:
         assert gc == c.kp
 
 
+def test_params_has_one_body() -> None:
+    """params() is written once (shapes.Params); an algorithm only says what is no parameter
+    (NOT_PARAMS) and whether its values are the file's plain ones (PLAIN_PARAMS)."""
+    import ast
+
+    import services.algorithms as algorithms
+
+    root = Path(algorithms.__file__).parent
+    found = [f"{path.relative_to(root)}:{node.lineno} {node.name}"
+             for path in sorted(root.rglob("*.py")) if path.name != "shapes.py"
+             for node in ast.walk(ast.parse(path.read_text()))
+             if isinstance(node, ast.FunctionDef) and node.name == "params"]
+    assert not found, found
+
+
 @pytest.mark.parametrize("arith", list(registry.PRECOMPS))
 def test_every_precompensator_publishes_what_it_declares(arith: str) -> None:
     e = registry.PRECOMPS[arith]

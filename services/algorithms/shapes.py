@@ -71,17 +71,24 @@ class Precompensator(Protocol):
 
 class Params:
     """``params()`` and ``with_params()`` of a frozen dataclass: its init fields, less the
-    names in ``NOT_PARAMS`` (what the class is, not how it is tuned)."""
+    names in ``NOT_PARAMS`` (what the class is, not how it is tuned). With ``PLAIN_PARAMS`` the
+    values are what an experiment file holds: tuples as lists of floats, absent (None) values
+    left out (TOML has no null)."""
 
     __slots__ = ()
     NOT_PARAMS: tuple[str, ...] = ("algorithm", "arith")
+    PLAIN_PARAMS: bool = False
 
     def with_params(self, **changes: Any) -> Any:
         return replace(self, **changes)  # type: ignore[type-var]
 
     def params(self) -> dict[str, Any]:
-        return {f.name: getattr(self, f.name) for f in fields(self)  # type: ignore[arg-type]
-                if f.init and f.name not in self.NOT_PARAMS}
+        out = {f.name: getattr(self, f.name) for f in fields(self)  # type: ignore[arg-type]
+               if f.init and f.name not in self.NOT_PARAMS}
+        if not self.PLAIN_PARAMS:
+            return out
+        return {k: [float(x) for x in v] if isinstance(v, tuple) else v
+                for k, v in out.items() if v is not None}
 
 
 class ControllerBase(Params):

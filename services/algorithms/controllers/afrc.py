@@ -45,7 +45,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 from operator import mul
 from typing import Any
 
@@ -117,7 +117,10 @@ class AfrcController(ControllerBase):
     ``desired_*``, ``omega``, ``mu``, ``gain_floor``: the chapter II design; ``gamma``: γ(k), one
     number or one per band; ``A_min``/``A_max`` (L + 1 values, k = 0..L) and ``B_min``/``B_max``
     (L values, k = 1..L; B(0) = 0): the a-priori bounds of eq. 3.29, each pair optional.
+    ``with_params`` re-validates; the state carries over (other bands restart the estimates).
     """
+
+    PLAIN_PARAMS = True  # params(): lists, absent bounds left out (services/algorithms/shapes.py)
 
     ts: float
     plant_num: Sequence[float]
@@ -387,20 +390,3 @@ class AfrcController(ControllerBase):
         a, b = self.identifier.response(state.ident)
         return a + 1j * b
 
-    def with_params(self, **changes: Any) -> AfrcController:
-        """A re-validated controller; the state carries over (other bands restart the estimates)."""
-        return replace(self, **changes)
-
-    def params(self) -> dict[str, Any]:
-        """Plain numbers, lists and strings; absent bounds and limits are left out (TOML has no null)."""
-        out: dict[str, Any] = {}
-        for f in fields(self):
-            if not f.init or f.name == "algorithm":
-                continue
-            v = getattr(self, f.name)
-            if v is None:
-                continue
-            if f.name in _LISTS or f.name in _BOUNDS or (f.name == "gamma" and isinstance(v, tuple)):
-                v = [float(x) for x in v]
-            out[f.name] = v
-        return out

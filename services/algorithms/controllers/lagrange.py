@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 from operator import mul
 from typing import Any
 
@@ -36,6 +36,7 @@ from services.algorithms.design.lagrange import (
     LagrangeDesign,
     design_from_params,
 )
+from services.algorithms.shapes import ControllerBase
 
 _LISTS = ("plant_num", "plant_den", "desired_num", "desired_den", "omega")
 
@@ -51,8 +52,11 @@ class LagrangeState:
 
 
 @dataclass(frozen=True, slots=True)
-class LagrangeController:
-    """Parameters as in the experiment file; see docs/lagrange.md for the design method."""
+class LagrangeController(ControllerBase):
+    """Parameters as in the experiment file; see docs/lagrange.md for the design method.
+    ``with_params`` re-designs; the state (the error history) carries over."""
+
+    PLAIN_PARAMS = True  # params(): lists, absent limits left out (services/algorithms/shapes.py)
 
     ts: float
     plant_num: Sequence[float]
@@ -186,18 +190,3 @@ class LagrangeController:
         """``G_c(1)`` of the realized controller (``C(0)`` exactly when μ = 1), for ``b*`` (eq. 4.4)."""
         return self._dc
 
-    def with_params(self, **changes: Any) -> LagrangeController:
-        """A re-designed controller; the state (the error history) carries over."""
-        return replace(self, **changes)
-
-    def params(self) -> dict[str, Any]:
-        """Plain numbers, lists and strings; absent limits are left out (TOML has no null)."""
-        out: dict[str, Any] = {}
-        for f in fields(self):
-            if not f.init or f.name == "algorithm":
-                continue
-            v = getattr(self, f.name)
-            if v is None:
-                continue
-            out[f.name] = [float(x) for x in v] if f.name in _LISTS else v
-        return out

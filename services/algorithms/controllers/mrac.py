@@ -18,7 +18,7 @@ the paper's dependence of the right γ on the reference amplitude.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 from services.algorithms.discretize import zoh_first_order
@@ -86,9 +86,6 @@ class MracParams(ControllerBase):
 
     def with_params(self, **changes: Any) -> MracParams:
         return replace(self, **bounds_as_tuples(changes))
-
-    def params(self) -> dict[str, Any]:
-        return {f.name: getattr(self, f.name) for f in fields(self) if f.init}
 
 
 def bounds_as_tuples(d: dict[str, Any]) -> dict[str, Any]:
