@@ -195,3 +195,40 @@ def test_section_4_4_steady_state_errors(loops: tuple[dict, dict]) -> None:
     before = next(p for p in trace_plateaus(raw) if p["t_end"] < 25.0 and p["t_start"] == 20.0)
     after = next(p for p in trace_plateaus(raw) if p["t_start"] == 40.0)
     assert after["e_ss"] > 2 * before["e_ss"] > 0.6
+
+
+# ---- joining and leaving a running loop (services/algorithms/precomp/transitions.py) --------
+
+
+def test_the_leave_ramp_goes_linearly_from_the_last_rf_back_to_r() -> None:
+    from services.algorithms.precomp.transitions import Ramp, ramp_ticks, setpoint
+
+    n = ramp_ticks(0.2, 0.05)
+    assert n == 4
+    ramp, sp = setpoint(Ramp(), 1.0, 1.5, n)  # the precompensator is there: rf is the set-point
+    assert sp == 1.5 and ramp == Ramp(0.5, n)
+    sps = []
+    for r in (1.0, 1.0, 2.0, 2.0, 2.0, 2.0):  # it left: r plus the last offset, ramped to 0
+        ramp, sp = setpoint(ramp, r, None, n)
+        sps.append(sp)
+    assert sps == [1.0 + 0.5 * 3 / 4, 1.0 + 0.5 * 2 / 4, 2.0 + 0.5 * 1 / 4, 2.0, 2.0, 2.0]
+    assert ramp.left == 0
+    # no ramp: back to r at once; never a precompensator: r
+    assert setpoint(setpoint(Ramp(), 1.0, 3.0, 0)[0], 1.0, None, 0)[1] == 1.0
+    assert setpoint(Ramp(), 0.7, None, n) == (Ramp(), 0.7)
+
+
+def test_the_join_hold_keeps_bhat_and_feeds_the_delay_line_as_step_does() -> None:
+    p = Precompensator(gamma=0.5, b0=1.25, bmin=0.1, bmax=4.0, m=2)
+    s = p.initial_state(rf0=0.8)  # joined live: the loop was fed r = 0.8
+    held, adapted = s, s
+    for r_ahead, y in ((1.0, 0.3), (2.0, 0.9), (2.0, 1.4), (1.0, 1.6)):
+        held, out_h = p.hold_step(held, r_ahead, y)
+        adapted, out_a = p.step(adapted, r_ahead, y)
+        assert out_h["bhat"] == held.bhat == 1.25  # b̂ held at b0
+        assert out_h["rf"] == r_ahead / 1.25
+        assert set(out_h) == set(out_a)  # the same outputs as a step
+    assert adapted.bhat != 1.25  # (the same samples do move b̂ when it adapts)
+    assert held.rf_past == (1.0 / 1.25, 2.0 / 1.25) and held.k == 4
+    # the regressor is the rf of m samples before, as in step: the first two are the loop's r
+    assert p.hold_step(s, 1.0, 0.3)[1]["regressor"] == 0.8
