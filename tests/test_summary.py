@@ -11,7 +11,7 @@ import pytest
 from scipy.integrate import quad
 
 from services.logger.mcap_io import McapLog
-from services.offline.metrics import iae, overshoot, step_overshoots
+from services.offline.metrics import finite_max, iae, max_overshoot, overshoot, step_overshoots
 from services.offline.summary import summarize, tick_gaps
 
 
@@ -193,3 +193,16 @@ def test_settling_time_of_a_first_order_step_is_tau_ln_50() -> None:
     assert math.isnan(settling_time(t, np.zeros_like(t), 0.0, 0.0))  # no move, no settling
     ring = 1.0 - np.exp(-t) * np.cos(3 * t)  # still outside at the end of a short window: nan
     assert math.isnan(settling_time(t[:200], ring[:200], 0.0, 1.0))
+
+
+def test_the_worst_overshoot_skips_steps_where_y_did_not_move():
+    # one copy for the summary and the sweeps (services/offline/metrics.py)
+    assert finite_max([1.0, math.nan, 3.0, math.inf, -2.0]) == 3.0
+    assert math.isnan(finite_max([])) and math.isnan(finite_max([math.nan]))
+    t = np.arange(40.0)
+    r = np.where(t < 10, 0.0, np.where(t < 20, 1.0, 2.0))  # steps at 10 and 20
+    y = np.concatenate([np.zeros(10), [1.3, 1.0] + [1.0] * 8, [2.0, 2.2] + [2.1] * 18])
+    steps = step_overshoots(t, y, r)
+    assert [s["overshoot_pct"] for s in steps] == pytest.approx([30.0, 100 * 0.1 / 1.1])
+    assert max_overshoot(steps) == pytest.approx(30.0)
+    assert math.isnan(max_overshoot(step_overshoots(t, np.ones(40), r)[1:]))

@@ -7,6 +7,7 @@ summary of a logged run, the sweeps and the precompensator analysis measure the 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import TypedDict
 
 import numpy as np
@@ -29,6 +30,18 @@ def forward_fill(a: np.ndarray) -> np.ndarray:
     idx = np.where(np.isfinite(a), np.arange(a.size), 0)
     np.maximum.accumulate(idx, out=idx)
     return a[idx]
+
+
+def finite_max(vals: Sequence[float]) -> float:
+    """Largest finite value of ``vals`` (the worst overshoot over steps, say); nan if none."""
+    fin = [float(v) for v in vals if math.isfinite(v)]
+    return max(fin) if fin else math.nan
+
+
+def max_overshoot(steps: Sequence[Step] | Sequence[StepMetrics]) -> float:
+    """The largest overshoot over the steps (``step_overshoots``, ``step_metrics``) where y
+    moved; nan if it moved in none (summary, sweeps)."""
+    return finite_max([s["overshoot_pct"] for s in steps])
 
 
 def iae(t: np.ndarray, y: np.ndarray, ym: np.ndarray) -> float:

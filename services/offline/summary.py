@@ -15,7 +15,7 @@ from services.core.keys import MAX_TICK, is_per_tick
 from services.core.topics import topic_of
 from services.logger.mcap_io import scan_mcap
 from services.offline.handovers import handovers
-from services.offline.metrics import Step, iae, plateaus, step_overshoots
+from services.offline.metrics import Step, iae, max_overshoot, plateaus, step_overshoots
 from services.offline.runs import loop_arrays, loops, split_key, tick_limit, tick_problem
 
 _MAX_LISTED = 1000  # cap on listed missing ticks so a dead topic cannot bloat the summary
@@ -65,11 +65,6 @@ def _num(x: float) -> float | None:
     return x if math.isfinite(x) else None  # JSON-safe
 
 
-def _max_overshoot(steps: list[Step]) -> float | None:
-    vals = [s["overshoot_pct"] for s in steps if math.isfinite(s["overshoot_pct"])]
-    return max(vals) if vals else None
-
-
 def _max_of(vals: Any) -> float | None:
     got = [v for v in vals if v is not None]
     return max(got) if got else None
@@ -112,8 +107,8 @@ def summarize(path: str | Path, loop: str | None = None) -> dict[str, Any]:
         steps_y = step_overshoots(t, y, r, initial_from=_initial_step(y, r))
     if r is not None and ym is not None:
         steps_m = step_overshoots(t, ym, r, initial_from=_initial_step(ym, r))
-    out["overshoot_y_pct"] = _max_overshoot(steps_y)
-    out["overshoot_ym_pct"] = _max_overshoot(steps_m)
+    out["overshoot_y_pct"] = _num(max_overshoot(steps_y))
+    out["overshoot_ym_pct"] = _num(max_overshoot(steps_m))
     by_t = {(s["t"], s["r_to"]): s["overshoot_pct"] for s in steps_m}
     settle_m = {(s["t"], s["r_to"]): s["settling_s"] for s in steps_m}
     out["steps"] = [{"t": s["t"], "r_from": s["r_from"], "r_to": s["r_to"],

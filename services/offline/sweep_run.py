@@ -16,7 +16,7 @@ import numpy as np
 
 from services.core.experiment import Experiment, loads
 from services.offline.compare import twin_of
-from services.offline.metrics import iae, ise, step_metrics
+from services.offline.metrics import iae, ise, max_overshoot, step_metrics
 from services.offline.simulate import SimResult, simulate
 
 DEFAULT_BOUND = 1e6  # |y| or |u| beyond this (or non-finite): diverged, the run stops there
@@ -40,11 +40,6 @@ class Job:
 def _worst(vals: Sequence[float]) -> float:
     """Largest of ``vals``; nan if any is nan (a step that never settles is the worst)."""
     return float(max(vals)) if vals and not any(math.isnan(v) for v in vals) else math.nan
-
-
-def _nanmax(vals: Sequence[float]) -> float:
-    fin = [v for v in vals if math.isfinite(v)]
-    return float(max(fin)) if fin else math.nan
 
 
 def metrics_of(exp: Experiment, res: SimResult) -> dict[str, Any]:
@@ -71,7 +66,7 @@ def metrics_of(exp: Experiment, res: SimResult) -> dict[str, Any]:
     steps = step_metrics(res.t, res.y, res.r, target)
     err_ref = res.r if target is None else target
     row.update({
-        "overshoot_pct": _nanmax([s["overshoot_pct"] for s in steps]),
+        "overshoot_pct": max_overshoot(steps),
         "overshoot_last_pct": steps[-1]["overshoot_pct"] if steps else math.nan,
         "rise_s": _worst([s["rise_s"] for s in steps]),
         "settling_s": _worst([s["settling_s"] for s in steps]),

@@ -24,7 +24,7 @@ import numpy as np
 from services.algorithms.controllers.mrac import MracParams, continuous_ideal, discrete_ideal
 from services.algorithms.registry import build_plant
 from services.core.experiment import Experiment, ExperimentError, load
-from services.offline.metrics import iae, step_overshoots, step_windows
+from services.offline.metrics import finite_max, iae, step_overshoots, step_windows
 from services.offline.simulate import SimResult, simulate
 
 DEFAULT_RATIOS = (0.3, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0)
@@ -45,11 +45,6 @@ def sign_changes(x: np.ndarray, rel_floor: float = 0.01) -> int:
         return 0
     big = x[np.abs(x) > rel_floor * float(np.max(np.abs(x)))]
     return int(np.sum(np.diff(np.sign(big)) != 0))
-
-
-def _nanmax(vals: Sequence[float]) -> float:
-    f = [v for v in vals if math.isfinite(v)]
-    return max(f) if f else math.nan
 
 
 def plant_ab(exp: Experiment) -> tuple[float, float]:
@@ -91,9 +86,9 @@ def metrics(exp: Experiment, res: SimResult | None = None, late_steps: int = 2) 
     return {
         "am": params.am, "bm": params.bm, "bm_over_b": params.bm / b,
         "iae": iae(res.t, res.y, ym),
-        "os_y_pct": _nanmax(os_y),
-        "os_y_late_pct": _nanmax(os_y[-late_steps:]),
-        "os_ym_pct": _nanmax(own_overshoots(ym, res.r)),
+        "os_y_pct": finite_max(os_y),
+        "os_y_late_pct": finite_max(os_y[-late_steps:]),
+        "os_ym_pct": finite_max(own_overshoots(ym, res.r)),
         "e_sign_changes": sign_changes(res.outputs["e"][first]),
         "theta1_max": float(np.max(res.outputs["theta1"])), "u_max": float(np.max(np.abs(res.u))),
         "theta1": float(res.outputs["theta1"][-1]), "theta1_ideal": th1_c,
