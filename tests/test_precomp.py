@@ -160,6 +160,24 @@ def test_square_wave() -> None:
 # ---- section 4.4 ----------------------------------------------------------------------------
 
 
+@pytest.mark.parametrize("with_precomp", [True, False])
+def test_section_4_4_equals_simulate_bit_for_bit(with_precomp: bool) -> None:
+    """The pure loop and the experiment files describe the same run (docs/precomp.md)."""
+    from conftest import EXPERIMENTS
+
+    from services.core.experiment import load
+    from services.offline.simulate import simulate
+
+    name = "precomp_sim.toml" if with_precomp else "precomp_sim_uncompensated.toml"
+    sim = simulate(load(EXPERIMENTS / name))
+    tr = section_4_4(with_precomp)
+    for key, got in (("r", sim.r), ("y", sim.y), ("u", sim.u)):
+        assert np.array_equal(tr[key], got), key
+    if with_precomp:
+        assert np.array_equal(tr["bhat"], sim.outputs["precomp.bhat"])
+        assert np.array_equal(tr["sp"], sim.outputs["precomp.rf"])
+
+
 @pytest.fixture(scope="module")
 def loops() -> tuple[dict, dict]:
     return section_4_4(True), section_4_4(False)

@@ -3,7 +3,8 @@
 Per tick k (the lockstep order of the services): read ``y_k``; the precompensator, if any, reads
 ``r_{k+m}`` and ``y_k`` and gives ``rf_k``; the controller turns the set-point (``rf_k``, or the raw
 ``r_k`` without precompensator) and ``y_k`` into ``u_k``; plant parameter events scheduled for
-tick k are applied; the plant holds ``u_k`` to tick k+1. Shared by tests, ``simulate`` and plots.
+tick k are applied; the plant holds ``u_k`` to tick k+1: the order of ``simulate``, which
+``section_4_4`` equals bit for bit on experiments/precomp_sim.toml (tests/test_precomp.py).
 """
 
 from __future__ import annotations
