@@ -18,6 +18,7 @@ import numpy as np
 from services.algorithms.controllers.pid import PController
 from services.algorithms.plants.fopdt import FopdtPlant
 from services.algorithms.precomp.static_gain import Precompensator
+from services.algorithms.references.signals import Reference as Signal
 from services.offline.metrics import loop_static_gain, plateaus
 
 Reference = Callable[[int], float]
@@ -26,16 +27,12 @@ Reference = Callable[[int], float]
 def square_wave(
     low: float, high: float, period: float, ts: float, high_first: bool = False
 ) -> Reference:
-    """Square reference by tick: ``low`` for the first half period (``high`` if ``high_first``)."""
-    half = round(period / (2.0 * ts))
-    if half < 1:
+    """Square reference by tick: ``low`` for the first half period (``high`` if ``high_first``);
+    the reference service's ``square`` (services/algorithms/references/signals.py)."""
+    if round(period / (2.0 * ts)) < 1:
         raise ValueError(f"period must span at least 2 samples, got {period!r}")
-
-    def r(k: int) -> float:
-        first = (k // half) % 2 == 0
-        return high if first == high_first else low
-
-    return r
+    first, second = (high, low) if high_first else (low, high)
+    return Signal([{"kind": "square", "high": first, "low": second, "period": period}], ts).at
 
 
 def run_loop(
