@@ -217,3 +217,34 @@ def test_no_module_reads_another_objects_private_attribute():
 def test_the_private_read_finder_finds_one():
     tree = ast.parse("self._a\ncls._b\nx.__dict__\nchip()._m\nobj._s.ram\n")
     assert private_reads(tree) == [(4, "chip()._m"), (5, "obj._s")]
+
+
+# The metrics the code once held twice or more have one home each (docs/architecture.md: "A
+# metric: services/offline/metrics.py, once"); elsewhere a function of such a name may only wrap it.
+METRIC_HOMES = {
+    r"overshoot|plateau|ffill|forward_fill|_hold$|nanmax|finite_max|static_gain|bstar":
+        "services.offline.metrics",
+    r"zoh": "services.algorithms.discretize",
+}
+
+
+def _home_functions(home: str) -> set[str]:
+    tree = ast.parse(MODULES[home].read_text())
+    return {n.name for n in tree.body if isinstance(n, ast.FunctionDef)}
+
+
+def test_each_metric_is_written_once():
+    copies = []
+    for pattern, home in METRIC_HOMES.items():
+        own = _home_functions(home)
+        for name, path in MODULES.items():
+            if name == home:
+                continue
+            for node in ast.parse(path.read_text()).body:
+                if not (isinstance(node, ast.FunctionDef) and re.search(pattern, node.name)):
+                    continue
+                called = {c.func.id if isinstance(c.func, ast.Name) else getattr(c.func, "attr", "")
+                          for c in ast.walk(node) if isinstance(c, ast.Call)}
+                if not called & own:
+                    copies.append(f"{name}.{node.name} (its home: {home})")
+    assert not copies, "a metric computed again instead of called:\n" + "\n".join(copies)
