@@ -44,6 +44,41 @@ def test_every_controller_publishes_what_it_declares(entry: tuple[str, str]) -> 
         assert set(out) == declared | e.fields_for(bands)
 
 
+@pytest.mark.parametrize("entry", list(registry.CONTROLLERS), ids=lambda e: "/".join(e))
+def test_every_controller_has_the_whole_shape(entry: tuple[str, str]) -> None:
+    """Every hook of shapes.Controller is there (nothing is probed with hasattr), static_gain too:
+    a number, nan for a controller with no fixed DC gain (an adaptive one)."""
+    import math
+
+    from services.algorithms.shapes import Controller
+
+    c = registry.CONTROLLERS[entry].build(0.25, PARAMS.get(entry[0], {}))
+    hooks = {n for n in vars(Controller) if not n.startswith("_")} - {"algorithm"}
+    assert hooks >= {"step", "standby_step", "adopt", "static_gain", "params", "with_params"}
+    assert all(callable(getattr(c, n, None)) for n in hooks), hooks
+    gc = c.static_gain()
+    assert isinstance(gc, float)
+    if entry[0] in ("mrac", "afrc", "open"):
+        assert math.isnan(gc)
+    if entry[0] == "p":
+        assert gc == c.kp
+
+
+def test_params_has_one_body() -> None:
+    """params() is written once (shapes.Params); an algorithm only says what is no parameter
+    (NOT_PARAMS) and whether its values are the file's plain ones (PLAIN_PARAMS)."""
+    import ast
+
+    import services.algorithms as algorithms
+
+    root = Path(algorithms.__file__).parent
+    found = [f"{path.relative_to(root)}:{node.lineno} {node.name}"
+             for path in sorted(root.rglob("*.py")) if path.name != "shapes.py"
+             for node in ast.walk(ast.parse(path.read_text()))
+             if isinstance(node, ast.FunctionDef) and node.name == "params"]
+    assert not found, found
+
+
 @pytest.mark.parametrize("arith", list(registry.PRECOMPS))
 def test_every_precompensator_publishes_what_it_declares(arith: str) -> None:
     e = registry.PRECOMPS[arith]

@@ -8,6 +8,7 @@ to a simulation. They are found by name through services/algorithms/registry.py.
 
 from __future__ import annotations
 
+import math
 from dataclasses import fields, replace
 from typing import Any, Protocol
 
@@ -46,6 +47,10 @@ class Controller(Protocol):
     def adopt(self, state: Any, owner_out: dict[str, Any]) -> Any:
         """Take over at a handover from the previous owner's outputs of the tick before."""
 
+    def static_gain(self) -> float:
+        """``G_c(1)``, the DC gain of a fixed linear controller, for the loop's ``b*`` (thesis
+        eq. 4.4); ``inf`` with integral action, ``nan`` for one that has none (an adaptive one)."""
+
     def with_params(self, **changes: Any) -> Controller: ...
 
     def params(self) -> dict[str, Any]: ...
@@ -66,22 +71,29 @@ class Precompensator(Protocol):
 
 class Params:
     """``params()`` and ``with_params()`` of a frozen dataclass: its init fields, less the
-    names in ``NOT_PARAMS`` (what the class is, not how it is tuned)."""
+    names in ``NOT_PARAMS`` (what the class is, not how it is tuned). With ``PLAIN_PARAMS`` the
+    values are what an experiment file holds: tuples as lists of floats, absent (None) values
+    left out (TOML has no null)."""
 
     __slots__ = ()
     NOT_PARAMS: tuple[str, ...] = ("algorithm", "arith")
+    PLAIN_PARAMS: bool = False
 
     def with_params(self, **changes: Any) -> Any:
         return replace(self, **changes)  # type: ignore[type-var]
 
     def params(self) -> dict[str, Any]:
-        return {f.name: getattr(self, f.name) for f in fields(self)  # type: ignore[arg-type]
-                if f.init and f.name not in self.NOT_PARAMS}
+        out = {f.name: getattr(self, f.name) for f in fields(self)  # type: ignore[arg-type]
+               if f.init and f.name not in self.NOT_PARAMS}
+        if not self.PLAIN_PARAMS:
+            return out
+        return {k: [float(x) for x in v] if isinstance(v, tuple) else v
+                for k, v in out.items() if v is not None}
 
 
 class ControllerBase(Params):
-    """Controller defaults: standby is a normal step (a controller with nothing to freeze), and
-    a take-over keeps the own state (nothing to adopt)."""
+    """Controller defaults: standby is a normal step (a controller with nothing to freeze), a
+    take-over keeps the own state (nothing to adopt), and no fixed DC gain (``nan``)."""
 
     __slots__ = ()
 
@@ -90,3 +102,6 @@ class ControllerBase(Params):
 
     def adopt(self, state: Any, owner_out: dict[str, Any]) -> Any:
         return state
+
+    def static_gain(self) -> float:
+        return math.nan

@@ -3,7 +3,8 @@
 Per tick k (the lockstep order of the services): read ``y_k``; the precompensator, if any, reads
 ``r_{k+m}`` and ``y_k`` and gives ``rf_k``; the controller turns the set-point (``rf_k``, or the raw
 ``r_k`` without precompensator) and ``y_k`` into ``u_k``; plant parameter events scheduled for
-tick k are applied; the plant holds ``u_k`` to tick k+1. Shared by tests, ``simulate`` and plots.
+tick k are applied; the plant holds ``u_k`` to tick k+1: the order of ``simulate``, which
+``section_4_4`` equals bit for bit on experiments/precomp_sim.toml (tests/test_precomp.py).
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import numpy as np
 from services.algorithms.controllers.pid import PController
 from services.algorithms.plants.fopdt import FopdtPlant
 from services.algorithms.precomp.static_gain import Precompensator
+from services.algorithms.references.signals import Reference as Signal
 from services.offline.metrics import loop_static_gain, plateaus
 
 Reference = Callable[[int], float]
@@ -25,16 +27,12 @@ Reference = Callable[[int], float]
 def square_wave(
     low: float, high: float, period: float, ts: float, high_first: bool = False
 ) -> Reference:
-    """Square reference by tick: ``low`` for the first half period (``high`` if ``high_first``)."""
-    half = round(period / (2.0 * ts))
-    if half < 1:
+    """Square reference by tick: ``low`` for the first half period (``high`` if ``high_first``);
+    the reference service's ``square`` (services/algorithms/references/signals.py)."""
+    if round(period / (2.0 * ts)) < 1:
         raise ValueError(f"period must span at least 2 samples, got {period!r}")
-
-    def r(k: int) -> float:
-        first = (k // half) % 2 == 0
-        return high if first == high_first else low
-
-    return r
+    first, second = (high, low) if high_first else (low, high)
+    return Signal([{"kind": "square", "high": first, "low": second, "period": period}], ts).at
 
 
 def run_loop(
@@ -48,7 +46,8 @@ def run_loop(
     """Run ``n`` ticks; returns arrays ``t r sp y u bhat e bstar``.
 
     ``sp`` is the controller's set-point (rf, or r); ``bhat``/``e`` are NaN without precompensator,
-    ``bstar`` (eq. 4.4) is NaN for controllers without ``static_gain()``.
+    ``bstar`` (eq. 4.4) is NaN for a controller without a fixed DC gain (``static_gain()``
+    is NaN, services/algorithms/shapes.py).
     """
     events = events or {}
     ps, cs = plant.initial_state(), controller.initial_state()
@@ -65,8 +64,7 @@ def run_loop(
             qs, qout = precomp.step(qs, reference(k + precomp.m), y)
             sp, bhat, e = qout["rf"], qout["bhat"], qout["e"]
         cs, cout = controller.step(cs, sp, y)
-        gc = controller.static_gain() if hasattr(controller, "static_gain") else math.nan
-        bstar = loop_static_gain(gc, plant.truth(ps)["static_gain"])
+        bstar = loop_static_gain(controller.static_gain(), plant.truth(ps)["static_gain"])
         for key, v in zip(rec, (r, sp, y, cout["u"], bhat, e, bstar), strict=True):
             rec[key].append(v)
         ps = plant.step(ps, cout["u"], k)

@@ -45,7 +45,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 from operator import mul
 from typing import Any
 
@@ -117,7 +117,10 @@ class AfrcController(ControllerBase):
     ``desired_*``, ``omega``, ``mu``, ``gain_floor``: the chapter II design; ``gamma``: γ(k), one
     number or one per band; ``A_min``/``A_max`` (L + 1 values, k = 0..L) and ``B_min``/``B_max``
     (L values, k = 1..L; B(0) = 0): the a-priori bounds of eq. 3.29, each pair optional.
+    ``with_params`` re-validates; the state carries over (other bands restart the estimates).
     """
+
+    PLAIN_PARAMS = True  # params(): lists, absent bounds left out (services/algorithms/shapes.py)
 
     ts: float
     plant_num: Sequence[float]
@@ -186,7 +189,7 @@ class AfrcController(ControllerBase):
         for name, v in (("identifier", ident), ("_desired", desired), ("_nominal", nominal),
                         ("_lo", lo), ("_hi", hi), ("_shift", shift)):
             object.__setattr__(self, name, v)
-        des, radius = self._redesign(np.concatenate([g0.real, g0.imag]))
+        des, radius = self.redesign(np.concatenate([g0.real, g0.imag]))
         if not radius < 1.0:
             raise ValueError(
                 f"the initial design (on the nominal plant) is unstable: closed-loop pole radius "
@@ -230,7 +233,7 @@ class AfrcController(ControllerBase):
                                  f"3.29) must contain it")
         return lo, hi
 
-    def _redesign(self, ab: np.ndarray) -> tuple[LagrangeDesign, float]:
+    def redesign(self, ab: np.ndarray) -> tuple[LagrangeDesign, float]:
         """Chapter II's design for the response ``A + jB`` at Ω and its closed-loop pole radius on
         the stability model (module docstring). ValueError when the design is infeasible."""
         n_b = self.identifier.n_bands
@@ -298,7 +301,7 @@ class AfrcController(ControllerBase):
         taps, radius, verdict = state.taps, state.radius, state.verdict
         if tried != state.tried or state.key != self._key:
             try:
-                des, rad = self._redesign(ab)
+                des, rad = self.redesign(ab)
             except ValueError:  # |A + jB| below gain_floor, an ill-posed loop
                 verdict = INFEASIBLE
             else:
@@ -387,20 +390,3 @@ class AfrcController(ControllerBase):
         a, b = self.identifier.response(state.ident)
         return a + 1j * b
 
-    def with_params(self, **changes: Any) -> AfrcController:
-        """A re-validated controller; the state carries over (other bands restart the estimates)."""
-        return replace(self, **changes)
-
-    def params(self) -> dict[str, Any]:
-        """Plain numbers, lists and strings; absent bounds and limits are left out (TOML has no null)."""
-        out: dict[str, Any] = {}
-        for f in fields(self):
-            if not f.init or f.name == "algorithm":
-                continue
-            v = getattr(self, f.name)
-            if v is None:
-                continue
-            if f.name in _LISTS or f.name in _BOUNDS or (f.name == "gamma" and isinstance(v, tuple)):
-                v = [float(x) for x in v]
-            out[f.name] = v
-        return out
