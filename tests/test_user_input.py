@@ -22,6 +22,9 @@ DEMO = str(EXPERIMENTS / "mrac_demo.toml")
     (["controller.params.gamma=-1"], "gamma: expected >= 0"),
     (["plant.bb=2"], "unknown parameter 'bb' (did you mean 'b'?)"),
     (["controller.params.theta1_bounds=[2.0, 1.0]"], "theta1_bounds: expected [low, high]"),
+    (['plant.b="x"'], "[plant].b: expected a number, got 'x'"),
+    (["plant.b=true"], "[plant].b: expected a number, got True"),
+    (["plant.nonlinear=1"], "[plant].nonlinear: expected true or false, got 1"),
 ])
 def test_mistakes_in_experiments_exit_2_naming_them(sets: list[str], says: str) -> None:
     args = [a for s in sets for a in ("--set", s)]

@@ -388,6 +388,13 @@ def _build_check(exp: Experiment, ck: _Checker) -> None:
 
     names = [c.name for c in exp.controllers]
     try:
+        defaults = build_plant(exp.plant_model, exp.ts, {}).params()
+    except (TypeError, ValueError):  # a model that needs parameters: its own checks below
+        defaults = {}
+    _check_kinds(ck, defaults, exp.plant_params, "[plant]")
+    for i, ev in enumerate(exp.plant_events):
+        _check_kinds(ck, defaults, ev.set, f"[plant].events[{i}].set")
+    try:
         plant = build_plant(exp.plant_model, exp.ts, exp.plant_params)
         act = exp.actuator
         for i, ev in enumerate(exp.plant_events):
@@ -406,6 +413,19 @@ def _build_check(exp: Experiment, ck: _Checker) -> None:
         except (TypeError, ValueError) as exc:
             hint = _hint(exc, lambda p, c=c: build_controller(c.algorithm, exp.ts, p, c.arith), c.params)
             raise ExperimentError(f"{exp.path}: controller {c.name!r} params: {_clean(exc)}{hint}") from None
+
+
+def _check_kinds(ck: _Checker, defaults: dict[str, Any], params: dict[str, Any], where: str) -> None:
+    """A plant parameter takes the kind of its default: a number for a number (not a bool or a
+    string, which numpy would otherwise turn into a cryptic error or a silent 1.0), a boolean for
+    a boolean."""
+    for key, v in params.items():
+        d = defaults.get(key)
+        if isinstance(d, bool):
+            if not isinstance(v, bool):
+                raise ck.fail(f"{where}.{key}", "true or false", v)
+        elif isinstance(d, int | float) and (isinstance(v, bool) or not isinstance(v, int | float)):
+            raise ck.fail(f"{where}.{key}", "a number", v)
 
 
 def _hint(exc: Exception, build: Any, params: dict[str, Any]) -> str:
