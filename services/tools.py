@@ -122,7 +122,19 @@ def format_summary(s: dict[str, Any]) -> str:
              f"{num(s.get('overshoot_ym_pct'), ' %')}  (largest over {len(s.get('steps', []))} "
              "reference steps)",
              f"  settling y / y_m    {num(s.get('settling_y_s'), ' s')} / "
-             f"{num(s.get('settling_ym_s'), ' s')}  (2 % of each move, longest)"]
+             f"{num(s.get('settling_ym_s'), ' s')}  (2 % of each move, longest)",
+             f"  rise time y         {num(s.get('rise_y_s'), ' s')}  (10-90 % of each move, longest)",
+             f"  ISE of y - y_m      {num(s.get('ise'), ' V²·s')}"]
+    steps = s.get("steps", [])
+    if steps:
+        lines.append(f"  per reference step  {'t [s]':>8} {'r':>13} {'rise [s]':>9} {'settle [s]':>10} "
+                     f"{'overshoot':>10} {'IAE':>9} {'ISE':>9}")
+        lines += [f"  {'':<19} {num(st.get('t')):>8} {num(st.get('r_from')):>6}->{num(st.get('r_to')):<6} "
+                  f"{num(st.get('rise_y_s')):>9} {num(st.get('settling_y_s')):>10} "
+                  f"{num(st.get('overshoot_y_pct'), ' %'):>10} {num(st.get('iae')):>9} "
+                  f"{num(st.get('ise')):>9}" for st in steps[:20]]
+        if len(steps) > 20:
+            lines.append(f"    ... {len(steps) - 20} more (--json lists them all)")
     final = s.get("final", {})
     if final:
         lines.append("  final               " + ", ".join(f"{k} = {num(v)}" for k, v in final.items()))

@@ -193,3 +193,31 @@ def test_settling_time_of_a_first_order_step_is_tau_ln_50() -> None:
     assert math.isnan(settling_time(t, np.zeros_like(t), 0.0, 0.0))  # no move, no settling
     ring = 1.0 - np.exp(-t) * np.cos(3 * t)  # still outside at the end of a short window: nan
     assert math.isnan(settling_time(t[:200], ring[:200], 0.0, 1.0))
+
+
+def test_summary_has_rise_time_iae_and_ise_per_step(tmp_path: Path) -> None:
+    """y and y_m first-order steps of time constants a > b: rise time a ln 9, IAE of y - y_m
+    a - b, ISE a/2 + b/2 - 2ab/(a + b) (windows long enough for the tails to vanish)."""
+    a, b, dt, n = 0.8, 0.5, 1e-3, 20001
+    p = tmp_path / "fo.mcap"
+    base = "adaptlab/l1/"
+    with McapLog(p) as log:
+        for k in range(n):
+            t = k * dt
+            y, ym = 1 - math.exp(-t / a), 1 - math.exp(-t / b)
+            log.write(base + "plant/y", {"k": k, "t": t, "y": y}, k)
+            log.write(base + "reference/r", {"k": k, "t": t, "r": 1.0}, k)
+            log.write(base + "controller/m/state", {"k": k, "t": t, "u": 0.0, "ym": ym, "e": y - ym}, k)
+    out = summarize(p)
+    json.dumps(out, allow_nan=False)
+    (st,) = out["steps"]
+    assert st["rise_y_s"] == pytest.approx(a * math.log(9), abs=2 * dt)
+    assert out["rise_y_s"] == st["rise_y_s"]
+    assert st["iae"] == pytest.approx(a - b, rel=1e-3)
+    exact_ise = a / 2 + b / 2 - 2 * a * b / (a + b)
+    assert st["ise"] == pytest.approx(exact_ise, rel=1e-3)
+    assert out["ise"] == pytest.approx(exact_ise, rel=1e-3)
+    from services.tools import format_summary
+
+    text = format_summary(out)
+    assert "rise time y" in text and "ISE of y - y_m" in text and "per reference step" in text

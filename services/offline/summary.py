@@ -1,5 +1,6 @@
-"""Run metrics from a log: IAE, step overshoots, final parameters, counts, tick gaps; where a log
-the logger could not close ends; messages whose ticks are no ticks of the run (ignored, counted)."""
+"""Run metrics from a log: IAE, ISE, per reference step rise time, settling time, overshoot, IAE
+and ISE, final parameters, counts, tick gaps; where a log the logger could not close ends;
+messages whose ticks are no ticks of the run (ignored, counted)."""
 
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ from services.core.keys import MAX_TICK, is_per_tick
 from services.core.topics import topic_of
 from services.logger.mcap_io import scan_mcap
 from services.offline.handovers import handovers
-from services.offline.metrics import Step, iae, plateaus, step_overshoots
+from services.offline.metrics import Step, iae, ise, plateaus, step_metrics, step_overshoots
 from services.offline.runs import loop_arrays, loops, split_key, tick_limit, tick_problem
 
 _MAX_LISTED = 1000  # cap on listed missing ticks so a dead topic cannot bloat the summary
@@ -87,9 +88,11 @@ def _initial_step(resp: np.ndarray, r: np.ndarray) -> float | None:
 def summarize(path: str | Path, loop: str | None = None) -> dict[str, Any]:
     """JSON-ready summary of one loop of a log (all values None when not computable).
 
-    Keys: loop, n_ticks, duration_s, iae (of y - ym, trapezoid, V*s), overshoot_y_pct,
-    overshoot_ym_pct, settling_y_s, settling_ym_s (max over reference steps), steps (per step: t,
-    r_from, r_to, overshoot_y_pct, overshoot_ym_pct, settling_y_s, settling_ym_s), final (theta1,
+    Keys: loop, n_ticks, duration_s, iae (of y - ym, trapezoid, V*s), ise (of y - ym, V²*s),
+    overshoot_y_pct, overshoot_ym_pct, settling_y_s, settling_ym_s, rise_y_s (max over reference
+    steps), steps (per step: t, r_from, r_to, overshoot_y_pct, overshoot_ym_pct, settling_y_s,
+    settling_ym_s, rise_y_s (10-90 %), iae and ise over the step's window, of y - ym, else of
+    r - y: ``metrics.step_metrics``), final (theta1,
     theta2, bhat, static_gain), handovers (services/offline/handovers.py), supervisor (the
     run/supervisor events of `up`: deaths and restarts), counts (messages per topic, whole file),
     gaps (tick_gaps per tick-keyed topic, over the ticks of the run), ignored (per tick-keyed topic,
@@ -106,10 +109,13 @@ def summarize(path: str | Path, loop: str | None = None) -> dict[str, Any]:
     ft = t[np.isfinite(t)]
     out["duration_s"] = float(ft[-1] - ft[0]) if ft.size else None
     out["iae"] = _num(iae(t, y, ym)) if y is not None and ym is not None else None
+    out["ise"] = _num(ise(t, y, ym)) if y is not None and ym is not None else None
     steps_y: list[Step] = []
     steps_m: list[Step] = []
+    per_step = []
     if r is not None and y is not None:
         steps_y = step_overshoots(t, y, r, initial_from=_initial_step(y, r))
+        per_step = step_metrics(t, y, r, ym, initial_from=_initial_step(y, r))  # same windows
     if r is not None and ym is not None:
         steps_m = step_overshoots(t, ym, r, initial_from=_initial_step(ym, r))
     out["overshoot_y_pct"] = _max_overshoot(steps_y)
@@ -120,10 +126,12 @@ def summarize(path: str | Path, loop: str | None = None) -> dict[str, Any]:
                      "overshoot_y_pct": _num(s["overshoot_pct"]),
                      "overshoot_ym_pct": _num(by_t.get((s["t"], s["r_to"]), math.nan)),
                      "settling_y_s": _num(s["settling_s"]),
-                     "settling_ym_s": _num(settle_m.get((s["t"], s["r_to"]), math.nan))}
-                    for s in steps_y]
+                     "settling_ym_s": _num(settle_m.get((s["t"], s["r_to"]), math.nan)),
+                     "rise_y_s": _num(m["rise_s"]), "iae": _num(m["iae"]), "ise": _num(m["ise"])}
+                    for s, m in zip(steps_y, per_step, strict=True)]
     out["settling_y_s"] = _max_of(s["settling_y_s"] for s in out["steps"])
     out["settling_ym_s"] = _max_of(s["settling_ym_s"] for s in out["steps"])
+    out["rise_y_s"] = _max_of(s["rise_y_s"] for s in out["steps"])
     out["plateaus"] = plateaus(t, y, r) if r is not None and y is not None else []
     out["final"] = {name: _last_finite(a.get(name))
                     for name in ("theta1", "theta2", "bhat", "bstar", "static_gain") if name in a}
