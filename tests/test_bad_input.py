@@ -201,3 +201,33 @@ def test_garbage_reaches_the_precompensator_too_and_changes_no_number(tmp_path: 
     assert np.array_equal([st[k]["bhat"] for k in range(len(sim.u))], sim.outputs["precomp.bhat"])
     rej = {k: v for k, v in log[f"{root}/rejects/precomp/precomp"][-1].items() if k not in ("k", "t")}
     assert sum(rej.values()) >= len(GARBAGE) + 7, rej
+
+
+def test_the_reference_tells_its_rejects_while_it_runs(tmp_path: Path, router: str):
+    """rejects/reference comes while the reference runs (docs/topics.md: periodically while there
+    are any), not only when it stops: a live viewer or a probe sees garbage on plant/clock."""
+    from conftest import EXPERIMENTS, terminate_all
+
+    ref = spawn("reference", str(EXPERIMENTS / "mrac_demo.toml"), "-e", router,
+                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    got: list[dict] = []
+    try:
+        with client_session(router) as s:
+            wait_until(lambda: any(r.ok is not None for r in
+                                   s.liveliness().get("adaptlab/mrac/alive/reference", timeout=1.0)),
+                       60, "the reference on the bus")
+            sub = s.declare_subscriber("adaptlab/mrac/rejects/reference",
+                                       lambda smp: got.append(msgpack.unpackb(smp.payload.to_bytes())))
+            # puts until one is told: a put right after a session opens may be lost under load
+            wait_until(lambda: s.put("adaptlab/mrac/plant/clock", b"\xc1") or bool(got), 60,
+                       "rejects/reference while it runs")
+            assert ref.poll() is None, "told only because it stopped"
+            first = sum(got[0][k] for k in got[0] if ":" in k)
+            wait_until(lambda: s.put("adaptlab/mrac/plant/clock", b"\xc1") or
+                       (len(got) > 1 and sum(got[-1][k] for k in got[-1] if ":" in k) > first),
+                       60, "a second rejects/reference with the new count")
+            assert ref.poll() is None
+            assert got[-1]["adaptlab/mrac/plant/clock:malformed"] > first >= 1
+            sub.undeclare()
+    finally:
+        terminate_all([ref])

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import threading
+import time
 from typing import Any
 
 import zenoh
@@ -25,6 +26,7 @@ from services.core.runtime import ConfigEndpoint, Stop, declare_alive, setup_log
 
 MAX_EVERY = 1000  # a clock claiming more would make us publish far ahead for nothing
 HISTORY_MAX = 4096  # r values in one history reply
+REJECTS_S = 2.0  # rejects/reference at most this often while new ones come (and at the end)
 
 
 class ReferenceService:
@@ -36,6 +38,7 @@ class ReferenceService:
         self.ref = exp.reference_signal()
         self.rejects = codec.Rejects(self.log)
         self.next_k = 0
+        self._told = (0, -REJECTS_S)  # (rejects.total, monotonic time) of the last rejects/reference
         self.pub_r = bus.publisher(s, k.r)
         self.pub_rejects = bus.publisher(s, k.rejects("reference"))
         self.sub_clock = s.declare_subscriber(k.clock)
@@ -73,10 +76,21 @@ class ReferenceService:
             query.reply_err(codec.encode({"error": f"{r.reason}: {r}", "key": key}),
                             encoding=zenoh.Encoding(codec.ENCODING))
 
+    def _publish_rejects(self, final: bool = False) -> None:
+        """rejects/reference: at the end, and while new rejections come at most every REJECTS_S
+        (docs/topics.md: periodically while there are any), so a live viewer sees them."""
+        total, now = self.rejects.total, time.monotonic()
+        if not final and (total == self._told[0] or now - self._told[1] < REJECTS_S):
+            return
+        self._told = (total, now)
+        self.pub_rejects.put(codec.encode({"k": self.next_k, "t": self.next_k * self.exp.ts,
+                                           **self.rejects.as_dict()}))
+
     def run(self) -> int:
         last = self.exp.ticks + self.window
         try:
             while self.next_k <= last:
+                self._publish_rejects()
                 sample = self.sub_clock.recv()
                 try:
                     clock = codec.decode(sample.payload.to_bytes(), codec.CLOCK_FIELDS)
@@ -102,12 +116,12 @@ class ReferenceService:
             self.log.info("published r_0..r_%d", self.next_k - 1)
             # stay on the bus until stopped, so late config queries get answers
             while True:
+                self._publish_rejects()
                 self.sub_clock.recv()
         except Stop:
             return 0
         finally:
-            self.pub_rejects.put(codec.encode({"k": self.next_k, "t": self.next_k * self.exp.ts,
-                                               **self.rejects.as_dict()}))
+            self._publish_rejects(final=True)
             self.token.undeclare()
 
 
