@@ -218,3 +218,24 @@ def test_plot_compare_overlays_each_run(tmp_path: Path, figures: list[Figure]) -
     assert [ln.get_label() for ln in figures[1].axes[0].get_lines()][2:] == ["$y$ g1", "$y$ g2"]
     with pytest.raises(ValueError):
         plot_compare(runs, ["only one"], tmp_path / "bad.png")
+
+
+def test_plot_run_draws_theta_star_where_it_is_known(tmp_path: Path, figures: list[Figure]) -> None:
+    """An MRAC run: dashed θ1* = b_m/b and θ2* = (a_m - a)/b (paper eq. 8) beside θ, moving with
+    the plant's b when it changes; the synthetic run above (y_m = r/2, no model) draws none."""
+    from services.core.experiment import load
+    from services.offline.simulate import simulate_to_mcap
+
+    exp = load(Path(__file__).resolve().parents[1] / "experiments" / "mrac_demo.toml",
+               {"loop.duration": 4.0, "plant.events": [{"t": 2.0, "set": {"b": 2.02}}]})
+    run = tmp_path / "mrac.mcap"
+    simulate_to_mcap(exp, run)
+    plot_run(run, tmp_path / "mrac.png")
+    (fig,) = figures
+    par = _lines(next(ax for ax in fig.axes if ax.get_ylabel() == r"parameters $\theta$ [-]"))
+    assert list(par) == [r"$\theta_1$", r"$\theta_2$", r"$\theta_1^* = b_m/b$", r"$\theta_2^* = (a_m - a)/b$"]
+    x, th1 = _data(par[r"$\theta_1^* = b_m/b$"])
+    _, th2 = _data(par[r"$\theta_2^* = (a_m - a)/b$"])
+    assert th1[x < 1.99] == pytest.approx(1.0, rel=1e-6) and th1[x > 2.01] == pytest.approx(0.5, rel=1e-6)
+    assert th2 == pytest.approx(0.0, abs=1e-6)  # a_m = a
+    assert par[r"$\theta_1^* = b_m/b$"].get_linestyle() == "--"

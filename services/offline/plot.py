@@ -14,7 +14,7 @@ from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from services.offline.runs import loop_arrays
+from services.offline.runs import loop_arrays, loops
 
 # panel -> [(array name, label, style kwargs)]; a panel is drawn when any series has data
 _PANELS: list[tuple[str, list[tuple[str, str, dict]]]] = [
@@ -30,6 +30,10 @@ _PANELS: list[tuple[str, list[tuple[str, str, dict]]]] = [
     (r"parameters $\theta$ [-]", [
         ("theta1", r"$\theta_1$", {"color": "C4"}),
         ("theta2", r"$\theta_2$", {"color": "C5"}),
+        # the ideal values where they are known (report.log_theta_star: the plant's a, b and a
+        # first-order reference model fitted to y_m; paper eq. 8)
+        ("theta1_star", r"$\theta_1^* = b_m/b$", {"color": "C4", "ls": "--", "lw": 1.0}),
+        ("theta2_star", r"$\theta_2^* = (a_m - a)/b$", {"color": "C5", "ls": "--", "lw": 1.0}),
     ]),
     ("static gain [V/V]", [
         ("bhat", r"estimate $\hat b$", {"color": "C6"}),
@@ -63,12 +67,20 @@ def _save(fig: Figure, out_png: str | Path) -> Path:
 
 
 def plot_run(mcap_path: str | Path, out_png: str | Path, title: str | None = None) -> Path:
-    """Stacked panels of one run: output (y, y_m, r), control u, θ1/θ2, b̂ vs b*.
+    """Stacked panels of one run: output (y, y_m, r), control u, θ1/θ2 with θ* where it is known,
+    b̂ vs b*.
 
     Panels whose topics are absent are skipped; an empty log gives a figure saying so.
     Returns the PNG path.
     """
-    a = loop_arrays(mcap_path)
+    from services.logger.mcap_io import read_mcap
+    from services.offline.report import log_theta_star
+
+    log = read_mcap(mcap_path)
+    names = loops(log)
+    a = loop_arrays(log)
+    if names:
+        log_theta_star(log, names[0], a)
     x, xlabel = _time_axis(a)
     panels = [(yl, [s for s in series if _has(a, s[0])]) for yl, series in _PANELS]
     # the truth alone is no panel: b* matters next to an estimate b̂

@@ -495,7 +495,7 @@ def truncation_note(path: Path, chk: McapCheck) -> str:
             "the rest is lost (no closing summary: the logger stopped mid-chunk)")
 
 
-def _log_theta_star(log: Mapping[str, list[dict[str, Any]]], loop: str, a: Arrays) -> None:
+def log_theta_star(log: Mapping[str, list[dict[str, Any]]], loop: str, a: Arrays) -> None:
     """Add θ1*, θ2* to ``a`` when the plant's truth has a, b and y_m is a first-order model's."""
     if "ym" not in a or "r" not in a or "theta1" not in a:
         return
@@ -541,7 +541,7 @@ def run_sections(path: Path, log: Mapping[str, list[dict[str, Any]]] | None = No
     for loop in [only_loop] if only_loop else loops(log):
         a = loop_arrays(dict(log), loop=loop)
         summ = summarize(path, loop=loop)
-        _log_theta_star(log, loop, a)
+        log_theta_star(log, loop, a)
         rows: list[tuple[str, str, str]] = [("ticks", str(summ["n_ticks"]), ""),
                                             ("duration [s]", fmt(summ["duration_s"], 2), "")]
         err = "y - y_m"
