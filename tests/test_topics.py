@@ -167,3 +167,26 @@ def test_a_lockstep_log_spans_the_run_and_keeps_the_wall_clock(tmp_path: Path) -
     bus_s, sim_s = summarize(out), summarize(sim)
     assert bus_s["n_ticks"] == sim_s["n_ticks"] == exp.ticks
     assert len(bus_s["steps"]) == len(sim_s["steps"]) and bus_s["iae"] == sim_s["iae"]
+
+
+def test_schemas_name_the_fields_that_come_later() -> None:
+    """A channel's schema is written from its first message: run/status must still declare what
+    the plant's final status carries in realtime (its pacer's figures), and rejects/* type the
+    `<key>:<reason>` counts that appear later as integers."""
+    from services.core.clock import Pacer
+    from services.core.topics import json_schema
+
+    pacer = Pacer(period=0.001, timer="sleep")
+    for _ in range(3):
+        pacer.wait()
+    done = {"state": "done", "k": 3, "service": "plant", "ticks": 3, "late": 0, "rejected": 0,
+            "saturated": 0, "wall_s": 0.01, "rate_hz": 300.0, **pacer.stats()}
+    sch = json_schema("run/status", {"state": "running", "k": 0, "service": "plant"})
+    kinds = {"integer": int, "number": float, "string": str}
+    for name, v in done.items():
+        assert name in sch["properties"], name
+        t = sch["properties"][name]["type"]
+        assert isinstance(v, kinds[t if isinstance(t, str) else t[0]]), (name, v, t)
+    rej = json_schema("rejects/plant", {"k": 1, "t": 0.01, "adaptlab/l/plant/u:stale_tick": 2})
+    assert rej["additionalProperties"] == {"type": "integer"}
+    assert rej["required"] == ["k", "t"]

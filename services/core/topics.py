@@ -30,6 +30,7 @@ class Topic:
     when: str
     optional: tuple[Field, ...] = ()
     open: str = ""  # what else it carries, when it is open to algorithm-specific fields
+    extra: str = ""  # the kind of every field it may carry besides the declared ones (rejects/*)
 
     def kinds(self, optional: bool = False) -> dict[str, str]:
         """name -> kind of the required (or the optional) fields, as ``codec.decode`` takes them."""
@@ -37,6 +38,9 @@ class Topic:
 
 
 K = Field("k", "int", "tick, 0-based")
+# the realtime pacer's figures (plant/timing, and the plant's final run/status)
+TIMING = (Field("overruns", "int"), Field("skipped", "int"),
+          *(Field(f"{w}_{p}_us", "num", "µs") for w in ("lateness", "jitter") for p in ("p50", "p99", "max")))
 T = Field("t", "num", "s, k·ts (virtual time in lockstep)")
 
 TOPICS: tuple[Topic, ...] = (
@@ -56,10 +60,9 @@ TOPICS: tuple[Topic, ...] = (
           "every `every` ticks, before y_k: the reference paces itself on it"),
     Topic("plant/timing", "plant (realtime)", (K, T),
           "every 0.5 s and at the end",
-          optional=(Field("overruns", "int"), Field("skipped", "int"), Field("late", "int"),
+          optional=(*TIMING[:2], Field("late", "int"),
                     Field("rejected", "int"), Field("saturated", "int", "ticks the u_min/u_max limits cut u"),
-                    *(Field(f"{w}_{p}_us", "num", "µs") for w in ("lateness", "jitter")
-                      for p in ("p50", "p99", "max")))),
+                    *TIMING[2:])),
     Topic("reference/r", "reference", (K, T, Field("r", "num", "V")),
           "in bursts on each plant/clock, up to the window ahead of the plant"),
     Topic("controller/*/state", "controller <name>",
@@ -82,8 +85,9 @@ TOPICS: tuple[Topic, ...] = (
                     Field("from", "str", "switch: the previous owner; empty: none"),
                     Field("late", "int", "done"), Field("rejected", "int", "done"),
                     Field("saturated", "int", "done: ticks the actuator limits cut u"),
-                    Field("wall_s", "num", "done"), Field("rate_hz", "num", "done")),
-          open="at done, the realtime timing fields of plant/timing"),
+                    Field("wall_s", "num", "done"), Field("rate_hz", "num", "done"),
+                    *(Field(f.name, f.kind, "done, realtime" + (f": {f.doc}" if f.doc else ""))
+                      for f in TIMING))),
     Topic("run/supervisor", "`adaptlab up`", (Field("state", "str", "died, restart, not_restarted"),
                                               Field("service", "str", "as `up` names it"),
                                               Field("k", "int", "the plant's last tick seen")),
@@ -93,7 +97,7 @@ TOPICS: tuple[Topic, ...] = (
                     Field("delay", "num", "restart: s waited before it"),
                     Field("why", "str", "not_restarted: its policy or the limit"))),
     Topic("rejects/*", "each service", (K, T), "periodically while there are any, and at the end",
-          open="one int per `<key>:<reason>` counted"),
+          open="one int per `<key>:<reason>` counted", extra="int"),
 )
 
 BY_KEY = {t.key: t for t in TOPICS}
@@ -129,10 +133,13 @@ def json_schema(rest: str, first: dict[str, Any]) -> dict[str, Any]:
         required = [f.name for f in t.fields]
     for name, v in first.items():
         if str(name) not in props:
-            props[str(name)] = _prop(_kind_of(v), "")
-    return {"type": "object", "properties": props, "required": required,
-            "description": (f"adaptlab {t.key}: published by {t.publisher}, {t.when}"
-                            if t else "adaptlab message") + "; non-finite numbers are null"}
+            props[str(name)] = _prop(t.extra if t is not None and t.extra else _kind_of(v), "")
+    out = {"type": "object", "properties": props, "required": required,
+           "description": (f"adaptlab {t.key}: published by {t.publisher}, {t.when}"
+                           if t else "adaptlab message") + "; non-finite numbers are null"}
+    if t is not None and t.extra:  # fields named at run time (rejects/*: one per key and reason)
+        out["additionalProperties"] = _prop(t.extra, "")
+    return out
 
 
 def _prop(kind: str | None, doc: str) -> dict[str, Any]:
