@@ -182,7 +182,7 @@ def main(argv: list[str] | None = None) -> int:
         from services.foxglove import bridge
         return bridge.main(argv[1:])
     args = build_parser().parse_args(argv)
-    from services.core.bus import SecureModeError
+    from services.core.bus import BusFlagError, SecureModeError
     try:
         return _dispatch(args)
     except ExperimentError as exc:
@@ -196,11 +196,15 @@ def main(argv: list[str] | None = None) -> int:
     except ConnectionError as exc:
         print(f"adaptlab: {exc}", file=sys.stderr)
         return 3
-    except SecureModeError as exc:
+    except (SecureModeError, BusFlagError) as exc:
         print(f"adaptlab: {exc}", file=sys.stderr)
         return 2
     except NotALog as exc:
         print(f"adaptlab: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # an output the user named cannot be written (after ConnectionError)
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"adaptlab: {where}{exc.strerror or exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         return 130

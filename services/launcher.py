@@ -169,6 +169,9 @@ def main(exp: Experiment, args: argparse.Namespace) -> int:
                               f"every Zenoh tool; the loop's timing is --timing {args.zmode}")
     if args.zmode not in ("client", "peer"):
         raise ExperimentError(f"up: -m/--mode: expected client or peer, got {args.zmode!r}")
+    for ep, flag in ((args.router, "-e/--connect"), (args.listen, "-l/--listen")):
+        if ep:  # before anything starts: a router spawned on a bad endpoint would only die
+            bus.check_endpoints([ep], f"up {flag}")
     args.peer = args.peer or args.zmode == "peer"
     if args.secure and args.peer:
         raise ExperimentError("up --secure is client-only: peers talk to each other directly, past "

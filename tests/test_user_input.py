@@ -93,3 +93,39 @@ def test_export_wide_is_one_time_aligned_table(tmp_path: Path) -> None:
     assert [float(r["y"]) for r in rows] == list(a["y"])
     assert [float(r["theta1"]) for r in rows] == list(a["theta1"])
     assert adaptlab("export", str(out), check=False).returncode == 2  # --csv or --wide
+
+
+@pytest.mark.parametrize("cmd", [
+    ["plant", DEMO, "-e", "notanendpoint"],
+    ["get", "mrac", "plant", "-e", "notanendpoint"],
+    ["router", "-l", "notanendpoint"],
+    ["up", DEMO, "-l", "notanendpoint"],
+    ["up", DEMO, "-e", "notanendpoint"],
+    ["foxglove", "-e", "notanendpoint", "--port", "0"],
+])
+def test_a_bad_endpoint_exits_2_naming_the_flag(cmd: list[str]) -> None:
+    r = adaptlab(*cmd, check=False, timeout=60)
+    assert r.returncode == 2 and "'notanendpoint' is not a Zenoh endpoint" in r.stderr, r.stderr
+    assert "Traceback" not in r.stderr, r.stderr
+
+
+def test_a_missing_or_broken_zenoh_config_exits_2(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.json5"
+    bad.write_text("{bad")
+    for conf, says in ((tmp_path / "nope.json5", "no such file"), (bad, "not a Zenoh json5 config")):
+        r = adaptlab("plant", DEMO, "-c", str(conf), check=False, timeout=60)
+        assert r.returncode == 2 and says in r.stderr, r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+def test_an_output_that_cannot_be_written_exits_2_in_one_line(tmp_path: Path) -> None:
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    log = tmp_path / "s.mcap"
+    adaptlab("simulate", DEMO, "--set", "loop.duration=1.0", "--out", str(log))
+    for cmd in (["simulate", DEMO, "--set", "loop.duration=1.0", "--out", str(blocker / "x.mcap")],
+                ["export", str(log), "--wide", str(blocker / "w.csv")],
+                ["plot", str(log), "-o", str(blocker / "p.png")]):
+        r = adaptlab(*cmd, check=False)
+        assert r.returncode == 2 and str(blocker) in r.stderr and "Traceback" not in r.stderr, r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1, r.stderr

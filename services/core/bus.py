@@ -53,6 +53,21 @@ class SecureModeError(ValueError):
     """A secure-mode setting that would open a hole (peer mode, a plain endpoint) or is incomplete."""
 
 
+class BusFlagError(ValueError):
+    """A Zenoh flag the session cannot take: an endpoint not of the form <protocol>/<address>, a
+    -c/--config file that is missing or not json5 (a user's mistake: exit 2, one line)."""
+
+
+ENDPOINT_FORM = "<protocol>/<address>, e.g. tcp/127.0.0.1:7447"
+
+
+def check_endpoints(eps: list[str], flag: str) -> None:
+    for ep in eps:
+        proto, _, addr = str(ep).partition("/")
+        if not (proto and addr and proto.replace("-", "").isalnum()):
+            raise BusFlagError(f"{flag}: {ep!r} is not a Zenoh endpoint (expected {ENDPOINT_FORM})")
+
+
 @dataclass(frozen=True)
 class Tls:
     """mTLS files: the CA that signed every certificate, and this process's own pair."""
@@ -87,7 +102,12 @@ def make_config(*, file: str | None = None, mode: str | None = None,
                 connect: list[str] | None = None, listen: list[str] | None = None,
                 bus: dict[str, Any] | None = None, default_mode: str = "client",
                 tls: Tls | None = None) -> zenoh.Config:
-    conf = zenoh.Config.from_file(file) if file else zenoh.Config()
+    try:
+        conf = zenoh.Config.from_file(file) if file else zenoh.Config()
+    except zenoh.ZError as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        why = "no such file" if not Path(file).is_file() else f"not a Zenoh json5 config ({first})"
+        raise BusFlagError(f"-c/--config {file}: {why}") from None
     # Zenoh drops a "blocking" message that waited longer than this for room (default 5 s): a
     # logger starved of CPU for 5 s lost 43 ticks that way under load. The loop's messages
     # must block, so the link's lease (deploy/service.json5: 3 s) is what ends a frozen peer.
@@ -106,9 +126,11 @@ def make_config(*, file: str | None = None, mode: str | None = None,
     if not connect and not file and mode != "router":
         connect = [DEFAULT_TLS_ENDPOINT if tls else DEFAULT_ENDPOINT]
     if connect:
+        check_endpoints(connect, "-e/--connect")
         conf.insert_json5("connect/endpoints", json.dumps(connect))
     listen = listen or (bus.get("listen") if mode == "router" else None)
     if listen:
+        check_endpoints(listen, "-l/--listen")
         conf.insert_json5("listen/endpoints", json.dumps(listen))
     if tls:
         _check_secure(conf)

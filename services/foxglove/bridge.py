@@ -602,6 +602,9 @@ def main(argv: list[str]) -> int:
     except ConnectionError as exc:
         print(f"adaptlab foxglove: {exc}", file=sys.stderr)
         return 3
+    except (bus.BusFlagError, bus.SecureModeError) as exc:
+        print(f"adaptlab foxglove: {exc}", file=sys.stderr)
+        return 2
     except Stop:
         return 0
     finally:
