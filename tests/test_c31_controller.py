@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -61,3 +62,9 @@ def test_compare_prints_the_drift_and_refuses_a_float_experiment(tmp_path: Path,
     assert (tmp_path / "cmp.png").stat().st_size > 10_000
     bad = adaptlab("compare", str(EXPERIMENTS / "mrac_demo.toml"), check=False)
     assert bad.returncode == 2 and "emulated path" in bad.stderr
+    # --json: the same numbers, one JSON object on stdout (progress stays on stderr)
+    got = json.loads(adaptlab("compare", str(exp_path), "--json").stdout)
+    assert got["arith"] == "c31" and got["ticks"] == load(exp_path).ticks
+    for name in ("u", "theta1", "theta2"):
+        assert got["stats"][name]["max_abs"] == pytest.approx(rows[name][0], rel=1e-3), name
+
