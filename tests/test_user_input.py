@@ -129,3 +129,13 @@ def test_an_output_that_cannot_be_written_exits_2_in_one_line(tmp_path: Path) ->
         r = adaptlab(*cmd, check=False)
         assert r.returncode == 2 and str(blocker) in r.stderr and "Traceback" not in r.stderr, r.stderr
         assert len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+def test_a_live_set_of_an_unknown_parameter_names_the_closest() -> None:
+    """`adaptlab set LOOP plant bb=2` (checked by every config queryable, runtime.check_changes)."""
+    from services.core.runtime import check_changes
+
+    with pytest.raises(ValueError, match=r"unknown parameter 'bb' \(did you mean 'b'\?\)"):
+        check_changes({"a": 0.7, "b": 1.01, "load": 0.0}, {"bb": 2.0})
+    with pytest.raises(ValueError, match=r"unknown parameter 'zzz'; known"):
+        check_changes({"a": 0.7, "b": 1.01}, {"zzz": 2.0})

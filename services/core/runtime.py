@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import difflib
 import faulthandler
 import logging
 import math
@@ -145,7 +146,9 @@ def check_changes(current: dict[str, Any], changes: dict[str, Any]) -> None:
     """Unknown names, wrong kinds and NaN/inf are refused before any algorithm sees them."""
     for key, v in changes.items():
         if key not in current:
-            raise ValueError(f"unknown parameter {key!r}; known: {sorted(current)}")
+            close = difflib.get_close_matches(str(key), [str(k) for k in current], n=1, cutoff=0.6)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise ValueError(f"unknown parameter {key!r}{hint}; known: {sorted(current)}")
         vals = v if isinstance(v, list) else [v]
         if any(isinstance(x, float) and not math.isfinite(x) for x in vals):
             raise ValueError(f"{key}: expected a finite value, got {v!r}")
