@@ -11,11 +11,14 @@ from pathlib import Path
 import msgpack
 import numpy as np
 import pytest
+import zenoh
 from conftest import adaptlab, client_session, spawn, wait_past_tick, wait_until
 
 from services.core.experiment import load
 from services.logger.mcap_io import read_mcap
 from services.offline.simulate import simulate
+
+BLOCK = zenoh.CongestionControl.BLOCK  # counted exactly: Zenoh may drop a default put under load
 
 pytestmark = pytest.mark.bus
 
@@ -66,11 +69,12 @@ def test_garbage_on_every_key_changes_no_number(tmp_path: Path, short_exp, route
                                       (f"{root}/precomp/p/rf", "rf", {}),
                                       (f"{root}/controller/intruder/state", "theta1", {})):
                 for raw in GARBAGE + [msgpack.packb(m) for m in bad_maps(field, extra)]:
-                    s.put(key, raw)
+                    s.put(key, raw, congestion_control=BLOCK)  # a put's default may drop it
                     sent[key] += 1
             # a u from somebody who does not own the actuator
             s.put(f"{root}/plant/u", msgpack.packb({"k": 5, "t": 0.05, "u": 99.0,
-                                                   "controller": "intruder", "epoch": 0}))
+                                                   "controller": "intruder", "epoch": 0}),
+                  congestion_control=BLOCK)
             sent[f"{root}/plant/u"] += 1
             for svc in ("plant", "reference", "controller/mrac"):
                 for payload in (b"\xc1", msgpack.packb({"nope": 1}), msgpack.packb({"b": math.nan}),
@@ -188,7 +192,7 @@ def test_garbage_reaches_the_precompensator_too_and_changes_no_number(tmp_path: 
         wait_past_tick(s, root, 10, 60)
         for key, field in ((f"{root}/plant/y", "y"), (f"{root}/reference/r", "r")):
             for raw in GARBAGE + [msgpack.packb(m) for m in bad_maps(field, {})]:
-                s.put(key, raw)
+                s.put(key, raw, congestion_control=BLOCK)
         for payload in (b"\xc1", msgpack.packb({"gamma": 5.0}), msgpack.packb({"m": 7})):
             errs = [reply.err is not None for reply in
                     s.get(f"{root}/precomp/precomp/config", payload=payload, timeout=5.0)]
