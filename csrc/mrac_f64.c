@@ -1,3 +1,4 @@
+#include <math.h>
 #include <stddef.h>
 #include "cdefs/mrac_f64.h"
 
@@ -26,9 +27,9 @@ void mrac_f64_step(const mrac_f64_params *p, mrac_f64_state *s, double uc, doubl
     s->f2 = p->p * s->f2 + p->g * y;
 }
 
-double mrac_f64_loop(const mrac_f64_params *p, mrac_f64_state *s, double phi, double gam,
-                     double load, double y0, const double *r, size_t n, double *y, double *u,
-                     double *ym, double *theta1, double *theta2)
+size_t mrac_f64_run(const mrac_f64_params *p, mrac_f64_state *s, double phi, double gam,
+                    double load, double y0, const double *r, size_t n, double bound, double *y,
+                    double *u, double *ym, double *theta1, double *theta2, double *clamps)
 {
     double yk = y0, e;
     for (size_t k = 0; k < n; ++k) {
@@ -36,7 +37,20 @@ double mrac_f64_loop(const mrac_f64_params *p, mrac_f64_state *s, double phi, do
         mrac_f64_step(p, s, r[k], yk, &u[k], &e, &ym[k]);
         theta1[k] = s->theta1;
         theta2[k] = s->theta2;
+        if (clamps)
+            clamps[k] = (double)s->clamps;
+        /* nan compares false: a non-finite y or u is beyond any bound (a nan bound: no check) */
+        if (bound == bound && !(fabs(yk) <= bound && fabs(u[k]) <= bound))
+            return k + 1;
         yk = phi * yk + gam * (u[k] + load);
     }
-    return yk;
+    return n;
+}
+
+double mrac_f64_loop(const mrac_f64_params *p, mrac_f64_state *s, double phi, double gam,
+                     double load, double y0, const double *r, size_t n, double *y, double *u,
+                     double *ym, double *theta1, double *theta2)
+{
+    size_t m = mrac_f64_run(p, s, phi, gam, load, y0, r, n, NAN, y, u, ym, theta1, theta2, NULL);
+    return m ? phi * y[m - 1] + gam * (u[m - 1] + load) : y0;
 }

@@ -139,6 +139,50 @@ def test_mit_rule_scaling_law_gamma_times_amplitude_squared(tmp_path: Path) -> N
     assert max(stopped) < 60.0 / 2  # a diverging run stops early, not at the end of the run
 
 
+@pytest.mark.parametrize("bound", [1e6, math.inf])
+def test_divergence_stops_the_c_loop_at_the_tick_the_step_by_step_loop_stops(bound: float) -> None:
+    """A diverging run stops at its first tick with y or u beyond the bound or non-finite (an
+    infinite bound: non-finite only), on the C batch loop as on the step-by-step one, with the
+    same bits and the same outputs (the projection's clamp count included)."""
+    from services.algorithms.registry import build_controller, build_plant
+    from services.kernels.f64 import mrac_loop
+    from services.offline.simulate import simulate
+
+    exp = load(DEMO, {"controller.params.gamma": 3e5})
+    fast = simulate(exp, bound=bound)
+    slow = simulate(exp, log=lambda key, msg: None, bound=bound)  # a log: the Python loop
+    assert fast.diverged_at is not None and fast.diverged_at == slow.diverged_at
+    assert len(fast.y) == fast.diverged_at + 1 < exp.ticks
+    assert sorted(fast.outputs) == sorted(slow.outputs)
+    for f in fast.outputs:
+        assert np.array_equal(fast.outputs[f], slow.outputs[f], equal_nan=True), f
+    assert np.array_equal(fast.y, slow.y, equal_nan=True)
+    assert np.array_equal(fast.u, slow.u, equal_nan=True)
+    last_bad = not (abs(fast.y[-1]) <= bound and abs(fast.u[-1]) <= bound)
+    assert last_bad and np.all(np.abs(fast.y[:-1]) <= bound) and np.all(np.abs(fast.u[:-1]) <= bound)
+    if bound == math.inf:
+        assert not (np.isfinite(fast.y[-1]) and np.isfinite(fast.u[-1]))
+    # the kernel itself stops there: it writes no tick after it
+    plant = build_plant(exp.plant_model, exp.ts, exp.plant_params)
+    ctrl = build_controller("mrac", exp.ts, exp.controller.params)
+    r = exp.reference_signal().series(exp.ticks)
+    o = mrac_loop(ctrl, plant.phi, plant.gam, plant.load, plant.y0, r, bound)
+    assert all(len(v) == fast.diverged_at + 1 for v in o.values())
+    assert len(mrac_loop(ctrl, plant.phi, plant.gam, plant.load, plant.y0, r)["y"]) == exp.ticks
+
+
+@pytest.mark.parametrize("noise", ["list:0,0.01", "list:0.01,0"])
+def test_every_row_has_every_final_whichever_loop_ran_it(tmp_path: Path, noise: str) -> None:
+    """Noise-free runs take the C batch loop, noisy ones the step-by-step loop: both rows carry
+    the same final.* columns, whichever comes first."""
+    out = tmp_path / "n.csv"
+    run_sweep(DEMO, Space((parse_axis(f"plant.noise_std={noise}"),)), out, progress=False,
+              base={"loop.duration": 2.0})
+    rows = read_rows(out)
+    assert len(rows) == 2 and "final.clamps" in rows[0]
+    assert all(r["error"] == "" and r["final.clamps"] == 0 for r in rows), rows
+
+
 def test_a_run_that_raises_is_a_row_and_the_sweep_goes_on(tmp_path: Path) -> None:
     # each value loads alone; the pair ts = 0.5, duration = 0.2 is no experiment
     out = tmp_path / "e.csv"

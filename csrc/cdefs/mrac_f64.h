@@ -19,3 +19,10 @@ void mrac_f64_step(const mrac_f64_params *p, mrac_f64_state *s, double uc, doubl
 double mrac_f64_loop(const mrac_f64_params *p, mrac_f64_state *s, double phi, double gam,
                      double load, double y0, const double *r, size_t n, double *y, double *u,
                      double *ym, double *theta1, double *theta2);
+
+/* The same loop, stopping at the first tick whose y or u is non-finite or beyond [-bound, bound]
+   (that tick written; a nan bound never stops). clamps[n] out (may be NULL): the state's clamp
+   count after each tick. Returns the ticks written: n, or the stopping tick + 1. */
+size_t mrac_f64_run(const mrac_f64_params *p, mrac_f64_state *s, double phi, double gam,
+                    double load, double y0, const double *r, size_t n, double bound, double *y,
+                    double *u, double *ym, double *theta1, double *theta2, double *clamps);

@@ -6,6 +6,7 @@ The C performs the same IEEE operations in the same order as the pure-Python ste
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -24,18 +25,28 @@ def mrac_params(p: Any):
 
 
 def mrac_loop(p: Any, phi: float, gam: float, load: float, y0: float,
-              r: np.ndarray) -> dict[str, np.ndarray]:
-    """MRAC on ``y+ = phi y + gam (u + load)``: per-tick y, u, ym, e, theta1, theta2."""
+              r: np.ndarray, bound: float | None = None) -> dict[str, np.ndarray]:
+    """MRAC on ``y+ = phi y + gam (u + load)``: per-tick y, u, ym, e, theta1, theta2 and clamps
+    (the projection's running count, as the Python step reports it).
+
+    ``bound``: the loop stops at the first tick whose y or u is non-finite or beyond
+    [-bound, bound]; the arrays end at that tick (``len(out["y"]) < len(r)`` tells it stopped
+    early, or it stopped on the last tick: check that tick)."""
     r = np.ascontiguousarray(r, dtype=float)
     if not np.all(np.isfinite(r)):
         raise ValueError("the reference must be finite")
+    if bound is not None and not bound >= 0:
+        raise ValueError(f"bound: expected a number >= 0, got {bound}")
     n = r.size
     cs = ffi.new("mrac_f64_state *")
     cs.theta1, cs.theta2 = p.theta1_0, p.theta2_0
-    out = {k: np.empty(n) for k in ("y", "u", "ym", "theta1", "theta2")}
+    out = {k: np.empty(n) for k in ("y", "u", "ym", "theta1", "theta2", "clamps")}
     buf = {k: ffi.from_buffer("double[]", v) for k, v in out.items()}
-    lib.mrac_f64_loop(mrac_params(p), cs, phi, gam, load, y0, ffi.from_buffer("double[]", r), n,
-                      buf["y"], buf["u"], buf["ym"], buf["theta1"], buf["theta2"])
+    m = lib.mrac_f64_run(mrac_params(p), cs, phi, gam, load, y0, ffi.from_buffer("double[]", r),
+                         n, math.nan if bound is None else float(bound), buf["y"], buf["u"],
+                         buf["ym"], buf["theta1"], buf["theta2"], buf["clamps"])
+    out = {k: v[:m] for k, v in out.items()}
+    out["clamps"] = out["clamps"].astype(np.int64)
     out["e"] = out["y"] - out["ym"]
     return out
 

@@ -54,8 +54,8 @@ def simulate(exp: Experiment, log: Callable[[str, dict[str, Any]], None] | None 
     applied, the others run in standby (shadow); a plant event ``set = {owner = "b"}`` hands the
     actuator over at that tick, with a new epoch.
     """
-    if log is None and controller is None and (fast := _batch(exp)) is not None:
-        return fast if bound is None else _cut(fast, bound)
+    if log is None and controller is None and (fast := _batch(exp, bound)) is not None:
+        return fast
     keys = Keys(exp.loop)
     owner, epoch = exp.owner, 0
     plant = build_plant(exp.plant_model, exp.ts, exp.plant_params)
@@ -152,17 +152,6 @@ def simulate(exp: Experiment, log: Callable[[str, dict[str, Any]], None] | None 
                      {f: np.asarray(v) for f, v in truths.items()}, saturated, stop)
 
 
-def _cut(res: SimResult, bound: float) -> SimResult:
-    """``res`` ended at its first tick beyond ``bound``, as the step-by-step loop stops."""
-    bad = ~((np.abs(res.y) <= bound) & (np.abs(res.u) <= bound))
-    if not bad.any():
-        return res
-    m = int(np.argmax(bad)) + 1
-    return SimResult(res.t[:m], res.y[:m], res.u[:m], res.r[:m],
-                     {f: v[:m] for f, v in res.outputs.items()},
-                     {f: v[:m] for f, v in res.truth.items()}, res.saturated, m - 1)
-
-
 def _record(cols: dict[str, list], row: dict[str, Any], k: int) -> None:
     """Append tick k's ``row`` to per-field columns; a field missing at a tick is nan there."""
     for f, v in row.items():
@@ -175,9 +164,10 @@ def _record(cols: dict[str, list], row: dict[str, Any], k: int) -> None:
             col.append(math.nan)
 
 
-def _batch(exp: Experiment) -> SimResult | None:
+def _batch(exp: Experiment, bound: float | None = None) -> SimResult | None:
     """The C batch loop, for the experiments it covers: one float64 MRAC on the LTI first-order
-    plant, no noise, no events, no precompensator. Same bits as the step-by-step loop."""
+    plant, no noise, no events, no precompensator. Same bits as the step-by-step loop, and it
+    stops at the same tick when y or u leaves ``bound``."""
     spec = exp.controller
     pp = exp.plant_params
     if (len(exp.controllers) != 1 or spec.algorithm != "mrac" or spec.arith != "float64"
@@ -192,11 +182,13 @@ def _batch(exp: Experiment) -> SimResult | None:
     ref = exp.reference_signal()
     n = exp.ticks
     r = ref.series(n)
-    o = mrac_loop(ctrl, plant.phi, plant.gam, plant.load, plant.y0, r)
+    o = mrac_loop(ctrl, plant.phi, plant.gam, plant.load, plant.y0, r, bound)
+    m = len(o["y"])
+    stop = m - 1 if bound is not None and m and _beyond(o["y"][-1], o["u"][-1], bound) else None
     truth = plant.truth(plant.initial_state())
-    return SimResult(np.arange(n) * exp.ts, o["y"], o["u"], r,
-                     {f: o[f] for f in ("u", "theta1", "theta2", "ym", "e")},
-                     {f: np.full(n, v) for f, v in truth.items()})
+    return SimResult(np.arange(m) * exp.ts, o["y"], o["u"], r[:m],
+                     {f: o[f] for f in ("u", "theta1", "theta2", "ym", "e", "clamps")},
+                     {f: np.full(m, v) for f, v in truth.items()}, 0, stop)
 
 
 def simulate_to_mcap(exp: Experiment, out: Path, progress: Callable[[int, int], None] | None = None
