@@ -349,3 +349,17 @@ def test_the_table_plots_as_a_map_with_the_divergence_fraction(tmp_path: Path, s
     assert (tmp_path / "m.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     bad = adaptlab("plot", str(out), "-o", str(tmp_path / "n.png"), "--z", "nope", check=False)
     assert bad.returncode == 2 and "--z nope: no such column" in bad.stderr
+
+
+def test_metric_names_are_checked_before_any_run_and_short_names_work(tmp_path: Path) -> None:
+    args = ("sweep", str(DEMO), "--vary", f"{GAMMA}=list:1,2", "--set", "loop.duration=2",
+            "--workers", "1", "--quiet")
+    bad = adaptlab(*args, "--metric", "iae,overshot", "--out", str(tmp_path / "b.csv"),
+                   check=False)
+    assert bad.returncode == 2 and "--metric: no column overshot" in bad.stderr, bad.stderr
+    assert not (tmp_path / "b.csv").exists()  # refused before any run
+    ok = adaptlab(*args, "--metric", "overshoot,iae,settling,final.theta1",
+                  "--out", str(tmp_path / "g.csv"))
+    names = [line.split(":")[0].strip() for line in ok.stdout.splitlines()]
+    assert names == ["overshoot_pct", "iae", "settling_s", "final.theta1"], ok.stdout
+    assert "(2 of 2)" in ok.stdout.splitlines()[1]

@@ -193,14 +193,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0, help="seed of the draws (default %(default)s)")
     p.add_argument("--out", metavar="SWEEP.csv", help="the result table (with --vary)")
     p.add_argument("--metric", metavar="M,M,...",
-                   help=f"print these columns' summary ({', '.join(METRICS)}, final.FIELD)")
+                   help=f"print these columns' summary ({', '.join(METRICS)}, final.FIELD; "
+                        "overshoot, rise, settling for short)")
     p.add_argument("--bound", type=float, default=DEFAULT_BOUND,
                    help="|y| or |u| beyond this, or non-finite: diverged, the run stops "
                         "(default %(default)g)")
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1,
                    help="local worker processes (default: the cores, %(default)s; 1 = this process)")
     p.add_argument("--dask", metavar="tcp://HOST:8786", help="run on this Dask scheduler instead")
-    p.add_argument("--chunk", type=int, help="runs per task (default: about 8 tasks per worker)")
+    p.add_argument("--chunk", type=int, help="runs per task (default: about 0.25 s of work, "
+                   "and at least 4 tasks per worker)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--twin", action="store_true", help="run an emulated chip's program (arith "
                    "c31, hc11) on its float64 twin, as adaptlab compare does")
@@ -237,7 +239,7 @@ def _general(args: argparse.Namespace, base: dict[str, Any]) -> int:
         return 2
     try:
         space = Space(tuple(parse_axis(v) for v in args.vary), args.samples, args.seed)
-        wanted = [m.strip() for m in args.metric.split(",")] if args.metric else []
+        wanted = _metric_names(args.metric, space.fields) if args.metric else []
         res = run_sweep(args.experiment, space, Path(args.out), base=base, bound=args.bound,
                         workers=args.workers, dask=args.dask, chunk=args.chunk,
                         progress=not args.quiet, twin=args.twin)
@@ -258,6 +260,26 @@ def _general(args: argparse.Namespace, base: dict[str, Any]) -> int:
     if wanted:
         return _print_metrics(Path(args.out), wanted)
     return 0
+
+
+METRIC_ALIASES = {"overshoot": "overshoot_pct", "overshoot_last": "overshoot_last_pct",
+                  "rise": "rise_s", "settling": "settling_s"}
+
+
+def _metric_names(text: str, fields: Sequence[str]) -> list[str]:
+    """--metric's columns, checked before any run (a typo must not cost a sweep); the short
+    names overshoot, rise, settling stand for their columns. final.* is checked after the run,
+    when the controller's outputs are known."""
+    from services.offline.sweep_run import METRICS
+
+    names = [METRIC_ALIASES.get(m.strip(), m.strip()) for m in text.split(",") if m.strip()]
+    known = ("run", "sample", *fields, *METRICS)
+    bad = [m for m in names if m not in known and not (m.startswith("final.") and len(m) > 6)]
+    if bad or not names:
+        raise ValueError(f"--metric: no column {', '.join(bad) or repr(text)}; one of "
+                         f"{', '.join(METRICS)}, final.OUTPUT or a varied field (short names: "
+                         f"{', '.join(METRIC_ALIASES)})")
+    return names
 
 
 def _stop_on_signals() -> None:
