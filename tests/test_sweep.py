@@ -363,3 +363,22 @@ def test_metric_names_are_checked_before_any_run_and_short_names_work(tmp_path: 
     names = [line.split(":")[0].strip() for line in ok.stdout.splitlines()]
     assert names == ["overshoot_pct", "iae", "settling_s", "final.theta1"], ok.stdout
     assert "(2 of 2)" in ok.stdout.splitlines()[1]
+
+
+def test_the_saturation_count_is_the_ticks_the_actuator_clipped(tmp_path: Path) -> None:
+    """`saturated`: ticks whose commanded u differs from the u the plant applied (counted here
+    from the logged messages, not from the count under test); none without limits."""
+    from services.core.keys import Keys
+    from services.offline.simulate import simulate
+
+    out = tmp_path / "s.csv"
+    run_sweep(DEMO, Space((parse_axis("plant.u_max=list:0.8,1e9"),)), out, progress=False,
+              base={"loop.duration": 20.0, "controller.params.gamma": 5.0})
+    rows = read_rows(out)
+    exp = load(DEMO, {"loop.duration": 20.0, "controller.params.gamma": 5.0, "plant.u_max": 0.8})
+    keys, logged = Keys(exp.loop), {}
+    simulate(exp, log=lambda key, msg: logged.setdefault(key, []).append(msg["u"])
+             if key in (keys.u, keys.applied) else None)
+    clipped = sum(c != a for c, a in zip(logged[keys.u], logged[keys.applied], strict=True))
+    assert clipped > 0 and rows[0]["saturated"] == clipped, (clipped, rows[0]["saturated"])
+    assert rows[1]["saturated"] == 0 and rows[1]["error"] == ""
