@@ -193,3 +193,49 @@ double c31_mrac_loop(c31_mrac *m, double phi, double gam, double load, double y0
     }
     return yk;
 }
+
+/* What simulate's step-by-step loop does around the listing (services/algorithms/chips/c31_mrac.py,
+   services/offline/simulate.py), in the same IEEE double operations and order: ent is the single
+   word of r * units_per_volt rounded to nearest; the ADC word round-half-even(y * units_per_volt /
+   adc_scale) saturated to int32 (adc_sat: the word is at an int32 bound); the plant integrates
+   u = u_int / units_per_volt. Stops after the first tick whose y or u is beyond [-bound, bound] or
+   non-finite (a nan bound never stops), and before a tick whose ADC or reference value is not
+   finite (*bad = 1: the step-by-step loop raises there). Returns the ticks written. */
+size_t c31_mrac_run(c31_mrac *m, double phi, double gam, double load, double y0,
+                    double units_per_volt, double adc_scale, const double *r, size_t n,
+                    double bound, double *y, int32_t *u, int32_t *ym, double *error,
+                    double *theta1, double *theta2, long *cycles, long *overflows,
+                    long *underflows, long *fix_sats, int32_t *adc_sat, int *bad)
+{
+    double yk = y0;
+    *bad = 0;
+    for (size_t k = 0; k < n; ++k) {
+        double ent = r[k] * units_per_volt;
+        double w = nearbyint(yk * units_per_volt / adc_scale);
+        unsigned f = 0;
+        int32_t adc;
+        double uk;
+        if (!isfinite(ent) || !isfinite(w)) {
+            *bad = 1;
+            return k;
+        }
+        adc = w >= 2147483647.0 ? INT32_MAX : w <= -2147483648.0 ? INT32_MIN : (int32_t)w;
+        m->ent = c31_f32_from_double(ent, C31_ROUND_NEAREST, &f);
+        y[k] = yk;
+        cycles[k] = c31_mrac_step(m, adc);
+        u[k] = m->u;
+        ym[k] = m->sal_act;
+        error[k] = c31_f32_to_double(m->error);
+        theta1[k] = c31_f32_to_double(m->teta1ant);
+        theta2[k] = c31_f32_to_double(m->teta2ant);
+        overflows[k] = m->n_overflow;
+        underflows[k] = m->n_underflow;
+        fix_sats[k] = m->n_fix_sat;
+        adc_sat[k] = adc == INT32_MAX || adc == INT32_MIN;
+        uk = (double)m->u / units_per_volt;
+        if (bound == bound && !(fabs(yk) <= bound && fabs(uk) <= bound))
+            return k + 1;
+        yk = phi * yk + gam * (uk + load);
+    }
+    return n;
+}

@@ -29,3 +29,15 @@ long c31_mrac_step(c31_mrac *m, int32_t s0_rdata);
 double c31_mrac_loop(c31_mrac *m, double phi, double gam, double load, double y0,
                      double u_scale, double adc_gain, const uint32_t *ent_words, size_t n,
                      double *y, int32_t *u, int32_t *ym, double *theta1, double *theta2);
+
+/* simulate's loop on the first-order plant, as the step path runs it (units_per_volt, the ADC
+   word round(y * units_per_volt / adc_scale), u = u_int / units_per_volt), with per-tick outputs
+   into caller-owned arrays [n]: y, u (u_int), ym (sal_act), error, theta1, theta2 (values of the
+   single words), cycles, the running overflow / underflow / FIX-saturation counts, adc_sat (0/1).
+   Stops after the first tick with y or u beyond [-bound, bound] or non-finite (nan bound: never),
+   or before a tick whose reference or ADC value is not finite (*bad = 1). Returns ticks written. */
+size_t c31_mrac_run(c31_mrac *m, double phi, double gam, double load, double y0,
+                    double units_per_volt, double adc_scale, const double *r, size_t n,
+                    double bound, double *y, int32_t *u, int32_t *ym, double *error,
+                    double *theta1, double *theta2, long *cycles, long *overflows,
+                    long *underflows, long *fix_sats, int32_t *adc_sat, int *bad);

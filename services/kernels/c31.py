@@ -127,6 +127,9 @@ def batch(op: str, a: np.ndarray, b: np.ndarray | None = None) -> tuple[np.ndarr
     return (out.view(np.int64) if op == "fix" else out), flags
 
 
+_CTYPE = {"d": "double[]", "i": "int32_t[]", "l": "long[]"}
+
+
 @dataclass(frozen=True, slots=True)
 class C31MracParams:
     """The listing's constants (assembled to single precision, rounded to nearest) and the cycle
@@ -229,6 +232,44 @@ class C31Mrac:
                                ffi.from_buffer("int32_t[]", ym), ffi.from_buffer("double[]", th1),
                                ffi.from_buffer("double[]", th2))
         return {"y": y, "u": u, "ym": ym, "theta1": th1, "theta2": th2, "y_final": np.array(yf)}
+
+    def run(self, phi: float, gam: float, r: np.ndarray, *, units_per_volt: float,
+            y0: float = 0.0, load: float = 0.0, bound: float | None = None
+            ) -> dict[str, np.ndarray] | None:
+        """``simulate``'s closed loop on ``y+ = phi y + gam (u + load)`` in C, as its step path
+        runs ``C31MracController`` (services/algorithms/chips/c31_mrac.py): ``r`` in volts per
+        tick, ent = r * units_per_volt, the ADC word of y, u = u_int / units_per_volt.
+
+        Per tick: y, u_int, sal_act, error, theta1, theta2 (values of the single words), cycles,
+        the running overflow / underflow / FIX-saturation counts and adc_saturated. ``bound``: the
+        loop stops at the first tick whose y or u is beyond [-bound, bound] or non-finite (arrays
+        end there). None if a reference or ADC value stops being finite: the step path raises on
+        it, so the caller runs that path."""
+        for name, v in (("phi", phi), ("gam", gam), ("y0", y0), ("load", load),
+                        ("units_per_volt", units_per_volt)):
+            finite(v, name)
+        if bound is not None and not bound >= 0:
+            raise ValueError(f"bound: expected a number >= 0, got {bound}")
+        r = np.ascontiguousarray(r, dtype=float)
+        n = r.size
+        out: dict[str, np.ndarray] = {
+            **{f: np.empty(n) for f in ("y", "error", "theta1", "theta2")},
+            **{f: np.empty(n, dtype=np.int32) for f in ("u_int", "sal_act", "adc_saturated")},
+            **{f: np.empty(n, dtype=np.dtype("long")) for f in ("cycles", "overflows",
+                                                                "underflows", "fix_saturations")},
+        }
+        bad = ffi.new("int *")
+        c = {f: ffi.from_buffer(_CTYPE[v.dtype.char], v)
+             for f, v in out.items()}
+        m = lib.c31_mrac_run(self._m, phi, gam, load, y0, units_per_volt,
+                             self.params.adc_scale, ffi.from_buffer("double[]", r), n,
+                             math.nan if bound is None else float(bound), c["y"], c["u_int"],
+                             c["sal_act"], c["error"], c["theta1"], c["theta2"], c["cycles"],
+                             c["overflows"], c["underflows"], c["fix_saturations"],
+                             c["adc_saturated"], bad)
+        if bad[0]:
+            return None
+        return {f: v[:m] for f, v in out.items()}
 
     @property
     def cycles(self) -> int:
