@@ -165,16 +165,19 @@ def _record(cols: dict[str, list], row: dict[str, Any], k: int) -> None:
 
 
 def _batch(exp: Experiment, bound: float | None = None) -> SimResult | None:
-    """The C batch loop, for the experiments it covers: one float64 MRAC on the LTI first-order
-    plant, no noise, no events, no precompensator. Same bits as the step-by-step loop, and it
-    stops at the same tick when y or u leaves ``bound``."""
+    """The C batch loop, for the experiments it covers: one MRAC, float64 or the C31 listing
+    (``_batch_c31``), on the LTI first-order plant, no noise, no events, no precompensator. Same
+    bits as the step-by-step loop, and it stops at the same tick when y or u leaves ``bound``."""
     spec = exp.controller
     pp = exp.plant_params
-    if (len(exp.controllers) != 1 or spec.algorithm != "mrac" or spec.arith != "float64"
+    if (len(exp.controllers) != 1 or spec.algorithm != "mrac"
+            or spec.arith not in ("float64", "c31")
             or exp.plant_model != "first_order" or exp.plant_events or exp.precomp_on is not None
             or exp.actuator != Actuator()
             or pp.get("nonlinear") or pp.get("noise_std", 0.0) != 0.0):
         return None
+    if spec.arith == "c31":
+        return _batch_c31(exp, bound)
     from services.kernels.f64 import mrac_loop
 
     plant = build_plant(exp.plant_model, exp.ts, pp)
@@ -188,6 +191,38 @@ def _batch(exp: Experiment, bound: float | None = None) -> SimResult | None:
     truth = plant.truth(plant.initial_state())
     return SimResult(np.arange(m) * exp.ts, o["y"], o["u"], r[:m],
                      {f: o[f] for f in ("u", "theta1", "theta2", "ym", "e", "clamps")},
+                     {f: np.full(m, v) for f, v in truth.items()}, 0, stop)
+
+
+def _batch_c31(exp: Experiment, bound: float | None) -> SimResult | None:
+    """The paper's C31 listing (``arith = "c31"``) in the C loop ``c31_mrac_run``: the outputs
+    ``C31MracController.step`` publishes, tick by tick, with the same bits; None (the step path
+    runs) where that path would raise on a non-finite ADC or reference value."""
+    from services.algorithms.chips.c31_mrac import C31MracController
+
+    spec = exp.controller
+    plant = build_plant(exp.plant_model, exp.ts, exp.plant_params)
+    ctrl = build_controller(spec.algorithm, exp.ts, spec.params, spec.arith)
+    if not isinstance(ctrl, C31MracController):
+        return None
+    r = exp.reference_signal().series(exp.ticks)
+    k = ctrl.units_per_volt
+    o = ctrl._kernel().run(plant.phi, plant.gam, r, units_per_volt=k, y0=plant.y0,
+                           load=plant.load, bound=bound)
+    if o is None:
+        return None
+    m = len(o["y"])
+    u = o["u_int"] / k  # as the step: u_int / units_per_volt, in IEEE double
+    stop = m - 1 if bound is not None and m and _beyond(o["y"][-1], u[-1], bound) else None
+    i64 = {f: o[f].astype(np.int64) for f in ("u_int", "cycles", "overflows", "underflows",
+                                              "fix_saturations", "adc_saturated")}
+    outs = {"u": u, "theta1": o["theta1"], "theta2": o["theta2"], "ym": o["sal_act"] / k,
+            "e": o["error"] / k, "u_int": i64["u_int"], "cycles": i64["cycles"],
+            "utilization": i64["cycles"] * ctrl.cycle_s / ctrl.ts,
+            **{f: i64[f] for f in ("overflows", "underflows", "fix_saturations",
+                                   "adc_saturated")}}
+    truth = plant.truth(plant.initial_state())
+    return SimResult(np.arange(m) * exp.ts, o["y"], u, r[:m], outs,
                      {f: np.full(m, v) for f, v in truth.items()}, 0, stop)
 
 
