@@ -203,9 +203,9 @@ double c31_mrac_loop(c31_mrac *m, double phi, double gam, double load, double y0
    finite (*bad = 1: the step-by-step loop raises there). Returns the ticks written. */
 size_t c31_mrac_run(c31_mrac *m, double phi, double gam, double load, double y0,
                     double units_per_volt, double adc_scale, const double *r, size_t n,
-                    double bound, double *y, int32_t *u, int32_t *ym, double *error,
+                    double bound, double *y, long *u, long *ym, double *error,
                     double *theta1, double *theta2, long *cycles, long *overflows,
-                    long *underflows, long *fix_sats, int32_t *adc_sat, int *bad)
+                    long *underflows, long *fix_sats, long *adc_sat, int *bad)
 {
     double yk = y0;
     *bad = 0;

@@ -127,7 +127,7 @@ def batch(op: str, a: np.ndarray, b: np.ndarray | None = None) -> tuple[np.ndarr
     return (out.view(np.int64) if op == "fix" else out), flags
 
 
-_CTYPE = {"d": "double[]", "i": "int32_t[]", "l": "long[]"}
+_CTYPE = {"d": "double[]", "l": "long[]"}
 
 
 @dataclass(frozen=True, slots=True)
@@ -240,8 +240,9 @@ class C31Mrac:
         runs ``C31MracController`` (services/algorithms/chips/c31_mrac.py): ``r`` in volts per
         tick, ent = r * units_per_volt, the ADC word of y, u = u_int / units_per_volt.
 
-        Per tick: y, u_int, sal_act, error, theta1, theta2 (values of the single words), cycles,
-        the running overflow / underflow / FIX-saturation counts and adc_saturated. ``bound``: the
+        Per tick (integers as C long arrays): y, u_int, sal_act, error, theta1, theta2 (values
+        of the single words), cycles, the running overflow / underflow / FIX-saturation counts
+        and adc_saturated. ``bound``: the
         loop stops at the first tick whose y or u is beyond [-bound, bound] or non-finite (arrays
         end there). None if a reference or ADC value stops being finite: the step path raises on
         it, so the caller runs that path."""
@@ -254,9 +255,9 @@ class C31Mrac:
         n = r.size
         out: dict[str, np.ndarray] = {
             **{f: np.empty(n) for f in ("y", "error", "theta1", "theta2")},
-            **{f: np.empty(n, dtype=np.int32) for f in ("u_int", "sal_act", "adc_saturated")},
-            **{f: np.empty(n, dtype=np.dtype("long")) for f in ("cycles", "overflows",
-                                                                "underflows", "fix_saturations")},
+            **{f: np.empty(n, dtype=np.dtype("long")) for f in (
+                "u_int", "sal_act", "cycles", "overflows", "underflows", "fix_saturations",
+                "adc_saturated")},
         }
         bad = ffi.new("int *")
         c = {f: ffi.from_buffer(_CTYPE[v.dtype.char], v)

@@ -214,8 +214,10 @@ def _batch_c31(exp: Experiment, bound: float | None) -> SimResult | None:
     m = len(o["y"])
     u = o["u_int"] / k  # as the step: u_int / units_per_volt, in IEEE double
     stop = m - 1 if bound is not None and m and _beyond(o["y"][-1], u[-1], bound) else None
-    i64 = {f: o[f].astype(np.int64) for f in ("u_int", "cycles", "overflows", "underflows",
-                                              "fix_saturations", "adc_saturated")}
+    # C long arrays: int64 here (LP64), as np.asarray makes the step path's Python ints
+    i64 = {f: o[f] if o[f].dtype == np.int64 else o[f].astype(np.int64)
+           for f in ("u_int", "cycles", "overflows", "underflows", "fix_saturations",
+                     "adc_saturated")}
     outs = {"u": u, "theta1": o["theta1"], "theta2": o["theta2"], "ym": o["sal_act"] / k,
             "e": o["error"] / k, "u_int": i64["u_int"], "cycles": i64["cycles"],
             "utilization": i64["cycles"] * ctrl.cycle_s / ctrl.ts,
