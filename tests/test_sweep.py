@@ -382,3 +382,15 @@ def test_the_saturation_count_is_the_ticks_the_actuator_clipped(tmp_path: Path) 
     clipped = sum(c != a for c, a in zip(logged[keys.u], logged[keys.applied], strict=True))
     assert clipped > 0 and rows[0]["saturated"] == clipped, (clipped, rows[0]["saturated"])
     assert rows[1]["saturated"] == 0 and rows[1]["error"] == ""
+
+
+def test_an_unreachable_dask_scheduler_exits_2_before_anything_is_written(tmp_path: Path) -> None:
+    """Nothing listens on the port: exit 2 naming the address, and no table or meta file left
+    behind (they were written, empty, before the scheduler was tried)."""
+    addr = f"tcp://127.0.0.1:{free_port()}"
+    out = tmp_path / "sub" / "d.csv"
+    p = adaptlab("sweep", str(DEMO), "--vary", f"{GAMMA}=list:1,2", "--out", str(out),
+                 "--dask", addr, "--quiet", check=False)
+    assert p.returncode == 2, p.stderr
+    assert f"--dask {addr}: cannot reach the scheduler" in p.stderr
+    assert list(tmp_path.rglob("*")) == []

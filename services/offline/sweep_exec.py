@@ -129,20 +129,23 @@ def run_sweep(exp_path: str | Path, space: Space, out: Path, *, base: dict[str, 
     check_domains(text, path, base, space)
     record = {"experiment": path, "experiment_sha256": hashlib.sha256(text.encode()).hexdigest(),
               "set": base, "bound": bound, "twin": twin, **space.record()}
-    table = Table(out, record, columns_for(text, path, base, space, twin))
-    table.open()
-    pts = space.points()
-    todo = [(i, i % space.samples, p) for i, p in enumerate(pts) if i not in table.done]
-    already = len(pts) - len(todo)
-    if already and progress:
-        print(f"resuming {out}: {already} of {len(pts)} runs already done", file=sys.stderr)
-    job = Job(text, path, base, bound, (), twin)
-    t0 = time.monotonic()
-    ran = diverged = errors = 0
-    first_error = ""
-    interrupted = False
-    bar = _bar(len(pts), already, progress)
+    columns = columns_for(text, path, base, space, twin)
+    # the executor first: a Dask scheduler out of reach exits before the table or its meta
+    # file is written
     with executor_for(workers, dask) as (ex, n_workers):
+        table = Table(out, record, columns)
+        table.open()
+        pts = space.points()
+        todo = [(i, i % space.samples, p) for i, p in enumerate(pts) if i not in table.done]
+        already = len(pts) - len(todo)
+        if already and progress:
+            print(f"resuming {out}: {already} of {len(pts)} runs already done", file=sys.stderr)
+        job = Job(text, path, base, bound, (), twin)
+        t0 = time.monotonic()
+        ran = diverged = errors = 0
+        first_error = ""
+        interrupted = False
+        bar = _bar(len(pts), already, progress)
         try:
             first: list[list[dict[str, Any]]] = []
             if chunk is None and ex is not None and todo:  # time one run here to size the tasks
