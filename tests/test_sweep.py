@@ -139,6 +139,50 @@ def test_mit_rule_scaling_law_gamma_times_amplitude_squared(tmp_path: Path) -> N
     assert max(stopped) < 60.0 / 2  # a diverging run stops early, not at the end of the run
 
 
+@pytest.mark.parametrize("bound", [1e6, math.inf])
+def test_divergence_stops_the_c_loop_at_the_tick_the_step_by_step_loop_stops(bound: float) -> None:
+    """A diverging run stops at its first tick with y or u beyond the bound or non-finite (an
+    infinite bound: non-finite only), on the C batch loop as on the step-by-step one, with the
+    same bits and the same outputs (the projection's clamp count included)."""
+    from services.algorithms.registry import build_controller, build_plant
+    from services.kernels.f64 import mrac_loop
+    from services.offline.simulate import simulate
+
+    exp = load(DEMO, {"controller.params.gamma": 3e5})
+    fast = simulate(exp, bound=bound)
+    slow = simulate(exp, log=lambda key, msg: None, bound=bound)  # a log: the Python loop
+    assert fast.diverged_at is not None and fast.diverged_at == slow.diverged_at
+    assert len(fast.y) == fast.diverged_at + 1 < exp.ticks
+    assert sorted(fast.outputs) == sorted(slow.outputs)
+    for f in fast.outputs:
+        assert np.array_equal(fast.outputs[f], slow.outputs[f], equal_nan=True), f
+    assert np.array_equal(fast.y, slow.y, equal_nan=True)
+    assert np.array_equal(fast.u, slow.u, equal_nan=True)
+    last_bad = not (abs(fast.y[-1]) <= bound and abs(fast.u[-1]) <= bound)
+    assert last_bad and np.all(np.abs(fast.y[:-1]) <= bound) and np.all(np.abs(fast.u[:-1]) <= bound)
+    if bound == math.inf:
+        assert not (np.isfinite(fast.y[-1]) and np.isfinite(fast.u[-1]))
+    # the kernel itself stops there: it writes no tick after it
+    plant = build_plant(exp.plant_model, exp.ts, exp.plant_params)
+    ctrl = build_controller("mrac", exp.ts, exp.controller.params)
+    r = exp.reference_signal().series(exp.ticks)
+    o = mrac_loop(ctrl, plant.phi, plant.gam, plant.load, plant.y0, r, bound)
+    assert all(len(v) == fast.diverged_at + 1 for v in o.values())
+    assert len(mrac_loop(ctrl, plant.phi, plant.gam, plant.load, plant.y0, r)["y"]) == exp.ticks
+
+
+@pytest.mark.parametrize("noise", ["list:0,0.01", "list:0.01,0"])
+def test_every_row_has_every_final_whichever_loop_ran_it(tmp_path: Path, noise: str) -> None:
+    """Noise-free runs take the C batch loop, noisy ones the step-by-step loop: both rows carry
+    the same final.* columns, whichever comes first."""
+    out = tmp_path / "n.csv"
+    run_sweep(DEMO, Space((parse_axis(f"plant.noise_std={noise}"),)), out, progress=False,
+              base={"loop.duration": 2.0})
+    rows = read_rows(out)
+    assert len(rows) == 2 and "final.clamps" in rows[0]
+    assert all(r["error"] == "" and r["final.clamps"] == 0 for r in rows), rows
+
+
 def test_a_run_that_raises_is_a_row_and_the_sweep_goes_on(tmp_path: Path) -> None:
     # each value loads alone; the pair ts = 0.5, duration = 0.2 is no experiment
     out = tmp_path / "e.csv"
@@ -305,3 +349,48 @@ def test_the_table_plots_as_a_map_with_the_divergence_fraction(tmp_path: Path, s
     assert (tmp_path / "m.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     bad = adaptlab("plot", str(out), "-o", str(tmp_path / "n.png"), "--z", "nope", check=False)
     assert bad.returncode == 2 and "--z nope: no such column" in bad.stderr
+
+
+def test_metric_names_are_checked_before_any_run_and_short_names_work(tmp_path: Path) -> None:
+    args = ("sweep", str(DEMO), "--vary", f"{GAMMA}=list:1,2", "--set", "loop.duration=2",
+            "--workers", "1", "--quiet")
+    bad = adaptlab(*args, "--metric", "iae,overshot", "--out", str(tmp_path / "b.csv"),
+                   check=False)
+    assert bad.returncode == 2 and "--metric: no column overshot" in bad.stderr, bad.stderr
+    assert not (tmp_path / "b.csv").exists()  # refused before any run
+    ok = adaptlab(*args, "--metric", "overshoot,iae,settling,final.theta1",
+                  "--out", str(tmp_path / "g.csv"))
+    names = [line.split(":")[0].strip() for line in ok.stdout.splitlines()]
+    assert names == ["overshoot_pct", "iae", "settling_s", "final.theta1"], ok.stdout
+    assert "(2 of 2)" in ok.stdout.splitlines()[1]
+
+
+def test_the_saturation_count_is_the_ticks_the_actuator_clipped(tmp_path: Path) -> None:
+    """`saturated`: ticks whose commanded u differs from the u the plant applied (counted here
+    from the logged messages, not from the count under test); none without limits."""
+    from services.core.keys import Keys
+    from services.offline.simulate import simulate
+
+    out = tmp_path / "s.csv"
+    run_sweep(DEMO, Space((parse_axis("plant.u_max=list:0.8,1e9"),)), out, progress=False,
+              base={"loop.duration": 20.0, "controller.params.gamma": 5.0})
+    rows = read_rows(out)
+    exp = load(DEMO, {"loop.duration": 20.0, "controller.params.gamma": 5.0, "plant.u_max": 0.8})
+    keys, logged = Keys(exp.loop), {}
+    simulate(exp, log=lambda key, msg: logged.setdefault(key, []).append(msg["u"])
+             if key in (keys.u, keys.applied) else None)
+    clipped = sum(c != a for c, a in zip(logged[keys.u], logged[keys.applied], strict=True))
+    assert clipped > 0 and rows[0]["saturated"] == clipped, (clipped, rows[0]["saturated"])
+    assert rows[1]["saturated"] == 0 and rows[1]["error"] == ""
+
+
+def test_an_unreachable_dask_scheduler_exits_2_before_anything_is_written(tmp_path: Path) -> None:
+    """Nothing listens on the port: exit 2 naming the address, and no table or meta file left
+    behind (they were written, empty, before the scheduler was tried)."""
+    addr = f"tcp://127.0.0.1:{free_port()}"
+    out = tmp_path / "sub" / "d.csv"
+    p = adaptlab("sweep", str(DEMO), "--vary", f"{GAMMA}=list:1,2", "--out", str(out),
+                 "--dask", addr, "--quiet", check=False)
+    assert p.returncode == 2, p.stderr
+    assert f"--dask {addr}: cannot reach the scheduler" in p.stderr
+    assert list(tmp_path.rglob("*")) == []
