@@ -8,7 +8,8 @@ Alternated round by round, as bench/loop_rate.py does, so machine noise hits eve
      Foxglove protocol) subscribed to every channel the bridge advertises, for the whole run;
   C  the same as B with the client at nice 10 (as the bridge is), to tell the client's share;
   D  the same with the bridge but no client.
-``--kinds`` picks among them.
+``--kinds`` picks among them. ``--timing realtime`` runs the same loop on wall-clock deadlines
+(100 Hz): its rate is fixed, so what the bridge could cost is late u, overruns and jitter.
 Medians over rounds. Prints progress on stderr and a markdown table on stdout (``--md FILE``).
 This is a benchmark, not a test: the numbers depend on the machine and what else runs on it.
 """
@@ -19,6 +20,7 @@ import argparse
 import asyncio
 import datetime
 import json
+import math
 import os
 import platform
 import signal
@@ -115,7 +117,7 @@ def cpu_by_role(endpoint: str, extra: dict[int, str]) -> dict[str, float]:
     return out
 
 
-def run_up(duration: float, out: Path, foxglove: str) -> dict[str, Any]:
+def run_up(duration: float, out: Path, foxglove: str, timing: str = "lockstep") -> dict[str, Any]:
     """``up`` on a router of ours; ``foxglove``: "off", "idle" (bridge, no client), "client" or
     "client_nice" (the client at nice 10). Returns the plant's final status (rate_hz), what the
     client received, and the CPU each role used between the plant's start and end (``cpu_s``)."""
@@ -124,7 +126,7 @@ def run_up(duration: float, out: Path, foxglove: str) -> dict[str, Any]:
                                            10.0) as s:
         sub = s.declare_subscriber(Keys(load(EXP).loop).status)
         argv = [sys.executable, "-m", "services", "up", str(EXP), "--router", endpoint,
-                "--out", str(out), "--timing", "lockstep", "--timeout", "600",
+                "--out", str(out), "--timing", timing, "--timeout", "600",
                 "--set", f"loop.duration={duration}"]
         client = None
         if foxglove != "off":
@@ -174,7 +176,8 @@ def run_up(duration: float, out: Path, foxglove: str) -> dict[str, Any]:
     if foxglove.startswith("client") and not got.get("connected"):
         raise RuntimeError("the Foxglove client never connected to the bridge")
     cpu = ({r: cpu1.get(r, 0.0) - cpu0.get(r, 0.0) for r in cpu1} if cpu0 and cpu1 else {})
-    return {"rate_hz": float(done["rate_hz"]), "ticks": done.get("k"), "client": got, "cpu_s": cpu}
+    return {"rate_hz": float(done["rate_hz"]), "ticks": done.get("k"), "client": got, "cpu_s": cpu,
+            "done": done}
 
 
 # ---------------------------------------------------------------- report
@@ -205,8 +208,9 @@ def table(res: dict[str, Any], args: argparse.Namespace) -> str:
         f"Machine: `uname -m` {mc['arch']}, `nproc` {mc['nproc']}, Python {mc['python']}, "
         f"eclipse-zenoh {mc['zenoh']}, foxglove-sdk {mc['foxglove']}; `date`: {mc['date']}.",
         f"Command: `.venv/bin/python bench/foxglove_cost.py --rounds {args.rounds} --duration "
-        f"{args.duration:g} --kinds {args.kinds}`: `adaptlab up experiments/mrac_demo.toml "
-        f"--set loop.duration={args.duration:g}` (lockstep, {round(args.duration / 0.01)} ticks, "
+        f"{args.duration:g} --kinds {args.kinds} --timing {args.timing}`: "
+        "`adaptlab up experiments/mrac_demo.toml "
+        f"--set loop.duration={args.duration:g}` ({args.timing}, {round(args.duration / 0.01)} ticks, "
         "with the logger), "
         f"{args.rounds} rounds alternating the kinds below; medians over rounds. Load average "
         f"(1 min) at start / end: {res['load'][0]:.2f} / {res['load'][1]:.2f}.",
@@ -241,6 +245,16 @@ def table(res: dict[str, Any], args: argparse.Namespace) -> str:
         cli = med([c.get("client", 0.0) for c in runs])
         lines.append(f"| {names[kind]} | {1e6 * loop / ticks:.0f} | "
                      f"{1e6 * fox / ticks:.0f} | {1e6 * cli / ticks:.0f} |")
+    if args.timing == "realtime":
+        lines += ["", "Realtime deadlines (from the plant's final `run/status`), medians over rounds:", "",
+                  "| run | late u | overruns | lateness p99 µs | jitter p99 µs | jitter max µs |",
+                  "| --- | ---: | ---: | ---: | ---: | ---: |"]
+        for kind in ("off", "client", "client_nice", "idle"):
+            dones = [r["done"] for r in res["runs"] if r["kind"] == kind]
+            if dones:
+                cols = [med([float(d.get(c, math.nan)) for d in dones]) for c in
+                        ("late", "overruns", "lateness_p99_us", "jitter_p99_us", "jitter_max_us")]
+                lines.append(f"| {names[kind]} | " + " | ".join(f"{c:.0f}" for c in cols) + " |")
     lines += ["", f"The client (not niced) subscribed to {f(str(c) for c in chans)} channels and "
               f"received {f(str(m) for m in msgs)} messages per run (data frames, all topics)."]
     return "\n".join(lines) + "\n"
@@ -254,6 +268,8 @@ def main() -> int:
     p.add_argument("--duration", type=float, default=20.0, help="loop.duration in s (20)")
     p.add_argument("--kinds", default="off,client,client_nice,idle",
                    help="the runs of a round, from off, client, client_nice, idle (all four)")
+    p.add_argument("--timing", choices=("lockstep", "realtime"), default="lockstep",
+                   help="the loop's timing (lockstep: as fast as it goes; realtime: 100 Hz deadlines)")
     p.add_argument("--md", metavar="FILE", help="also write the markdown table to FILE")
     p.add_argument("--json", metavar="FILE", help="also write the raw numbers as JSON")
     p.add_argument("--role", choices=("client",), help=argparse.SUPPRESS)
@@ -270,7 +286,7 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="foxglove_cost_") as tmp:
         for r in range(args.rounds):
             for kind in kinds:
-                st = run_up(args.duration, Path(tmp) / f"{kind}{r}.mcap", kind)
+                st = run_up(args.duration, Path(tmp) / f"{kind}{r}.mcap", kind, args.timing)
                 res[kind].append(st["rate_hz"])
                 res["runs"].append({"round": r, "kind": kind, **st})
                 cpu = ", ".join(f"{k} {v:.2f}" for k, v in sorted(st["cpu_s"].items()))
