@@ -337,7 +337,7 @@ def test_the_layout_is_a_layout_file_of_the_demo_loop() -> None:
     assert {p.split("!")[0] for p in panels} <= {"Plot", "Parameters", "CallService", "RawMessages"}
 
     root = f"adaptlab/{load(EXPERIMENTS / 'mrac_demo.toml').loop}/"
-    mrac = set(registry.CONTROLLERS[("mrac", "float64")].fields)
+    mrac = registry.CONTROLLERS[("mrac", "float64")].fields_for()
     plotted = set()
     for pid, cfg in panels.items():
         if not pid.startswith("Plot!"):

@@ -9,9 +9,17 @@ import lazily: the chips need the compiled kernels, the loader only the names.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import re
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any
+from functools import cache
+from importlib import import_module
+from typing import TYPE_CHECKING, Any
+
+from services.core.topics import Field
+
+if TYPE_CHECKING:
+    from services.core.experiment import Experiment
 
 Builder = Callable[[float, dict[str, Any]], Any]  # (ts, params) -> algorithm object
 
@@ -21,13 +29,42 @@ class Entry:
     build: Builder
     twin: Builder | None = None  # the float64 twin of an emulated program (compare)
     about: str = ""
-    # what it publishes besides the topic's own fields (services/core/topics.py): a controller's
-    # or precompensator's step outputs, a plant's truth ("{k}": one per design band k = 0..L);
-    # tests/test_topics.py checks them
-    fields: tuple[str, ...] = ()
+    # "module:NAME" of what it publishes besides the topic's own fields (services/core/topics.py),
+    # declared beside the algorithm with kind and doc: a controller's or precompensator's step
+    # outputs, a plant's truth ("{k}" in a name: one per design band k = 0..L); imported when
+    # asked for (a chip's module needs the kernels); tests/test_topics.py checks them
+    declares: str = ""
+
+    @property
+    def fields(self) -> tuple[Field, ...]:
+        """The declared fields, band templates ("A{k}") as written."""
+        return _declared(self.declares)
+
+    def fields_of(self, bands: int = 0) -> tuple[Field, ...]:
+        """The declared fields with every band template written out for ``bands`` bands."""
+        return tuple(Field(f.name.format(k=k), f.kind, f.doc) for f in self.fields
+                     for k in (range(bands) if "{k}" in f.name else (0,)))
 
     def fields_for(self, bands: int = 0) -> set[str]:
-        return {f.format(k=k) for f in self.fields for k in (range(bands) if "{k}" in f else (0,))}
+        return {f.name for f in self.fields_of(bands)}
+
+    def bands_in(self, msg: Mapping[str, Any]) -> int:
+        """How many bands a message of this algorithm carries (its first band template's k's)."""
+        for f in self.fields:
+            if "{k}" in f.name:
+                pat = re.compile(re.escape(f.name).replace(re.escape("{k}"), "([0-9]+)") + "$")
+                return len({m.group(1) for n in msg if (m := pat.match(str(n)))})
+        return 0
+
+
+@cache
+def _declared(where: str) -> tuple[Field, ...]:
+    if not where:
+        return ()
+    module, _, name = where.partition(":")
+    fields = getattr(import_module(module), name)
+    assert all(isinstance(f, Field) for f in fields), where
+    return tuple(fields)
 
 
 def _mrac(ts: float, p: dict[str, Any]) -> Any:
@@ -83,24 +120,20 @@ def _mrac_c31_twin(ts: float, p: dict[str, Any]) -> Any:
 # (algorithm, arith) -> Entry
 CONTROLLERS: dict[tuple[str, str], Entry] = {
     ("mrac", "float64"): Entry(_mrac, about="MIT-rule MRAC, plain or normalized (paper eqs. 9-26)",
-                                fields=("theta1", "theta2", "ym", "e", "clamps")),
+                                declares="services.algorithms.controllers.mrac:FIELDS"),
     ("p", "float64"): Entry(_p, about="proportional controller (thesis ch. IV's existing loop)",
-                          fields=("e", "saturated", "sat_count", "dc_gain")),
+                          declares="services.algorithms.controllers.pid:P_FIELDS"),
     ("pi", "float64"): Entry(_pi, about="PI with clamping anti-windup",
-                           fields=("e", "i", "saturated", "sat_count")),
+                           declares="services.algorithms.controllers.pid:PI_FIELDS"),
     ("lagrange", "float64"): Entry(_lagrange, about="Lagrange interpolation controller (thesis eq. 2.55)",
-                                 fields=("e", "ym", "u_own", "offset", "saturated", "sat_count", "dc_gain")),
+                                 declares="services.algorithms.controllers.lagrange:FIELDS"),
     ("afrc", "float64"): Entry(_afrc, about="adaptive frequency-response compensator (thesis 3.3.2)",
-                             fields=("e", "ym", "u_own", "offset", "saturated", "sat_count", "dc_gain",
-                                     "pole_radius", "clamped", "clamp_hits", "unstable_count",
-                                     "infeasible_count", "identified", "A{k}", "B{k}", "Af{k}", "Bf{k}",
-                                     "c{k}", "d{k}")),
+                             declares="services.algorithms.controllers.afrc:FIELDS"),
     ("open", "float64"): Entry(_open, about="open loop, u = r (identification runs, thesis 3.4.1)",
-                             fields=("e",)),
+                             declares="services.algorithms.controllers.open_loop:FIELDS"),
     ("mrac", "c31"): Entry(_mrac_c31, twin=_mrac_c31_twin,
                            about="the paper's DSP listing on an emulated TMS320C31",
-                           fields=("theta1", "theta2", "ym", "e", "u_int", "cycles", "utilization",
-                                   "overflows", "underflows", "fix_saturations", "adc_saturated")),
+                           declares="services.algorithms.chips.c31_mrac:FIELDS"),
 }
 
 
@@ -116,12 +149,12 @@ def _plant(module: str, cls: str) -> Builder:
 PLANTS: dict[str, Entry] = {
     "first_order": Entry(_plant("first_order", "FirstOrderPlant"),
                          about="b/(s+a), optional operating-point nonlinearity (paper eqs. 1, 4-5)",
-                         fields=("a", "b", "load", "static_gain")),
+                         declares="services.algorithms.plants.first_order:FIELDS"),
     "fopdt": Entry(_plant("fopdt", "FopdtPlant"), about="K e^{-τs}/(Ts+1), fractional dead time",
-                   fields=("K", "T", "tau", "load", "static_gain")),
+                   declares="services.algorithms.plants.fopdt:FIELDS"),
     "pt326": Entry(_plant("pt326", "Pt326Plant"),
                    about="Feedback PT326 thermal process with throttle (thesis 3.4, docs/pt326.md)",
-                   fields=("throttle", "flow", "K", "T", "tau", "static_gain", "temperature", "u_eq")),
+                   declares="services.algorithms.plants.pt326:FIELDS"),
 }
 
 
@@ -146,12 +179,10 @@ def _precomp_hc11_twin(ts: float, p: dict[str, Any]) -> Any:
 # arith -> Entry
 PRECOMPS: dict[str, Entry] = {
     "float64": Entry(_precomp_float, about="normalized-gradient b̂, rf = r_{t+m}/b̂ (thesis eqs. 4.7-4.16)",
-                     fields=("bhat", "yhat", "e", "regressor", "clamped", "bound", "clamp_count")),
+                     declares="services.algorithms.precomp.static_gain:FIELDS"),
     "hc11": Entry(_precomp_hc11, twin=_precomp_hc11_twin,
                   about="the thesis's Appendix A program on an emulated 68HC11",
-                  fields=("bhat", "e", "b_chip", "parb", "level", "rf1", "yy", "adr1", "portc", "cycles",
-                          "utilization", "mult_sat", "div_sat", "div_zero", "fdiv_ovf", "inc_wrap",
-                          "clamp_min", "clamp_max", "adc_saturated")),
+                  declares="services.algorithms.chips.hc11_precomp:FIELDS"),
 }
 
 
@@ -209,13 +240,33 @@ def emulated_paths() -> list[str]:
             + [f"precomp/{m}" for m, e in PRECOMPS.items() if e.twin])
 
 
+def publishers(exp: Experiment) -> dict[str, Entry]:
+    """Key -> the entry of the algorithm that publishes its open fields in ``exp``: every
+    controller's ``controller/<name>/state``, the precompensator's ``precomp/<name>/state`` (when
+    there is one), the plant model's ``plant/truth``; names the registry does not know are left out."""
+    from services.core.keys import Keys
+
+    keys = Keys(exp.loop)
+    out = {keys.state(c.name): CONTROLLERS[(c.algorithm, c.arith)] for c in exp.controllers
+           if (c.algorithm, c.arith) in CONTROLLERS}
+    if exp.precomp is not None and exp.precomp.arith in PRECOMPS:
+        out[keys.precomp_state(exp.precomp.name)] = PRECOMPS[exp.precomp.arith]
+    if exp.plant_model in PLANTS:
+        out[keys.truth] = PLANTS[exp.plant_model]
+    return out
+
+
 def markdown_fields() -> str:
     """The per-algorithm fields table of docs/topics.md (between its fields:begin/end markers)."""
     rows = ["| topic | algorithm | arith | fields besides the topic's own |", "| --- | --- | --- | --- |"]
+
+    def fmt(e: Entry) -> str:
+        return ", ".join(f"`{f.name}` {f.kind}" + (f" ({f.doc})" if f.doc else "") for f in e.fields)
+
     for (a, m), e in CONTROLLERS.items():
-        rows.append(f"| `controller/<name>/state` | `{a}` | {m} | {', '.join(f'`{f}`' for f in e.fields)} |")
+        rows.append(f"| `controller/<name>/state` | `{a}` | {m} | {fmt(e)} |")
     for m, e in PRECOMPS.items():
-        rows.append(f"| `precomp/<name>/state` | precomp | {m} | {', '.join(f'`{f}`' for f in e.fields)} |")
+        rows.append(f"| `precomp/<name>/state` | precomp | {m} | {fmt(e)} |")
     for name, e in PLANTS.items():
-        rows.append(f"| `plant/truth` | `{name}` | | {', '.join(f'`{f}`' for f in e.fields)} |")
+        rows.append(f"| `plant/truth` | `{name}` | | {fmt(e)} |")
     return "\n".join(rows)

@@ -19,8 +19,21 @@ from dataclasses import dataclass
 from typing import Any
 
 from services.algorithms.chips.c31_mrac_f64 import INT32, ListingConstants
+from services.algorithms.controllers.mrac import FIELDS as MRAC_FIELDS
+from services.core.topics import Field
 from services.kernels import c31
 from services.kernels._ckernels import ffi, lib
+
+# what the state message carries besides controller/*/state's own fields (docs/topics.md)
+FIELDS: tuple[Field, ...] = (
+    *(f for f in MRAC_FIELDS if f.name != "clamps"),
+    Field("u_int", "int", "the D/A word the listing wrote"),
+    Field("cycles", "int", "the step's C31 cycles"),
+    Field("utilization", "num", "cycles as a share of ts"),
+    Field("overflows", "int", "float overflows, so far"),
+    Field("underflows", "int", "float underflows, so far"),
+    Field("fix_saturations", "int", "float-to-int conversions saturated, so far"),
+    Field("adc_saturated", "int", "1 when the A/D saturated this step"))
 
 
 @dataclass(frozen=True)

@@ -38,6 +38,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from services.algorithms.shapes import Params
+from services.core.topics import Field
 from services.kernels import hc11
 from services.kernels._ckernels import ffi, lib
 
@@ -47,6 +48,18 @@ CHIP_GAIN = (hc11.DA_FACTOR / 256) * (hc11.AD_FACTOR / 256)
 LEVELS = (3.0, 4.0)  # SBRBINV's square, 8.8 units (Ban = 0, 1)
 HALF_PERIOD = lib.HC11_HALF_PERIOD  # samples per level ($0100)
 COUNTERS = ("mult_sat", "div_sat", "clamp_min", "clamp_max", "inc_wrap", "div_zero", "fdiv_ovf")
+
+# what the state message carries besides precomp/*/state's own fields (docs/topics.md)
+FIELDS: tuple[Field, ...] = (
+    Field("bhat", "num", "V/V, ParB in loop units"), Field("e", "num", "V, the chip's prediction error"),
+    Field("b_chip", "num", "ParB/256, the chip's own units"), Field("parb", "int", "the raw ParB word"),
+    Field("level", "num", "the chip's square reference, 8.8 units"),
+    Field("rf1", "int", "the set-point, 8.8 magnitude with its sign in bit 16"), Field("yy", "int", "8.8 magnitude of y"),
+    Field("adr1", "int", "the A/D word of y"), Field("portc", "int", "the D/A word of rf"),
+    Field("cycles", "int", "the ISR's E-cycles"),
+    Field("utilization", "num", "cycles as a share of the TOC1 period"),
+    *(Field(c, "int", "times the program's arithmetic did this, so far") for c in COUNTERS),
+    Field("adc_saturated", "int", "1 when the A/D saturated this step"))
 
 
 @dataclass(frozen=True)

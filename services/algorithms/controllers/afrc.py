@@ -51,6 +51,7 @@ from typing import Any
 
 import numpy as np
 
+from services.algorithms.controllers.lagrange import FIELDS as LAGRANGE_FIELDS
 from services.algorithms.design.lagrange import (
     DEFAULT_GAIN_FLOOR,
     DiscreteTF,
@@ -64,6 +65,24 @@ from services.algorithms.identification.frequency import (
     interpolation_taps,
 )
 from services.algorithms.shapes import ControllerBase
+from services.core.topics import Field
+
+# what the state message carries besides controller/*/state's own fields (docs/topics.md):
+# Lagrange's, then the adaptation's; "{k}" is one field per band k = 0..L; counts are floats
+FIELDS: tuple[Field, ...] = (
+    *LAGRANGE_FIELDS,
+    Field("pole_radius", "num", "the redesigned loop's largest pole modulus"),
+    Field("clamped", "num", "estimate components at their bounds this step (eq. 3.30)"),
+    Field("clamp_hits", "num", "bound hits summed over steps and components, so far"),
+    Field("unstable_count", "num", "steps whose redesign was unstable and not applied, so far"),
+    Field("infeasible_count", "num", "steps whose redesign was refused, so far"),
+    Field("identified", "num", "1.0 when the identifier updated this step"),
+    Field("A{k}", "num", "Re of the plant's response at omega[k], clamped, as designed with"),
+    Field("B{k}", "num", "Im of the plant's response at omega[k], clamped, as designed with"),
+    Field("Af{k}", "num", "Re at omega[k], the identifier's own (eq. 3.30)"),
+    Field("Bf{k}", "num", "Im at omega[k], the identifier's own (eq. 3.30)"),
+    Field("c{k}", "num", "the identifier's cosine coefficient ζ at omega[k]"),
+    Field("d{k}", "num", "the identifier's sine coefficient ζ at omega[k]"))
 
 _LISTS = ("plant_num", "plant_den", "desired_num", "desired_den", "omega")
 _BOUNDS = ("A_min", "A_max", "B_min", "B_max")

@@ -37,6 +37,17 @@ from services.algorithms.design.lagrange import (
     design_from_params,
 )
 from services.algorithms.shapes import ControllerBase
+from services.core.topics import Field
+
+# what the state message carries besides controller/*/state's own fields (docs/topics.md);
+# counts are sent as floats
+FIELDS: tuple[Field, ...] = (
+    Field("e", "num", "V, r - y"), Field("ym", "num", "V, the desired model's output"),
+    Field("u_own", "num", "V, the law's u before the handover offset"),
+    Field("offset", "num", "V, the decaying handover offset added to u_own"),
+    Field("saturated", "num", "1.0 when the limits cut u this step"),
+    Field("sat_count", "num", "steps the limits cut u, so far"),
+    Field("dc_gain", "num", "V/V, the sum of the law's taps"))
 
 _LISTS = ("plant_num", "plant_den", "desired_num", "desired_den", "omega")
 

@@ -23,6 +23,13 @@ from typing import Any
 
 from services.algorithms.discretize import zoh_first_order
 from services.algorithms.shapes import ControllerBase
+from services.core.topics import Field
+
+# what the state message carries besides controller/*/state's own fields (docs/topics.md)
+FIELDS: tuple[Field, ...] = (
+    Field("theta1", "num", "feedforward gain θ1 (V/V)"), Field("theta2", "num", "feedback gain θ2 (V/V)"),
+    Field("ym", "num", "V, the reference model's output"), Field("e", "num", "V, y - ym"),
+    Field("clamps", "int", "times a θ was projected onto its bounds, so far"))
 
 
 @dataclass(frozen=True, slots=True)

@@ -11,6 +11,10 @@ from dataclasses import dataclass
 from typing import Any
 
 from services.algorithms.shapes import ControllerBase
+from services.core.topics import Field
+
+# what the state message carries besides controller/*/state's own fields (docs/topics.md)
+FIELDS: tuple[Field, ...] = (Field("e", "num", "V, r - y"),)
 
 
 @dataclass(frozen=True, slots=True)

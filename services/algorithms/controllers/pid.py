@@ -15,6 +15,14 @@ import math
 from dataclasses import dataclass
 
 from services.algorithms.shapes import ControllerBase
+from services.core.topics import Field
+
+# what the state messages carry besides controller/*/state's own fields (docs/topics.md)
+_E = Field("e", "num", "V, r - y")
+_SAT = (Field("saturated", "int", "1 when the limits cut u this step"),
+        Field("sat_count", "int", "steps the limits cut u, so far"))
+P_FIELDS: tuple[Field, ...] = (_E, *_SAT, Field("dc_gain", "num", "V/V, the closed loop's static gain"))
+PI_FIELDS: tuple[Field, ...] = (_E, Field("i", "num", "V, the integral term"), *_SAT)
 
 
 def _check_limits(u_min: float | None, u_max: float | None) -> None:

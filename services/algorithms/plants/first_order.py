@@ -23,6 +23,13 @@ import numpy as np
 
 from services.algorithms.discretize import zoh_first_order, zoh_first_order_scipy
 from services.algorithms.shapes import Params
+from services.core.topics import Field
+
+# what plant/truth carries besides its own fields (docs/topics.md)
+FIELDS: tuple[Field, ...] = (
+    Field("a", "num", "1/s, the pole at the present operating point"),
+    Field("b", "num", "1/s, the input gain there"), Field("load", "num", "V, the output disturbance"),
+    Field("static_gain", "num", "V/V, b/a (inf when a = 0)"))
 
 
 @dataclass(frozen=True, slots=True)

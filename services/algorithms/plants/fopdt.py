@@ -27,6 +27,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from services.algorithms.shapes import Params
+from services.core.topics import Field
+
+# what plant/truth carries besides its own fields (docs/topics.md)
+FIELDS: tuple[Field, ...] = (
+    Field("K", "num", "V/V, the static gain"), Field("T", "num", "s, the time constant"),
+    Field("tau", "num", "s, the dead time"), Field("load", "num", "V, the output disturbance"),
+    Field("static_gain", "num", "V/V, K"))
 
 
 def split_delay(tau: float, ts: float) -> tuple[int, float]:

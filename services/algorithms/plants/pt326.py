@@ -41,6 +41,14 @@ from scipy.optimize import brentq
 
 from services.algorithms.plants.fopdt import fopdt_coefficients
 from services.algorithms.shapes import Params
+from services.core.topics import Field
+
+# what plant/truth carries besides its own fields (docs/topics.md)
+FIELDS: tuple[Field, ...] = (
+    Field("throttle", "num", "degrees"), Field("flow", "num", "the air flow at that throttle"),
+    Field("K", "num", "V/V, the gain at the present operating point"), Field("T", "num", "s, time constant"),
+    Field("tau", "num", "s, dead time"), Field("static_gain", "num", "V/V, K"),
+    Field("temperature", "num", "°C"), Field("u_eq", "num", "V, the heater command holding it"))
 
 U_MAX = 10.0  # V, heater command range 0..U_MAX (thyristor input)
 Y_SPAN = 10.0  # V, bridge amplifier output between sensor_zero and sensor_full

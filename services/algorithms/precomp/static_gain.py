@@ -28,6 +28,16 @@ import math
 from dataclasses import dataclass, replace
 
 from services.algorithms.shapes import Params
+from services.core.topics import Field
+
+# what the state message carries besides precomp/*/state's own fields (docs/topics.md)
+FIELDS: tuple[Field, ...] = (
+    Field("bhat", "num", "V/V, the estimate b̂ of the loop's static gain"),
+    Field("yhat", "num", "V, b̂ times the regressor"), Field("e", "num", "V, yhat - y"),
+    Field("regressor", "num", "V, the rf of m samples ago"),
+    Field("clamped", "int", "1 when b̂ was cut at a bound this step"),
+    Field("bound", "int", "-1 cut at bmin, +1 at bmax, 0 inside"),
+    Field("clamp_count", "int", "steps b̂ was cut, so far"))
 
 
 @dataclass(frozen=True, slots=True)
