@@ -4,7 +4,9 @@ docs/topics.md all come from here (tests/test_topics.py keeps the doc and the pa
 A topic is a key under ``adaptlab/<loop>/`` (``*`` stands for a controller's or precompensator's
 name). ``fields`` are required; ``optional`` may be present; an ``open`` topic also carries fields
 that depend on the algorithm (a controller's internals, a plant's true parameters), which the
-algorithms declare themselves (``OUTPUTS``, services/algorithms/registry.py).
+algorithms declare themselves (``FIELDS`` beside each algorithm, exposed by
+services/algorithms/registry.py): given them (the logger knows which algorithm publishes on a
+key), ``json_schema`` lists those as required too.
 """
 
 from __future__ import annotations
@@ -124,17 +126,18 @@ def topic_of(rest: str) -> Topic | None:
 _JSON = {"int": "integer", "num": "number", "str": "string", "bool": "boolean"}
 
 
-def json_schema(rest: str, first: dict[str, Any]) -> dict[str, Any]:
+def json_schema(rest: str, first: dict[str, Any], declared: tuple[Field, ...] = ()) -> dict[str, Any]:
     """The MCAP channel schema of a key: its declared fields (``required`` ones listed), numbers
-    nullable (JSON has no NaN: non-finite values are written as null), and for an open topic or an
-    undeclared key the other fields of its first message."""
+    nullable (JSON has no NaN: non-finite values are written as null), for an open topic the
+    fields ``declared`` by the algorithm that publishes on it (required as well), and the other
+    fields of its first message (typed as they come: an unknown algorithm's, an undeclared key's)."""
     t = topic_of(rest)
     props: dict[str, Any] = {}
     required: list[str] = []
-    if t is not None:
-        for f in t.fields + t.optional:
-            props[f.name] = _prop(f.kind, f.doc)
-        required = [f.name for f in t.fields]
+    own = (t.fields + t.optional) if t is not None else ()
+    for f in own + declared:
+        props[f.name] = _prop(f.kind, f.doc)
+    required = list(dict.fromkeys(f.name for f in (t.fields if t is not None else ()) + declared))
     for name, v in first.items():
         if str(name) not in props:
             props[str(name)] = _prop(t.extra if t is not None and t.extra else _kind_of(v), "")

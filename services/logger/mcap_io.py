@@ -3,10 +3,12 @@
 Encoding contract (what readers of our files can rely on):
 
 * every channel has ``message_encoding="json"`` and a ``jsonschema`` schema: the topic's
-  declared fields (services/core/topics.py, ``required`` listed, numbers nullable) plus, for
-  topics open to algorithm-specific fields, those of its first message (at most
-  ``SCHEMA_FIELDS`` of them); messages are written whatever their fields (the schema describes,
-  it does not filter); channels whose schemas are the same bytes share one schema record;
+  declared fields (services/core/topics.py, ``required`` listed, numbers nullable); for a topic
+  open to algorithm-specific fields, the fields its algorithm declares (required too) when the
+  writer was told which algorithm publishes on the key (``publishers``: the logger and
+  ``simulate`` know the experiment), and the other fields of its first message as they come (at
+  most ``SCHEMA_FIELDS`` of them); messages are written whatever their fields (the schema
+  describes, it does not filter); channels whose schemas are the same bytes share one schema record;
 * JSON has no NaN/Infinity, so non-finite floats (anywhere, also nested) are written as
   ``null`` and read back as ``None`` (``topic_arrays`` turns them into ``nan``);
 * ints are exact JSON integers in the range msgpack carries (int64 and uint64; beyond 2^53 a
@@ -41,6 +43,7 @@ from mcap.records import Channel, Footer, Message
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
+from services.algorithms.registry import Entry
 from services.core.errors import NotALog
 from services.core.keys import MAX_TICK
 from services.core.topics import json_schema, topic_of
@@ -180,10 +183,11 @@ def _real(v: Any) -> bool:
     return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
 
 
-def schema_of(key: str, msg: Mapping[str, Any]) -> tuple[str, bytes]:
-    """(name, data) of the JSON schema of channel ``key`` whose first message is ``msg``: the
-    name is the declared topic (``adaptlab/controller/*/state``), so channels of one shape have
-    the same bytes and share one schema record."""
+def schema_of(key: str, msg: Mapping[str, Any], publisher: Entry | None = None) -> tuple[str, bytes]:
+    """(name, data) of the JSON schema of channel ``key`` whose first message is ``msg`` and whose
+    open fields ``publisher`` (the algorithm's registry entry, if known) declares: the name is
+    the declared topic (``adaptlab/controller/*/state``), so channels of one shape have the same
+    bytes and share one schema record."""
     parts = key.split("/", 2)
     rest = parts[2] if len(parts) == 3 and parts[0] == "adaptlab" else key
     first = {_key(k): v for k, v in islice(msg.items(), SCHEMA_FIELDS)
@@ -191,7 +195,8 @@ def schema_of(key: str, msg: Mapping[str, Any]) -> tuple[str, bytes]:
     t = topic_of(rest)
     name = (f"adaptlab/{t.key}" if t is not None else
             key.split("/", 1)[0] if key.startswith(("_malformed/", "_oversize/")) else "adaptlab/undeclared")
-    return name, json.dumps(json_schema(rest, first), separators=(",", ":")).encode()
+    declared = () if publisher is None else publisher.fields_of(publisher.bands_in(msg))
+    return name, json.dumps(json_schema(rest, first, declared), separators=(",", ":")).encode()
 
 
 class McapLog:
@@ -200,10 +205,14 @@ class McapLog:
     With ``flush_s``, a thread closes the open chunk and flushes the file at least that often
     while messages come, so a process killed without warning loses at most the last ``flush_s``
     seconds of what it was given (the file then lacks its summary: ``scan_mcap``, ``recover``).
+    ``publishers`` (key -> registry entry, ``registry.publishers(exp)``) types the open fields of
+    those keys' schemas.
     """
 
-    def __init__(self, path: str | Path, *, chunk_size: int = 1 << 20, flush_s: float | None = None) -> None:
+    def __init__(self, path: str | Path, *, chunk_size: int = 1 << 20, flush_s: float | None = None,
+                 publishers: Mapping[str, Entry] | None = None) -> None:
         self.path = Path(path)
+        self.publishers = dict(publishers or {})
         self._file = open(self.path, "wb")  # noqa: SIM115 - closed in close()
         self._writer = Writer(self._file, chunk_size=chunk_size, compression=COMPRESSION)
         self._writer.start(profile=_PROFILE, library=LIBRARY)
@@ -234,7 +243,7 @@ class McapLog:
     def _channel(self, key: str, msg: Mapping[str, Any]) -> int:
         if len(self._channels) >= MAX_CHANNELS:
             raise Unloggable("too_many_keys", f"MCAP holds at most {MAX_CHANNELS} channels")
-        name, schema = schema_of(key, msg)
+        name, schema = schema_of(key, msg, self.publishers.get(key))
         sid = self._schemas.get((name, schema))
         if sid is None:
             sid = self._writer.register_schema(name=name, encoding="jsonschema", data=schema)

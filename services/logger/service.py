@@ -27,6 +27,7 @@ from typing import Any
 import msgpack
 import zenoh
 
+from services.algorithms.registry import publishers
 from services.core import bus, codec
 from services.core.experiment import Experiment
 from services.core.keys import MAX_TICK, WRITTEN_EVERY, Keys, is_per_tick, run_tick_limit
@@ -139,7 +140,7 @@ class LoggerService:
         self.exp = exp
         self.out = out
         out.parent.mkdir(parents=True, exist_ok=True)
-        self.mcap = McapLog(out, flush_s=FLUSH_S)
+        self.mcap = McapLog(out, flush_s=FLUSH_S, publishers=publishers(exp))
         # log_time = the loop's time (a 60 s run spans 60 s in a viewer); publish_time = wall clock
         self.clock = LoopTime(time.time_ns(), exp.ts, exp.duration + 3600.0)
         self.max_keys = max_keys(exp, args)

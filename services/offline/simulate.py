@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from services.algorithms.precomp.transitions import Ramp, ramp_ticks, setpoint
-from services.algorithms.registry import build_controller, build_plant, build_precomp
+from services.algorithms.registry import build_controller, build_plant, build_precomp, publishers
 from services.core import messages
 from services.core.arbiter import ACTUATOR_KEYS, Actuator, shadow_step, take_over
 from services.core.experiment import Experiment
@@ -207,7 +207,7 @@ def simulate_to_mcap(exp: Experiment, out: Path, progress: Callable[[int, int], 
 
     out.parent.mkdir(parents=True, exist_ok=True)
     clock = LoopTime(time.time_ns(), exp.ts, exp.duration + 3600.0)
-    with McapLog(out) as m:
+    with McapLog(out, publishers=publishers(exp)) as m:
 
         def log(key: str, msg: dict[str, Any]) -> None:
             m.write(key, msg, clock.of(msg))
