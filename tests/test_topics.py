@@ -8,6 +8,7 @@ import signal
 import subprocess
 from pathlib import Path
 
+import jsonschema
 import msgpack
 import pytest
 from conftest import EXPERIMENTS, adaptlab, client_session, spawn, wait_until
@@ -16,7 +17,7 @@ from mcap.reader import make_reader
 from services.algorithms import registry
 from services.core import messages
 from services.core.experiment import load
-from services.core.topics import BY_KEY, topic_of
+from services.core.topics import BY_KEY, Field, topic_of
 from services.offline import topics_doc
 from services.offline.simulate import simulate_to_mcap
 from services.offline.summary import summarize
@@ -32,16 +33,40 @@ def test_the_docs_tables_are_the_code() -> None:
     assert topics_doc.render(text) == text, "run: python -m services.offline.topics_doc"
 
 
+def _of_kind(v: object, kind: str) -> bool:
+    """Whether ``v`` is a value of a declared kind (services/core/topics.py)."""
+    if kind == "bool":
+        return isinstance(v, bool)
+    if isinstance(v, bool):
+        return False
+    return isinstance(v, {"int": int, "num": int | float, "str": str}[kind])
+
+
+def _assert_publishes(out: dict[str, object], declared: tuple[Field, ...], what: str) -> None:
+    """``out`` has exactly the ``declared`` fields, each a value of its kind."""
+    assert set(out) == {f.name for f in declared}, what
+    wrong = {f.name: (f.kind, type(out[f.name]).__name__) for f in declared
+             if not _of_kind(out[f.name], f.kind)}
+    assert not wrong, (what, wrong)
+
+
 @pytest.mark.parametrize("entry", list(registry.CONTROLLERS), ids=lambda e: "/".join(e))
 def test_every_controller_publishes_what_it_declares(entry: tuple[str, str]) -> None:
+    """step and standby_step both publish exactly the declared fields (the state topic's own that
+    an algorithm computes, then its own), each of its declared kind."""
     e = registry.CONTROLLERS[entry]
     c = e.build(0.25, PARAMS.get(entry[0], {}))
     st = c.initial_state()
+    own = tuple(f for f in BY_KEY["controller/*/state"].fields
+                if f.name not in ("k", "t", "active", "rf_used"))
+    bands = len(PARAMS.get(entry[0], {}).get("omega", []))
     for active in (True, False):  # standby publishes the same fields
-        _, out = (c.step if active else c.standby_step)(st, 1.0, 0.25)
-        declared = {f.name for f in BY_KEY["controller/*/state"].fields} - {"k", "t", "active", "rf_used"}
-        bands = len(PARAMS.get(entry[0], {}).get("omega", []))
-        assert set(out) == declared | e.fields_for(bands)
+        s2, out = (c.step if active else c.standby_step)(st, 1.0, 0.25)
+        _assert_publishes(out, own + e.fields_of(bands), f"{entry} active={active}")
+        _, out = (c.step if active else c.standby_step)(s2, 0.5, 0.75)  # a later step too
+        _assert_publishes(out, own + e.fields_of(bands), f"{entry} active={active}, 2nd step")
+    if any("{k}" in f.name for f in e.fields):
+        assert e.bands_in(out) == bands
 
 
 @pytest.mark.parametrize("entry", list(registry.CONTROLLERS), ids=lambda e: "/".join(e))
@@ -83,15 +108,18 @@ def test_params_has_one_body() -> None:
 def test_every_precompensator_publishes_what_it_declares(arith: str) -> None:
     e = registry.PRECOMPS[arith]
     p = e.build(0.05, {})
-    _, out = p.step(p.initial_state(), 1.0, 0.5)
-    assert set(out) == {"rf"} | e.fields_for()
+    own = tuple(f for f in BY_KEY["precomp/*/state"].fields if f.name not in ("k", "t"))
+    st, out = p.step(p.initial_state(), 1.0, 0.5)
+    _assert_publishes(out, own + e.fields_of(), arith)
+    _, out = p.step(st, 2.0, 0.25)
+    _assert_publishes(out, own + e.fields_of(), f"{arith}, 2nd step")
 
 
 @pytest.mark.parametrize("model", list(registry.PLANTS))
 def test_every_plant_tells_the_truth_it_declares(model: str) -> None:
     e = registry.PLANTS[model]
     p = e.build(0.25, {})
-    assert set(p.truth(p.initial_state())) == e.fields_for()
+    _assert_publishes(p.truth(p.initial_state()), e.fields_of(), model)
 
 
 def test_the_payload_builders_match_the_closed_topics() -> None:
@@ -119,7 +147,8 @@ def test_mcap_schemas_list_required_fields_and_nullable_numbers(tmp_path: Path) 
             rest = channel.topic.split("/", 2)[2]
             t = topic_of(rest)
             assert t is not None, channel.topic
-            assert sch["required"] == [fd.name for fd in t.fields]
+            own = [fd.name for fd in t.fields]  # then, on an open topic, the algorithm's (below)
+            assert sch["required"][:len(own)] == own and (t.open or sch["required"] == own)
             msg = json.loads(message.data)
             assert set(sch["required"]) <= set(msg), channel.topic
             for name, prop in sch["properties"].items():
@@ -127,6 +156,60 @@ def test_mcap_schemas_list_required_fields_and_nullable_numbers(tmp_path: Path) 
                     assert "number" in prop["type"] and "null" in prop["type"], (channel.topic, name)
             seen.add(t.key)
     assert {"plant/y", "plant/u", "reference/r", "controller/*/state", "run/status"} <= seen
+
+
+@pytest.mark.parametrize(("name", "duration"), [
+    ("mrac_demo", 2.0), ("mrac_c31", 0.05), ("lagrange_2_3_5", 2.0), ("afrc_pt326_throttle", 4.0),
+    ("precomp_sim", 2.0), ("precomp_hc11", 2.0), ("pt326_static_gain", 2.0)])
+def test_mcap_schemas_require_the_algorithms_fields(tmp_path: Path, name: str, duration: float) -> None:
+    """A `simulate` log: the channel of each key an algorithm of the experiment publishes on
+    requires the topic's fields and the algorithm's declared ones, typed as declared; every
+    message validates against its channel's schema (the jsonschema package, not our code)."""
+    exp = load(EXPERIMENTS / f"{name}.toml", {"loop.duration": duration})
+    out = tmp_path / f"{name}.mcap"
+    simulate_to_mcap(exp, out)
+    pubs = registry.publishers(exp)
+    assert pubs  # the experiment's algorithms are all registered
+    checked: set[str] = set()
+    validators: dict[int, jsonschema.Draft202012Validator] = {}
+    n = 0
+    with out.open("rb") as f:
+        for schema, channel, message in make_reader(f).iter_messages():
+            sch = json.loads(schema.data)
+            if schema.id not in validators:
+                jsonschema.Draft202012Validator.check_schema(sch)
+                validators[schema.id] = jsonschema.Draft202012Validator(sch)
+            msg = json.loads(message.data)
+            validators[schema.id].validate(msg)  # raises with the field and the message
+            n += 1
+            entry = pubs.get(channel.topic)
+            if entry is None or channel.topic in checked:
+                continue
+            checked.add(channel.topic)
+            t = topic_of(channel.topic.split("/", 2)[2])
+            assert t is not None
+            declared = entry.fields_of(entry.bands_in(msg))
+            assert sch["required"] == [fd.name for fd in t.fields + declared], channel.topic
+            for fd in declared:
+                want = {"int": "integer", "num": ["number", "null"], "str": "string"}[fd.kind]
+                assert sch["properties"][fd.name]["type"] == want, (channel.topic, fd.name)
+                assert sch["properties"][fd.name]["description"] == fd.doc
+    assert n > 0
+    assert checked == set(pubs), set(pubs) - checked  # every controller, precompensator, the plant
+
+
+def test_an_unknown_publisher_keeps_the_guessed_schema() -> None:
+    """A state key of a controller the writer was not told about: its open fields come from the
+    first message, none of them required (the logger only requires what it knows)."""
+    from services.logger.mcap_io import schema_of
+
+    first = {"k": 0, "t": 0.0, "u": 1.0, "active": 1, "rf_used": 0, "theta1": 0.5, "clamps": 0}
+    _, guessed = schema_of("adaptlab/l/controller/x/state", first)
+    sch = json.loads(guessed)
+    assert sch["required"] == ["k", "t", "u", "active", "rf_used"]
+    assert sch["properties"]["clamps"] == {"type": "integer"}
+    _, known = schema_of("adaptlab/l/controller/x/state", first, registry.CONTROLLERS[("mrac", "float64")])
+    assert json.loads(known)["required"] == sch["required"] + ["theta1", "theta2", "ym", "e", "clamps"]
 
 
 @pytest.mark.bus
