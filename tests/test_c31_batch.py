@@ -98,7 +98,7 @@ def test_a_non_finite_adc_value_leaves_the_c_loop_to_the_step_path() -> None:
     plant = build_plant(exp.plant_model, exp.ts, exp.plant_params)
     ctrl = build_controller(spec.algorithm, exp.ts, spec.params, spec.arith)
     r = exp.reference_signal().series(exp.ticks)
-    assert ctrl._kernel().run(plant.phi, plant.gam, r, units_per_volt=ctrl.units_per_volt, y0=plant.y0,
+    assert ctrl.kernel().run(plant.phi, plant.gam, r, units_per_volt=ctrl.units_per_volt, y0=plant.y0,
                               bound=math.inf) is None
     with pytest.raises(OverflowError):
         _step_path(exp, math.inf)

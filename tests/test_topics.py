@@ -16,7 +16,7 @@ from mcap.reader import make_reader
 
 from services.algorithms import registry
 from services.core import messages
-from services.core.experiment import load
+from services.core.experiment import load, publishers
 from services.core.topics import BY_KEY, Field, topic_of
 from services.offline import topics_doc
 from services.offline.simulate import simulate_to_mcap
@@ -168,7 +168,7 @@ def test_mcap_schemas_require_the_algorithms_fields(tmp_path: Path, name: str, d
     exp = load(EXPERIMENTS / f"{name}.toml", {"loop.duration": duration})
     out = tmp_path / f"{name}.mcap"
     simulate_to_mcap(exp, out)
-    pubs = registry.publishers(exp)
+    pubs = publishers(exp)
     assert pubs  # the experiment's algorithms are all registered
     checked: set[str] = set()
     validators: dict[int, jsonschema.Draft202012Validator] = {}

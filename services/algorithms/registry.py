@@ -14,12 +14,9 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from functools import cache
 from importlib import import_module
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
-from services.core.topics import Field
-
-if TYPE_CHECKING:
-    from services.core.experiment import Experiment
+from services.algorithms.shapes import Field
 
 Builder = Callable[[float, dict[str, Any]], Any]  # (ts, params) -> algorithm object
 
@@ -238,22 +235,6 @@ def emulated_paths() -> list[str]:
     """What ``compare`` can compare: algorithm/arith pairs with a twin."""
     return ([f"{a}/{m}" for (a, m), e in CONTROLLERS.items() if e.twin]
             + [f"precomp/{m}" for m, e in PRECOMPS.items() if e.twin])
-
-
-def publishers(exp: Experiment) -> dict[str, Entry]:
-    """Key -> the entry of the algorithm that publishes its open fields in ``exp``: every
-    controller's ``controller/<name>/state``, the precompensator's ``precomp/<name>/state`` (when
-    there is one), the plant model's ``plant/truth``; names the registry does not know are left out."""
-    from services.core.keys import Keys
-
-    keys = Keys(exp.loop)
-    out = {keys.state(c.name): CONTROLLERS[(c.algorithm, c.arith)] for c in exp.controllers
-           if (c.algorithm, c.arith) in CONTROLLERS}
-    if exp.precomp is not None and exp.precomp.arith in PRECOMPS:
-        out[keys.precomp_state(exp.precomp.name)] = PRECOMPS[exp.precomp.arith]
-    if exp.plant_model in PLANTS:
-        out[keys.truth] = PLANTS[exp.plant_model]
-    return out
 
 
 def markdown_fields() -> str:

@@ -9,8 +9,18 @@ to a simulation. They are found by name through services/algorithms/registry.py.
 from __future__ import annotations
 
 import math
-from dataclasses import fields, replace
+from dataclasses import dataclass, fields, replace
 from typing import Any, Protocol
+
+
+@dataclass(frozen=True)
+class Field:
+    """One field of a published message: its name, kind ("int" (not bool), "num" (finite int or
+    float), "str", "bool") and unit or meaning. Algorithms declare theirs with it (``FIELDS``);
+    services/core/topics.py declares every topic's with it."""
+    name: str
+    kind: str
+    doc: str = ""
 
 
 class PlantModel(Protocol):

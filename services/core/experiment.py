@@ -14,13 +14,17 @@ import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from services.algorithms.precomp.transitions import RAMP_S
 from services.algorithms.references.signals import Reference
 from services.core import supervision
 from services.core.arbiter import ACTUATOR_KEYS, Actuator
+from services.core.keys import Keys
 from services.core.supervision import Supervision
+
+if TYPE_CHECKING:
+    from services.algorithms.registry import Entry
 
 
 class ExperimentError(ValueError):
@@ -528,3 +532,19 @@ def load(path: str | Path, overrides: dict[str, Any] | None = None) -> Experimen
     except OSError as exc:
         raise ExperimentError(f"{p}: cannot read: {exc.strerror}") from None
     return loads(text, p, overrides)
+
+
+def publishers(exp: Experiment) -> dict[str, Entry]:
+    """Key -> the entry of the algorithm that publishes its open fields in ``exp``: every
+    controller's ``controller/<name>/state``, the precompensator's ``precomp/<name>/state`` (when
+    there is one), the plant model's ``plant/truth``; names the registry does not know are left out."""
+    from services.algorithms.registry import CONTROLLERS, PLANTS, PRECOMPS
+
+    keys = Keys(exp.loop)
+    out = {keys.state(c.name): CONTROLLERS[(c.algorithm, c.arith)] for c in exp.controllers
+           if (c.algorithm, c.arith) in CONTROLLERS}
+    if exp.precomp is not None and exp.precomp.arith in PRECOMPS:
+        out[keys.precomp_state(exp.precomp.name)] = PRECOMPS[exp.precomp.arith]
+    if exp.plant_model in PLANTS:
+        out[keys.truth] = PLANTS[exp.plant_model]
+    return out

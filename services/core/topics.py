@@ -14,14 +14,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+from services.algorithms.shapes import Field
+
 # field kinds: "int" (not bool), "num" (finite int or float), "str", "bool"
-
-
-@dataclass(frozen=True)
-class Field:
-    name: str
-    kind: str
-    doc: str = ""
 
 
 @dataclass(frozen=True)

@@ -205,7 +205,7 @@ class McapLog:
     With ``flush_s``, a thread closes the open chunk and flushes the file at least that often
     while messages come, so a process killed without warning loses at most the last ``flush_s``
     seconds of what it was given (the file then lacks its summary: ``scan_mcap``, ``recover``).
-    ``publishers`` (key -> registry entry, ``registry.publishers(exp)``) types the open fields of
+    ``publishers`` (key -> registry entry, ``experiment.publishers(exp)``) types the open fields of
     those keys' schemas.
     """
 

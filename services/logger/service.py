@@ -27,9 +27,8 @@ from typing import Any
 import msgpack
 import zenoh
 
-from services.algorithms.registry import publishers
 from services.core import bus, codec
-from services.core.experiment import Experiment
+from services.core.experiment import Experiment, publishers
 from services.core.keys import MAX_TICK, WRITTEN_EVERY, Keys, is_per_tick, run_tick_limit
 from services.core.runtime import Stop, declare_alive, setup_logging
 from services.core.topics import TOPICS

@@ -19,10 +19,10 @@ from typing import Any
 import numpy as np
 
 from services.algorithms.precomp.transitions import Ramp, ramp_ticks, setpoint
-from services.algorithms.registry import build_controller, build_plant, build_precomp, publishers
+from services.algorithms.registry import build_controller, build_plant, build_precomp
 from services.core import messages
 from services.core.arbiter import ACTUATOR_KEYS, Actuator, shadow_step, take_over
-from services.core.experiment import Experiment
+from services.core.experiment import Experiment, publishers
 from services.core.keys import Keys
 
 
@@ -207,7 +207,7 @@ def _batch_c31(exp: Experiment, bound: float | None) -> SimResult | None:
         return None
     r = exp.reference_signal().series(exp.ticks)
     k = ctrl.units_per_volt
-    o = ctrl._kernel().run(plant.phi, plant.gam, r, units_per_volt=k, y0=plant.y0,
+    o = ctrl.kernel().run(plant.phi, plant.gam, r, units_per_volt=k, y0=plant.y0,
                            load=plant.load, bound=bound)
     if o is None:
         return None

@@ -20,7 +20,7 @@ from typing import Any
 
 from services.algorithms.chips.c31_mrac_f64 import INT32, ListingConstants
 from services.algorithms.controllers.mrac import FIELDS as MRAC_FIELDS
-from services.core.topics import Field
+from services.algorithms.shapes import Field
 from services.kernels import c31
 from services.kernels._ckernels import ffi, lib
 
@@ -48,9 +48,9 @@ class C31MracController(ListingConstants):
     def __post_init__(self) -> None:
         if self.units_per_volt <= 0:
             raise ValueError(f"units_per_volt: expected a positive number, got {self.units_per_volt}")
-        self._kernel()  # validates the constants (finite) once
+        self.kernel()  # validates the constants (finite) once
 
-    def _kernel(self) -> c31.C31Mrac:
+    def kernel(self) -> c31.C31Mrac:
         return c31.C31Mrac(c31.C31MracParams(
             gama=self.gama, ent=self.units_per_volt, const1=self.const1, const2=self.const2,
             cam1=self.cam1, cam2=self.cam2, adc_scale=self.adc_scale, data_wait=self.data_wait,
@@ -58,7 +58,7 @@ class C31MracController(ListingConstants):
             period_s=self.ts))
 
     def initial_state(self) -> bytes:
-        return self._kernel().snapshot()
+        return self.kernel().snapshot()
 
     def step(self, state: bytes, r: float, y: float) -> tuple[bytes, dict[str, Any]]:
         m = ffi.new("c31_mrac *")

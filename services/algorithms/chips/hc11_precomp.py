@@ -37,8 +37,7 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from services.algorithms.shapes import Params
-from services.core.topics import Field
+from services.algorithms.shapes import Field, Params
 from services.kernels import hc11
 from services.kernels._ckernels import ffi, lib
 

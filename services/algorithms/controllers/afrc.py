@@ -64,8 +64,7 @@ from services.algorithms.identification.frequency import (
     IdentifierState,
     interpolation_taps,
 )
-from services.algorithms.shapes import ControllerBase
-from services.core.topics import Field
+from services.algorithms.shapes import ControllerBase, Field
 
 # what the state message carries besides controller/*/state's own fields (docs/topics.md):
 # Lagrange's, then the adaptation's; "{k}" is one field per band k = 0..L; counts are floats

@@ -36,8 +36,7 @@ from services.algorithms.design.lagrange import (
     LagrangeDesign,
     design_from_params,
 )
-from services.algorithms.shapes import ControllerBase
-from services.core.topics import Field
+from services.algorithms.shapes import ControllerBase, Field
 
 # what the state message carries besides controller/*/state's own fields (docs/topics.md);
 # counts are sent as floats

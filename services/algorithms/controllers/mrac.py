@@ -22,8 +22,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 from services.algorithms.discretize import zoh_first_order
-from services.algorithms.shapes import ControllerBase
-from services.core.topics import Field
+from services.algorithms.shapes import ControllerBase, Field
 
 # what the state message carries besides controller/*/state's own fields (docs/topics.md)
 FIELDS: tuple[Field, ...] = (

@@ -10,8 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from services.algorithms.shapes import ControllerBase
-from services.core.topics import Field
+from services.algorithms.shapes import ControllerBase, Field
 
 # what the state message carries besides controller/*/state's own fields (docs/topics.md)
 FIELDS: tuple[Field, ...] = (Field("e", "num", "V, r - y"),)

@@ -14,8 +14,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from services.algorithms.shapes import ControllerBase
-from services.core.topics import Field
+from services.algorithms.shapes import ControllerBase, Field
 
 # what the state messages carry besides controller/*/state's own fields (docs/topics.md)
 _E = Field("e", "num", "V, r - y")

@@ -26,8 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from services.algorithms.shapes import Params
-from services.core.topics import Field
+from services.algorithms.shapes import Field, Params
 
 # what plant/truth carries besides its own fields (docs/topics.md)
 FIELDS: tuple[Field, ...] = (

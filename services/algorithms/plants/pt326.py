@@ -40,8 +40,7 @@ import numpy as np
 from scipy.optimize import brentq
 
 from services.algorithms.plants.fopdt import fopdt_coefficients
-from services.algorithms.shapes import Params
-from services.core.topics import Field
+from services.algorithms.shapes import Field, Params
 
 # what plant/truth carries besides its own fields (docs/topics.md)
 FIELDS: tuple[Field, ...] = (

@@ -27,8 +27,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
-from services.algorithms.shapes import Params
-from services.core.topics import Field
+from services.algorithms.shapes import Field, Params
 
 # what the state message carries besides precomp/*/state's own fields (docs/topics.md)
 FIELDS: tuple[Field, ...] = (
