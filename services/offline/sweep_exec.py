@@ -77,7 +77,9 @@ def executor_for(workers: int, dask: str | None) -> Iterator[tuple[Executor | No
         from distributed import Client
 
         try:
-            client = Client(dask, timeout="20s")
+            # how long it tries: Dask's distributed.comm.timeouts.connect (30 s unless configured,
+            # e.g. DASK_DISTRIBUTED__COMM__TIMEOUTS__CONNECT=5s; docs/sweeps.md)
+            client = Client(dask)
         except OSError as exc:
             raise SpaceError(f"--dask {dask}: cannot reach the scheduler: {exc}") from None
         try:
