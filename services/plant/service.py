@@ -122,7 +122,7 @@ class PlantService:
                                                              history=True)
         # the logger's receipts (logger/written): lockstep keeps at most LOG_WINDOW ticks ahead
         # of what is in the file
-        self.k_now = 0  # the tick being made: a receipt of it or later is forged
+        self.last_applied = -1  # a receipt of a later tick is forged (it cannot be written yet)
         self.written = -1
         self.written_ev = threading.Event()
         self.log_waits = 0
@@ -199,9 +199,10 @@ class PlantService:
         except codec.Reject as r:
             self.rejects.add(self.keys.written, r.reason, str(r))
             return
-        if not 0 <= msg["k"] < self.k_now:  # not applied yet, so not written
-            self.rejects.add(self.keys.written, "future_tick" if msg["k"] > 0 else "negative_tick",
-                             f"got {msg['k']}, at {self.k_now}")
+        last = self.last_applied
+        if not 0 <= msg["k"] <= last:  # not applied yet, so not written
+            self.rejects.add(self.keys.written, "future_tick" if msg["k"] > last else "negative_tick",
+                             f"got {msg['k']}, last applied {last}")
         elif msg["k"] > self.written:
             self.written = msg["k"]
             self.written_ev.set()
@@ -368,7 +369,6 @@ class PlantService:
         t_start = time.monotonic()  # the plant's own timing of the run (bench/loop_rate.py)
         try:
             for k in range(n):
-                self.k_now = k
                 if resender is not None and self.args.wait_logger:
                     if not self.loggers:
                         self._wait_logger(k)
@@ -407,6 +407,7 @@ class PlantService:
                 u, cut = self.actuator.apply(u)
                 self.saturated += cut
                 self.u_hold = u
+                self.last_applied = k  # before the put: the logger's receipt of k may come at once
                 self.pub_applied.put(codec.encode(messages.applied_msg(k, t, u, self.owner or "")))
                 state = self.model.step(state, u, k)
                 if time.monotonic() > next_progress:
@@ -415,7 +416,6 @@ class PlantService:
                     self._publish_side(k, pacer)
             k = n
             wall = time.monotonic() - t_start
-            self.k_now = n
             if self.sub_written is not None and n and not self._wait_receipt(n - 1, FINAL_RECEIPT_S):
                 self.log.warning("done, but the logger has written plant/applied only up to tick %d "
                                  "of %d", self.written, n - 1)
