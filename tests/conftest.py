@@ -161,6 +161,41 @@ def wait_past_tick(session, loop_root: str, k: int, timeout: float) -> None:
         sub.undeclare()
 
 
+def wait_for_message(session, key: str, pred, timeout: float) -> dict:
+    """Block until a message on ``key`` (msgpack map) satisfies ``pred``; returns the first."""
+    import threading
+
+    import msgpack
+
+    got: list[dict] = []
+    seen = threading.Event()
+
+    def on_msg(sample) -> None:
+        msg = msgpack.unpackb(sample.payload.to_bytes())
+        if isinstance(msg, dict) and not seen.is_set() and pred(msg):
+            got.append(msg)
+            seen.set()
+
+    sub = session.declare_subscriber(key, on_msg)
+    try:
+        if not seen.wait(timeout):
+            raise AssertionError(f"no such message on {key} within {timeout} s")
+    finally:
+        sub.undeclare()
+    return got[0]
+
+
+def set_live(session, loop: str, service: str, **values) -> dict:
+    """What `adaptlab set LOOP SERVICE k=v` does, from the test's own session: the request lands
+    within a tick or two, not the seconds a new CLI process takes on a loaded machine."""
+    import msgpack
+
+    key = f"adaptlab/{loop}/{service}/config"
+    (reply,) = list(session.get(key, payload=msgpack.packb(values), timeout=10.0))
+    assert reply.ok is not None, msgpack.unpackb(reply.err.payload.to_bytes())
+    return msgpack.unpackb(reply.ok.payload.to_bytes())
+
+
 def wait_until(pred, timeout: float = 10.0, what: str = "condition") -> None:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:

@@ -15,7 +15,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import EXPERIMENTS, _dump, adaptlab, client_session, spawn, wait_past_tick
+from conftest import (
+    EXPERIMENTS,
+    _dump,
+    adaptlab,
+    client_session,
+    set_live,
+    spawn,
+    wait_for_message,
+    wait_past_tick,
+)
 
 from services.core.experiment import load
 from services.logger.mcap_io import read_mcap
@@ -60,8 +69,11 @@ def test_live_swap_lagrange_to_afrc_on_the_running_pt326(tmp_path: Path, router:
     try:
         with client_session(router) as s:
             wait_past_tick(s, root, 40, 120)  # 10 s: past the controllers' start-up transient
-            adaptlab("set", "afrc_swap", "plant", "owner=afrc", "-e", router)
-            wait_past_tick(s, root, 80, 120)
+            set_live(s, "afrc_swap", "plant", owner="afrc")
+            # until the afrc, driving, has updated its estimates (once its regressor window holds
+            # only inputs it applied)
+            wait_for_message(s, f"{root}/controller/afrc/state",
+                             lambda m: m.get("active") == 1 and m.get("identified") == 1.0, 120)
     finally:
         up.send_signal(signal.SIGINT)
         _, err = up.communicate(timeout=60)

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import EXPERIMENTS, _dump, adaptlab, client_session, spawn, wait_past_tick
+from conftest import EXPERIMENTS, _dump, adaptlab, client_session, set_live, spawn, wait_past_tick
 
 from services.core.experiment import load
 from services.logger.mcap_io import read_mcap
@@ -88,8 +88,8 @@ def test_live_swap_mrac_to_lagrange_on_the_running_pt326_in_realtime(tmp_path: P
     try:
         with client_session(router) as s:
             wait_past_tick(s, ROOT, SWITCH_AFTER, 120)
-            adaptlab("set", "pt326_swap", "plant", "owner=lagrange", "-e", router)
-            wait_past_tick(s, ROOT, SWITCH_BY + 2, 120)  # a few ticks past the switch
+            set_live(s, "pt326_swap", "plant", owner="lagrange")
+            wait_past_tick(s, ROOT, SWITCH_AFTER + 4, 120)  # a few ticks past the switch
     finally:
         up.send_signal(signal.SIGINT)
         _, err = up.communicate(timeout=60)

@@ -18,6 +18,7 @@ from conftest import (
     free_port,
     pids_matching,
     spawn,
+    wait_for_message,
     wait_past_tick,
     wait_until,
 )
@@ -25,6 +26,8 @@ from conftest import (
 from services.core.experiment import load
 from services.logger.mcap_io import read_mcap, scan_mcap
 from services.offline.simulate import simulate
+from services.offline.summary import summarize
+from services.tools import format_summary
 
 pytestmark = pytest.mark.bus
 ROOT = "adaptlab/mrac_swap"
@@ -69,30 +72,54 @@ def _up_and_kill(tmp_path: Path, exp_path: Path, who: list[str], past: int, *fla
 
 
 def test_a_killed_owner_is_restarted_and_reclaims_the_actuator(tmp_path: Path) -> None:
-    exp_path = _twins(tmp_path, 120.0, reclaim=True)  # reclaims 10 s (1000 ticks) after its join
-    r, out = _up_and_kill(tmp_path, exp_path, ["services controller", "--name slow"], 1500)
-    assert r.returncode == 0, r.stderr
-    assert "controller/slow exited with code -9" in r.stderr and "restarting it in 0.2 s" in r.stderr
+    # The run outlasts the test: how many ticks pass while the killed owner restarts depends on
+    # the machine (a restart is a new Python process), so the test follows the run on the bus
+    # until the restarted owner has reclaimed and driven 500 ticks, then stops it with Ctrl-C.
+    exp_path = _twins(tmp_path, 3000.0, reclaim=True)  # reclaims 10 s (1000 ticks) after its join
+    out = tmp_path / "sup.mcap"
+    port = free_port()
+    up = spawn("up", str(exp_path), "--port", str(port), "--out", str(out), "--backoff", "0.2",
+               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        _wait_running(out)
+        with client_session(f"tcp/127.0.0.1:{port}") as s:
+            wait_past_tick(s, ROOT, 1500, 120)
+            (pid,) = pids_matching(str(exp_path), "services controller", "--name slow")
+            os.kill(pid, signal.SIGKILL)
+            back = wait_for_message(s, f"{ROOT}/run/status", lambda m: m.get("state") == "switch"
+                                    and m.get("why") == "slow reclaims", 300)
+            wait_past_tick(s, ROOT, back["k"] + 500, 120)
+    finally:
+        up.send_signal(signal.SIGINT)
+        _, stderr = up.communicate(timeout=60)
+    assert up.returncode == 130, stderr
+    assert "controller/slow exited with code -9" in stderr and "restarting it in 0.2 s" in stderr
     log = read_mcap(out)
     switches = [(m["from"], m["owner"], m["why"], m["k"]) for m in log[f"{ROOT}/run/status"]
                 if m.get("state") == "switch"]
     assert [s[:3] for s in switches] == [("slow", "fast", "slow left the bus"),
                                          ("fast", "slow", "slow reclaims")], switches
     k_back = switches[1][3]
+    assert k_back == back["k"]
     sup = [(m["state"], m["service"]) for m in log[f"{ROOT}/run/supervisor"]]
     assert sup == [("died", "controller/slow"), ("restart", "controller/slow")]
     # the restarted slow joined late: the reference sent it the r it had missed
     assert "from the reference's history" in (out.with_suffix(".logs") / "controller_slow.log").read_text()
-    sim = simulate(load(exp_path))
     applied = {m["k"]: m["u"] for m in log[f"{ROOT}/plant/applied"]}
-    assert sorted(applied) == list(range(len(sim.u)))  # lockstep: not one tick lost
-    u = np.array([applied[k] for k in range(len(sim.u))])
+    n = max(applied) + 1
+    assert n > k_back + 500 and sorted(applied) == list(range(n))  # lockstep: not one tick lost
+    doc = tomllib.loads(exp_path.read_text())
+    doc["loop"]["duration"] = n * doc["loop"]["ts"]  # simulate is causal: its first n ticks
+    exp_path.write_text(_dump(doc))
+    sim = simulate(load(exp_path))
+    u = np.array([applied[k] for k in range(n)])
     # up to the reclaim every number is simulate's (the handover to the standby adopted slow's θ)
     assert np.array_equal(u[:k_back], sim.u[:k_back])
     # after it the restarted slow drives from fast's θ (adopted), with its own model and filters
     # restarted at its join: within a few mV of simulate, not the 1 V of starting from θ = 0
     assert np.max(np.abs(u[k_back:] - sim.u[k_back:])) < 0.01
-    assert "handovers           2" in r.stdout and "slow reclaims" in r.stdout
+    text = format_summary(summarize(out))
+    assert "handovers           2" in text and "slow reclaims" in text
 
 
 def test_a_killed_logger_is_restarted_and_nothing_after_its_death_is_lost(tmp_path: Path) -> None:

@@ -5,12 +5,13 @@ from __future__ import annotations
 import signal
 import subprocess
 import time
+import tomllib
 from pathlib import Path
 
 import msgpack
 import numpy as np
 import pytest
-from conftest import adaptlab, client_session, spawn, wait_past_tick, wait_until
+from conftest import EXPERIMENTS, _dump, adaptlab, client_session, spawn, wait_past_tick, wait_until
 
 from services.core.experiment import load
 from services.logger.mcap_io import read_mcap
@@ -25,12 +26,16 @@ def by_k(msgs: list[dict], field: str) -> dict[int, object]:
 
 
 def test_scheduled_handover_is_bumpless_and_equals_simulate(tmp_path: Path, short_exp):
-    exp_path = short_exp("mrac_swap.toml")
+    # mrac_swap.toml shortened: the handover at 15 s, mid-way between two reference steps
+    exp_path = short_exp("mrac_swap.toml", loop={"duration": 25.0})
+    doc = tomllib.loads(exp_path.read_text())
+    doc["plant"]["events"] = [{"t": 15.0, "set": {"owner": "fast"}}]
+    exp_path.write_text(_dump(doc))
     out = tmp_path / "swap.mcap"
     adaptlab("up", str(exp_path), "--port", "0", "--out", str(out))
     log = read_mcap(out)
     sim = simulate(load(exp_path))
-    n, k_sw = len(sim.u), 3500
+    n, k_sw = len(sim.u), 1500
     applied = by_k(log[f"{ROOT}/plant/applied"], "u")
     source = by_k(log[f"{ROOT}/plant/applied"], "source")
     assert np.array_equal([applied[k] for k in range(n)], sim.u)
@@ -47,10 +52,6 @@ def test_scheduled_handover_is_bumpless_and_equals_simulate(tmp_path: Path, shor
 
 
 def _twins(short_exp, duration: float, mode: str) -> Path:
-    import tomllib
-
-    from conftest import EXPERIMENTS, _dump
-
     doc = tomllib.loads((EXPERIMENTS / "mrac_swap.toml").read_text())
     doc["loop"].update(duration=duration, timing=mode)
     doc["plant"].pop("events")
@@ -125,10 +126,6 @@ def _crash_run(tmp_path: Path, short_exp, router: str, sig: signal.Signals, max_
                ) -> dict[str, object]:
     """A realtime 100 Hz run of mrac_swap (owner slow, γ 0.5; standby fast, γ 2), every service
     its own process; the owner gets ``sig`` once the loop is past tick 300."""
-    import tomllib
-
-    from conftest import EXPERIMENTS, _dump
-
     doc = tomllib.loads((EXPERIMENTS / "mrac_swap.toml").read_text())
     doc["loop"].update(duration=8.0, timing="realtime", max_missed=max_missed)
     doc["plant"].pop("events")

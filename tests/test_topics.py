@@ -11,7 +11,7 @@ from pathlib import Path
 import jsonschema
 import msgpack
 import pytest
-from conftest import EXPERIMENTS, adaptlab, client_session, spawn, wait_until
+from conftest import EXPERIMENTS, adaptlab, client_session, spawn, wait_past_tick
 from mcap.reader import make_reader
 
 from services.algorithms import registry
@@ -221,8 +221,8 @@ def test_config_replies_keep_types_and_round_trip(tmp_path: Path, short_exp, rou
                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     key = "adaptlab/mrac/controller/mrac/config"
     try:
-        wait_until(lambda: adaptlab("get", "mrac", "controller/mrac", "-e", router,
-                                    check=False).returncode == 0, 60, "the controller on the bus")
+        with client_session(router) as s:  # the plant runs: it and all it waited for answer
+            wait_past_tick(s, "adaptlab/mrac", 0, 60)
         got = json.loads(adaptlab("get", "mrac", "controller/mrac", "-e", router, "--json").stdout)
         params = got[key]
         assert isinstance(params["gamma"], float) and isinstance(params["ts"], float)

@@ -6,7 +6,6 @@ import functools
 import math
 
 import numpy as np
-from scipy import signal
 
 
 def zoh_first_order(a: float, b: float, ts: float) -> tuple[float, float]:
@@ -19,6 +18,8 @@ def zoh_first_order(a: float, b: float, ts: float) -> tuple[float, float]:
 @functools.lru_cache(maxsize=4096)  # a pure function, ~1 ms of scipy a call: a sweep asks it often
 def zoh_first_order_scipy(a: float, b: float, ts: float) -> tuple[float, float]:
     """The same through ``scipy.signal.cont2discrete`` (what the LTI plant uses once)."""
+    from scipy import signal  # 0.8 s to import: only where a plant is stepped, not checked
+
     ad, bd, _, _, _ = signal.cont2discrete(
         (np.array([[-a]]), np.array([[b]]), np.eye(1), np.zeros((1, 1))), ts, method="zoh"
     )

@@ -83,6 +83,8 @@ class PlantService:
         self.log = setup_logging("plant", args.verbose)
         self.keys = Keys(exp.loop)
         self.model = build_plant(exp.plant_model, exp.ts, exp.plant_params)
+        # one step thrown away, before tick 0's clock: what a step needs (scipy) is loaded now
+        self.model.step(self.model.initial_state(), 0.0, 0)
         self.owner = exp.owner
         self.mode = args.run_mode or exp.mode
         self.rejects = codec.Rejects(self.log)

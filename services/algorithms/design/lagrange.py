@@ -54,7 +54,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.signal import freqz
 
 CONVENTIONS = ("first-principles", "thesis")
 DEFAULT_GAIN_FLOOR = 1e-6
@@ -114,6 +113,8 @@ class DiscreteTF:
 
     def response(self, theta: np.ndarray) -> np.ndarray:
         """``G(e^{jθ})`` at normalized frequencies ``θ = ω Ts`` (rad/sample)."""
+        from scipy.signal import freqz  # 0.8 s to import: not in services that never design
+
         _, h = freqz(self.num_with_delay(), np.asarray(self.den), worN=np.asarray(theta, dtype=float))
         return np.asarray(h, dtype=complex)
 
@@ -264,6 +265,8 @@ class LagrangeDesign:
 
     def controller_response_at(self, omega: Sequence[float] | np.ndarray) -> np.ndarray:
         """The realized controller's ``G_c(e^{jωTs})``."""
+        from scipy.signal import freqz
+
         _, h = freqz(self.controller_num, [1.0], worN=np.asarray(omega, dtype=float) * self.ts)
         return np.asarray(h, dtype=complex)
 

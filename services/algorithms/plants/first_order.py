@@ -17,7 +17,7 @@ so the model is the exact ZOH of its local linearization.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -50,14 +50,18 @@ class FirstOrderPlant(Params):
     nl_kb: float = 0.3
     nl_yref: float = 2.0
     kind: str = "first_order"
-    phi: float = field(init=False, repr=False, compare=False)
-    gam: float = field(init=False, repr=False, compare=False)
 
-    def __post_init__(self) -> None:
-        # LTI coefficients from scipy once; the nonlinear path recomputes them per sample.
-        phi, gam = zoh_first_order_scipy(self.a, self.b, self.ts)
-        object.__setattr__(self, "phi", phi)
-        object.__setattr__(self, "gam", gam)
+    # The LTI coefficients come from scipy (cached per (a, b, ts)); the nonlinear path recomputes
+    # them per sample. Asked on first use, not at construction: every service builds the plant to
+    # check the experiment, and only the plant service and simulate step it (docs/benchmarks.md,
+    # "Start-up").
+    @property
+    def phi(self) -> float:
+        return zoh_first_order_scipy(self.a, self.b, self.ts)[0]
+
+    @property
+    def gam(self) -> float:
+        return zoh_first_order_scipy(self.a, self.b, self.ts)[1]
 
     def initial_state(self) -> FirstOrderState:
         return FirstOrderState(self.y0)
@@ -79,7 +83,7 @@ class FirstOrderPlant(Params):
         if self.nonlinear:
             phi, gam = zoh_first_order(*self.local_params(state.y), self.ts)
         else:
-            phi, gam = self.phi, self.gam
+            phi, gam = zoh_first_order_scipy(self.a, self.b, self.ts)
         return FirstOrderState(phi * state.y + gam * (u + self.load))
 
     def truth(self, state: FirstOrderState) -> dict[str, float]:

@@ -37,7 +37,6 @@ from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
-from scipy.optimize import brentq
 
 from services.algorithms.plants.fopdt import fopdt_coefficients
 from services.algorithms.shapes import Field, Params
@@ -329,6 +328,8 @@ def calibrate_heater_gain(
     thermistor flattens and falls again; the smaller root is the physical one. A geometric scan
     brackets it and brentq refines it.
     """
+    from scipy.optimize import brentq  # 0.45 s to import: only when a gain is asked for
+
     def gap(g: float) -> float:
         return small_signal(throttle, u0, heater_gain=g, **params).K - K
 
