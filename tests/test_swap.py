@@ -103,13 +103,17 @@ def test_live_switch_request_and_refusal(tmp_path: Path, short_exp, router: str)
     up = spawn("up", str(exp_path), "--router", router, "--out", str(out),
                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        wait_until(lambda: adaptlab("get", "mrac_swap", "plant", "-e", router,
-                                    check=False).returncode == 0, 60, "the plant on the bus")
-        time.sleep(1.0)
-        bad = adaptlab("set", "mrac_swap", "plant", "owner=nobody", "-e", router, check=False)
-        assert bad.returncode == 2 and "no controller 'nobody'" in bad.stderr
-        adaptlab("set", "mrac_swap", "plant", "owner=fast", "-e", router)
-        time.sleep(1.0)
+        with client_session(router) as s:
+            wait_past_tick(s, ROOT, 50, 60)  # slow has driven a while
+            bad = adaptlab("set", "mrac_swap", "plant", "owner=nobody", "-e", router, check=False)
+            assert bad.returncode == 2 and "no controller 'nobody'" in bad.stderr
+            switches: list[dict] = []  # subscribed before the set: its switch cannot pass by
+            sub = s.declare_subscriber(f"{ROOT}/run/status", lambda smp: switches.append(m) if (
+                m := msgpack.unpackb(smp.payload.to_bytes())).get("state") == "switch" else None)
+            adaptlab("set", "mrac_swap", "plant", "owner=fast", "-e", router)
+            wait_until(lambda: switches, 60, "the switch on run/status after the set")
+            sub.undeclare()
+            wait_past_tick(s, ROOT, switches[0]["k"] + 10, 60)  # fast has driven a while
     finally:
         up.send_signal(signal.SIGINT)
         _, err = up.communicate(timeout=60)
