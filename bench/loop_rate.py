@@ -24,6 +24,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -34,6 +35,7 @@ import zenoh
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))  # run from a checkout without installing
 
+from services.cliutil import parse_assignments  # noqa: E402
 from services.core import bus, codec  # noqa: E402
 from services.core.experiment import load  # noqa: E402
 from services.core.keys import Keys  # noqa: E402
@@ -133,7 +135,12 @@ def router() -> Iterator[str]:
     finally:
         if p.poll() is None:
             p.terminate()
-            p.wait(10)
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:  # seen once, under load: say so, do not hang
+                log(f"the router on {endpoint} did not stop 10 s after SIGTERM; killed")
+                p.kill()
+                p.wait()
 
 
 def pingpong(n: int, reps: int, peer: bool = False, batched: bool = False) -> float:
@@ -160,10 +167,12 @@ def pingpong(n: int, reps: int, peer: bool = False, batched: bool = False) -> fl
 
 # ---------------------------------------------------------------- the real loop
 def run_up(sets: list[str], out: Path, *, logger: bool, mode: str = "lockstep",
-           peer: bool = False) -> dict[str, Any]:
+           peer: bool = False, extra: tuple[str, ...] = ()) -> dict[str, Any]:
     """``adaptlab up`` on a router of ours; returns the plant's final status (``wall_s``,
     ``rate_hz``, timing stats), the ``done`` message on the loop's ``run/status`` (docs/topics.md)
-    as this process received it from the bus."""
+    as this process received it from the bus, plus ``cpu_us_per_tick``: CPU time (user + system,
+    /proc) of each process of the loop between 20 % and 80 % of the run, per tick."""
+    ticks = load(EXP, parse_assignments(sets, "--set")).ticks
     with router() as endpoint, bus.session(bus.make_config(connect=[endpoint]), "loop_rate",
                                            10.0) as s:
         sub = s.declare_subscriber(Keys(load(EXP).loop).status)
@@ -175,18 +184,64 @@ def run_up(sets: list[str], out: Path, *, logger: bool, mode: str = "lockstep",
             argv.append("--no-logger")
         if peer:
             argv.append("--peer")
-        p = subprocess.run(argv, cwd=REPO, capture_output=True, text=True, timeout=900)
+        argv += extra
+        p = subprocess.Popen(argv, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                             text=True)
+        err: list[str] = []
+        reader = threading.Thread(target=lambda: err.extend(p.stderr or []), daemon=True)
+        reader.start()
+        done, marks = None, []  # marks: (k, cpu seconds by process) at 20 % and 80 %
+        while p.poll() is None or done is None:
+            while (sample := sub.try_recv()) is not None:
+                try:
+                    st = codec.decode_any(sample.payload.to_bytes())
+                except codec.Reject:
+                    continue
+                if st.get("service") != "plant" or not isinstance(st.get("k"), int):
+                    continue
+                if st.get("state") == "done":
+                    done = st
+                elif len(marks) < 2 and st["k"] >= ticks * (0.2 if not marks else 0.8):
+                    marks.append((st["k"], cpu_by_process(endpoint)))
+            if p.poll() is not None and done is None:
+                done = final_status(sub, time.monotonic() + STATUS_WAIT_S)
+                break
+            time.sleep(0.005)
+        p.wait(900)
+        reader.join(10)
         if p.returncode != 0:
-            raise RuntimeError(f"`up` failed ({p.returncode}):\n{p.stderr[-3000:]}")
-        done = final_status(sub, time.monotonic() + STATUS_WAIT_S)
+            raise RuntimeError(f"`up` failed ({p.returncode}):\n{''.join(err)[-3000:]}")
     if done is None:
-        raise RuntimeError(f"no `done` status from the plant on the bus:\n{p.stderr[-3000:]}")
+        raise RuntimeError(f"no `done` status from the plant on the bus:\n{''.join(err)[-3000:]}")
     st = {k: v for k, v in done.items() if k not in ("state", "k", "service", "ticks")}
     if "wall_s" not in st:
         raise RuntimeError("the plant's final status has no wall_s (services/plant/service.py)")
+    if len(marks) == 2 and marks[1][0] > marks[0][0]:
+        (k0, c0), (k1, c1) = marks
+        st["cpu_us_per_tick"] = {n: (c1[n] - c0.get(n, 0.0)) / (k1 - k0) * 1e6 for n in c1}
     if logger:
         st["logger_rate_hz"] = logger_rate(out)
     return st
+
+
+def cpu_by_process(endpoint: str) -> dict[str, float]:
+    """User + system CPU seconds so far of each process on ``endpoint`` (router, services),
+    summed by role (``controller`` over every controller)."""
+    tick_s = 1.0 / os.sysconf("SC_CLK_TCK")
+    out: dict[str, float] = {}
+    for pid in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            cmd = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+            stat = Path(f"/proc/{pid}/stat").read_text()
+        except OSError:
+            continue
+        args = [c.decode(errors="replace") for c in cmd]
+        if endpoint not in args or "services" not in args:
+            continue
+        role = args[args.index("services") + 1]
+        fields = stat.rsplit(")", 1)[1].split()
+        out[role] = out.get(role, 0.0) + (int(fields[11]) + int(fields[12])) * tick_s
+    return out
 
 
 def final_status(sub: Any, deadline: float) -> dict[str, Any] | None:
@@ -219,6 +274,133 @@ def logger_rate(path: Path) -> float:
     return (len(times) - 1) / ((max(times) - min(times)) * 1e-9)
 
 
+# ---------------------------------------------------------------- how cost grows
+SCALE_TOML = """[loop]
+name = "{name}"
+ts = 0.01
+duration = {duration}
+timing = "lockstep"
+owner = "c0"
+
+[plant]
+model = "first_order"
+a = 0.7142857142857143
+b = 1.01
+
+[[reference.signal]]
+kind = "square"
+low = 0.0
+high = 1.0
+period = 20.0
+"""
+SCALE_CTRL = """
+[[controllers]]
+name = "c{i}"
+algorithm = "mrac"
+[controllers.params]
+gamma = 1.0
+"""
+
+
+def scale_exp(path: Path, name: str, controllers: int, ticks: int) -> Path:
+    """experiments/mrac_demo.toml's loop with ``controllers`` MIT-rule MRACs: c0 drives, the
+    others run in standby (each computes and publishes its state every tick, docs/swap.md)."""
+    text = SCALE_TOML.format(name=name, duration=ticks * 0.01)
+    text += "".join(SCALE_CTRL.format(i=i) for i in range(controllers))
+    path.write_text(text)
+    return path
+
+
+def run_many(exps: list[Path], tmp: Path) -> dict[str, dict[str, Any]]:
+    """One router, one ``adaptlab up --router`` per experiment, all at once; each loop's final
+    plant status (``rate_hz``...) by loop name. Every log is checked whole."""
+    names = [load(e).loop for e in exps]
+    with router() as endpoint, bus.session(bus.make_config(connect=[endpoint]), "loop_rate",
+                                           10.0) as s:
+        sub = s.declare_subscriber("adaptlab/*/run/status")
+        procs = []
+        for e, name in zip(exps, names, strict=True):
+            argv = [sys.executable, "-m", "services", "up", str(e), "--router", endpoint,
+                    "--out", str(tmp / f"{name}.mcap"), "--timeout", "900"]
+            procs.append(subprocess.Popen(argv, cwd=REPO, stdout=subprocess.DEVNULL,
+                                          stderr=subprocess.PIPE, text=True))
+        for p in procs:
+            _, err = p.communicate(timeout=1200)
+            if p.returncode != 0:
+                raise RuntimeError(f"`up` failed ({p.returncode}):\n{err[-3000:]}")
+        done: dict[str, dict[str, Any]] = {}
+        deadline = time.monotonic() + STATUS_WAIT_S
+        while len(done) < len(names) and time.monotonic() < deadline:
+            while (sample := sub.try_recv()) is not None:
+                try:
+                    st = codec.decode_any(sample.payload.to_bytes())
+                except codec.Reject:
+                    continue
+                if st.get("service") == "plant" and st.get("state") == "done":
+                    done[str(sample.key_expr).split("/")[1]] = st
+            time.sleep(0.01)
+    if set(done) != set(names):
+        raise RuntimeError(f"no final status from {sorted(set(names) - set(done))}")
+    for name, e in zip(names, exps, strict=True):  # nothing lost: every tick of every topic
+        missing = lost_ticks(tmp / f"{name}.mcap", load(e).ticks)
+        if missing:
+            raise RuntimeError(f"{name}: ticks missing in the log: {missing}")
+    return done
+
+
+def lost_ticks(path: Path, ticks: int) -> dict[str, int]:
+    """Per per-tick topic of the log, how many of the run's ticks it lacks."""
+    from services.core.keys import is_per_tick
+    from services.logger.mcap_io import read_mcap
+
+    out = {}
+    for key, msgs in read_mcap(path).items():
+        if is_per_tick(key.split("/", 2)[-1]) and not key.split("/", 2)[-1].startswith("reference"):
+            n = ticks - len({m["k"] for m in msgs if isinstance(m.get("k"), int)})
+            if n:
+                out[key] = n
+    return out
+
+
+def scaling(args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
+    """Loop rate against controllers in the loop and against loops sharing one router."""
+    ctrls = [int(x) for x in args.scale_controllers.split(",")]
+    loops = [int(x) for x in args.scale_loops.split(",")]
+    res: dict[str, Any] = {"controllers": {n: [] for n in ctrls}, "loops": {n: [] for n in loops}}
+    for r in range(args.rounds):
+        for n in ctrls:
+            e = scale_exp(tmp / f"c{n}.toml", "scale", n, args.scale_ticks)
+            st = run_many([e], tmp)["scale"]
+            res["controllers"][n].append(st["rate_hz"])
+            log(f"round {r + 1}: {n} controllers: {st['rate_hz']:.0f} cycles/s")
+        for n in loops:
+            es = [scale_exp(tmp / f"l{n}_{j}.toml", f"scale{j}", 1, args.scale_ticks) for j in range(n)]
+            done = run_many(es, tmp)
+            rates = [done[f"scale{j}"]["rate_hz"] for j in range(n)]
+            res["loops"][n].append(rates)
+            log(f"round {r + 1}: {n} loops on one router: " + ", ".join(f"{x:.0f}" for x in rates))
+    return res
+
+
+def scaling_table(sc: dict[str, Any], ticks: int) -> str:
+    lines = ["", f"How the lockstep loop's rate grows ({ticks} ticks a run, with the logger; medians "
+             "over rounds; every tick of every per-tick topic checked in each log):", "",
+             "| controllers in the loop (1 owner + standbys) | cycles/s | µs per cycle | "
+             "µs per cycle beyond 1 controller |", "| ---: | ---: | ---: | ---: |"]
+    base = None
+    for n, xs in sc["controllers"].items():
+        m = med(xs)
+        base = base or 1e6 / m
+        lines.append(f"| {n} | {m:.0f} | {1e6 / m:.0f} | {1e6 / m - base:.0f} |")
+    lines += ["", "| loops sharing one router | cycles/s of each loop (median) | all loops together "
+              "| µs per cycle, all loops |", "| ---: | ---: | ---: | ---: |"]
+    for n, rounds in sc["loops"].items():
+        each = med([x for rr in rounds for x in rr])
+        total = med([sum(rr) for rr in rounds])
+        lines.append(f"| {n} | {each:.0f} | {total:.0f} | {1e6 / total:.0f} |")
+    return "\n".join(lines) + "\n"
+
+
 # ---------------------------------------------------------------- report
 def machine() -> dict[str, str]:
     model = ""
@@ -247,8 +429,8 @@ def table(res: dict[str, Any], args: argparse.Namespace) -> str:
     lines = [
         f"Machine: {mc['cpu']}, {mc['nproc']} vCPUs; Python {mc['python']}, "
         f"eclipse-zenoh {mc['zenoh']}; {mc['date']}.",
-        f"Command: `.venv/bin/python bench/loop_rate.py --ticks {args.ticks} --rounds {args.rounds} "
-        f"--pings {args.pings}`. {args.rounds} rounds, measurements alternated "
+        f"Command: `.venv/bin/python bench/loop_rate.py {' '.join(sys.argv[1:])}`. "
+        f"{args.rounds} rounds, measurements alternated "
         "(ping-pong, loop with logger, loop without) within each round; medians over rounds. "
         f"Load average (1 min) at start / end: {res['load'][0]:.2f} / {res['load'][1]:.2f}"
         " (anything above ~0.5 means other work shared the 2 cores).",
@@ -269,6 +451,12 @@ def table(res: dict[str, Any], args: argparse.Namespace) -> str:
         f"| **ratio loop / ping-pong**, no logger | **{med(off) / med(pp):.2f}** | "
         f"{f(f'{a / b:.2f}' for a, b in zip(off, pp, strict=True))} | |",
     ]
+    if res["loop_nice"]:
+        nn = res["loop_nice"]
+        lines.append(f"| lockstep loop + logger, `up --aux-nice {args.nice_ab}` | {med(nn):.0f} "
+                     f"| {f(f'{x:.0f}' for x in nn)} | {1e6 / med(nn):.0f} |")
+        lines.append(f"| ratio loop / ping-pong, with logger, --aux-nice {args.nice_ab} | "
+                     f"{med(nn) / med(pp):.2f} | | |")
     bpp = res.get("batched_pingpong")
     if bpp:
         lines.append(f"| ping-pong without express (batching on), client mode | {med(bpp):.0f} "
@@ -284,22 +472,41 @@ def table(res: dict[str, Any], args: argparse.Namespace) -> str:
             f"{f(f'{a / b:.2f}' for a, b in zip(pl, ppp, strict=True))} | |",
             f"| ratio peer loop / client ping-pong | {med(pl) / med(pp):.2f} | | |",
         ]
-    rt = res.get("realtime")
-    if rt:
-        n = rt["ticks"]
+    if any(res["cpu_logger"]):
+        roles = sorted({r for d in res["cpu_logger"] + res["cpu_nologger"] for r in d},
+                       key=lambda r: -med([d.get(r, 0.0) for d in res["cpu_logger"]]))
+        lines += ["", "CPU per tick of each process of the lockstep loop (user + system from /proc, "
+                  "between 20 % and 80 % of the run; medians over rounds):", "",
+                  "| process | with logger (µs per tick) | without (µs per tick) |",
+                  "| --- | ---: | ---: |"]
+        tot = [0.0, 0.0]
+        for r in roles:
+            a = med([d[r] for d in res["cpu_logger"] if r in d])
+            b = med([d[r] for d in res["cpu_nologger"] if r in d])
+            tot = [tot[0] + (a if a == a else 0.0), tot[1] + (b if b == b else 0.0)]
+            lines.append(f"| {r} | {a:.0f} | {'-' if b != b else f'{b:.0f}'} |")
+        lines.append(f"| all (on {mc['nproc']} CPUs) | {tot[0]:.0f} | {tot[1]:.0f} |")
+    if res.get("realtime"):
         lines += [
             "",
-            f"Realtime loop at 1 kHz (`--timing realtime --set loop.ts=0.001`, {n} ticks = "
-            f"{n / 1000:.0f} s, with the logger):",
+            f"Realtime loop with the logger (`--timing realtime --set loop.ts=1/HZ`, "
+            f"{args.rt_seconds:g} s at each rate):",
             "",
-            "| overruns | overrun rate | skipped periods | late u | lateness p50 / p99 / max (µs) "
-            "| period jitter p50 / p99 / max (µs) |",
-            "| ---: | ---: | ---: | ---: | --- | --- |",
-            f"| {rt['overruns']} | {100 * rt['overruns'] / n:.2f} % | {rt['skipped']} | "
-            f"{rt['late']} ({100 * rt['late'] / n:.2f} %) | {rt['lateness_p50_us']:.0f} / "
-            f"{rt['lateness_p99_us']:.0f} / {rt['lateness_max_us']:.0f} | "
-            f"{rt['jitter_p50_us']:.0f} / {rt['jitter_p99_us']:.0f} / {rt['jitter_max_us']:.0f} |",
+            "| rate | --aux-nice | overruns | skipped periods | late u | lateness p50 / p99 / max "
+            "(µs) | period jitter p50 / p99 / max (µs) | ticks missing in the log |",
+            "| ---: | ---: | ---: | ---: | ---: | --- | --- | ---: |",
         ]
+        for rt in res["realtime"]:
+            n = rt["ticks"]
+            lines.append(
+                f"| {rt['hz']:g} Hz | {rt['nice']} | {rt['overruns']} ({100 * rt['overruns'] / n:.2f} %) | "
+                f"{rt['skipped']} | {rt['late']} ({100 * rt['late'] / n:.2f} %) | "
+                f"{rt['lateness_p50_us']:.0f} / {rt['lateness_p99_us']:.0f} / "
+                f"{rt['lateness_max_us']:.0f} | {rt['jitter_p50_us']:.0f} / "
+                f"{rt['jitter_p99_us']:.0f} / {rt['jitter_max_us']:.0f} | "
+                f"{sum(rt['lost'].values())} |")
+    if res.get("scale"):
+        lines.append(scaling_table(res["scale"], args.scale_ticks).rstrip("\n"))
     return "\n".join(lines) + "\n"
 
 
@@ -317,6 +524,18 @@ def main() -> int:
                    help="also measure peer mode (ping-pong and the loop with logger, `up --peer`)")
     p.add_argument("--batched", action="store_true",
                    help="also measure the ping-pong without express publishers (batching on)")
+    p.add_argument("--scale", action="store_true",
+                   help="also measure how the rate grows with controllers and with loops per router")
+    p.add_argument("--scale-controllers", default="1,2,4,8", metavar="N,N,...",
+                   help="controllers in the loop for --scale (1,2,4,8)")
+    p.add_argument("--scale-loops", default="1,2,4", metavar="N,N,...",
+                   help="loops sharing one router for --scale (1,2,4)")
+    p.add_argument("--scale-ticks", type=int, default=5000, help="ticks per --scale run (5000)")
+    p.add_argument("--rt-hz", default="1000", metavar="HZ,HZ,...",
+                   help="realtime rates measured, --rt-seconds each (1000)")
+    p.add_argument("--nice-ab", type=int, default=0, metavar="N",
+                   help="also run each loop with `up --aux-nice N` (logger, reference niced), "
+                        "side by side with --aux-nice 0")
     p.add_argument("--md", metavar="FILE", help="also write the markdown table to FILE")
     p.add_argument("--json", metavar="FILE", help="also write the raw numbers as JSON")
     # child roles of the ping-pong (internal)
@@ -334,7 +553,8 @@ def main() -> int:
     sets = [f"loop.duration={args.ticks * ts}"]
     res: dict[str, Any] = {"machine": machine(), "pingpong": [], "loop_logger": [],
                            "loop_nologger": [], "logger_view": [], "load": [os.getloadavg()[0]],
-                           "peer_pingpong": [], "peer_loop": [], "batched_pingpong": []}
+                           "peer_pingpong": [], "peer_loop": [], "batched_pingpong": [],
+                           "cpu_logger": [], "cpu_nologger": [], "loop_nice": [], "cpu_nice": []}
     with tempfile.TemporaryDirectory(prefix="loop_rate_") as tmp:
         for r in range(args.rounds):
             x = pingpong(args.pings, args.ping_reps)
@@ -346,11 +566,20 @@ def main() -> int:
             log(f"round {r + 1}/{args.rounds}: ping-pong {x:.0f} round trips/s")
             st = run_up(sets, Path(tmp) / f"on{r}.mcap", logger=True)
             res["loop_logger"].append(st["rate_hz"])
+            res["cpu_logger"].append(st.get("cpu_us_per_tick", {}))
             res["logger_view"].append(st["logger_rate_hz"])
             log(f"round {r + 1}/{args.rounds}: loop with logger {st['rate_hz']:.0f} cycles/s "
                 f"(logger's view {st['logger_rate_hz']:.0f})")
+            if args.nice_ab:
+                st = run_up(sets, Path(tmp) / f"nice{r}.mcap", logger=True,
+                            extra=("--aux-nice", str(args.nice_ab)))
+                res["loop_nice"].append(st["rate_hz"])
+                res["cpu_nice"].append(st.get("cpu_us_per_tick", {}))
+                log(f"round {r + 1}/{args.rounds}: loop with logger, --aux-nice {args.nice_ab}: "
+                    f"{st['rate_hz']:.0f} cycles/s")
             st = run_up(sets, Path(tmp) / f"off{r}.mcap", logger=False)
             res["loop_nologger"].append(st["rate_hz"])
+            res["cpu_nologger"].append(st.get("cpu_us_per_tick", {}))
             log(f"round {r + 1}/{args.rounds}: loop without logger {st['rate_hz']:.0f} cycles/s")
             if args.peer:
                 res["peer_pingpong"].append(pingpong(args.pings, args.ping_reps, peer=True))
@@ -358,13 +587,19 @@ def main() -> int:
                 res["peer_loop"].append(st["rate_hz"])
                 log(f"round {r + 1}/{args.rounds}: peer mode: ping-pong "
                     f"{res['peer_pingpong'][-1]:.0f}, loop with logger {st['rate_hz']:.0f}")
-        if args.rt_seconds > 0:
-            n = round(args.rt_seconds * 1000)
-            log(f"realtime 1 kHz for {args.rt_seconds:g} s")
-            st = run_up(["loop.ts=0.001", f"loop.duration={n * 0.001}"], Path(tmp) / "rt.mcap",
-                        logger=True, mode="realtime")
-            res["realtime"] = {**st, "ticks": n}
-            log(f"realtime: {st}")
+        res["realtime"] = []
+        for hz in ([float(x) for x in args.rt_hz.split(",")] if args.rt_seconds > 0 else []):
+            n = round(args.rt_seconds * hz)
+            log(f"realtime {hz:g} Hz for {args.rt_seconds:g} s")
+            out = Path(tmp) / f"rt{hz:g}.mcap"
+            for nice in (0, args.nice_ab) if args.nice_ab else (0,):
+                st = run_up([f"loop.ts={1 / hz!r}", f"loop.duration={n / hz!r}"], out,
+                            logger=True, mode="realtime", extra=("--aux-nice", str(nice)))
+                res["realtime"].append({**st, "ticks": n, "hz": hz, "nice": nice,
+                                        "lost": lost_ticks(out, n)})
+                log(f"realtime {hz:g} Hz, --aux-nice {nice}: {st}")
+        if args.scale:
+            res["scale"] = scaling(args, Path(tmp))
     res["load"].append(os.getloadavg()[0])
     md = table(res, args)
     print(md)

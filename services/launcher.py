@@ -36,6 +36,10 @@ DEPLOY = bus.REPO_DEPLOY
 STOP_TIMEOUT_S = 10.0
 
 
+AUX = ("logger", "reference", "foxglove")  # off the critical path: buffered, paced ahead
+AUX_NICE = 0
+
+
 def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--timing", dest="run_mode", choices=("lockstep", "realtime"),
                    help="override the experiment's loop timing ([loop].timing): lockstep (virtual "
@@ -71,6 +75,10 @@ def add_args(p: argparse.ArgumentParser) -> None:
                    help="realtime pacing of the plant: C cycle timer (default) or time.sleep")
     p.add_argument("--spin-us", type=float, default=0.0, metavar="US",
                    help="realtime, C timer: spin the last US µs before each deadline")
+    p.add_argument("--aux-nice", type=int, default=AUX_NICE, metavar="N",
+                   help=f"niceness of the services off the loop's critical path ({', '.join(AUX)}): "
+                        f"the plant, controllers and router get the CPU first when both cores are "
+                        f"busy (default {AUX_NICE}; 0 = all alike; docs/benchmarks.md)")
     p.add_argument("--verbose", "-v", action="store_true", help="show the services' logs live")
     p.add_argument("--timeout", type=float, default=None, metavar="S",
                    help="abort if the run takes longer than S seconds of wall time")
@@ -100,7 +108,8 @@ def _die_with_parent() -> None:
 
 
 class Children:
-    def __init__(self, logdir: Path, verbose: bool) -> None:
+    def __init__(self, logdir: Path, verbose: bool, aux_nice: int = 0) -> None:
+        self.aux_nice = aux_nice
         self.procs: dict[str, subprocess.Popen] = {}
         self.argv: dict[str, tuple[list[str], int | None]] = {}  # how each was started
         self.logdir = logdir
@@ -116,9 +125,16 @@ class Children:
             self._files.append(err)
         self.argv[name] = (argv, stdout)
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        nice = self.aux_nice if name in AUX else 0
+
+        def pre() -> None:
+            _die_with_parent()
+            if nice:
+                os.nice(nice)
+
         p = subprocess.Popen([sys.executable, "-m", "services", *argv], stdout=stdout,
                              stderr=err, stdin=subprocess.DEVNULL, start_new_session=True,
-                             preexec_fn=_die_with_parent, env=env)
+                             preexec_fn=pre, env=env)
         self.procs[name] = p
         return p
 
@@ -188,7 +204,7 @@ def main(exp: Experiment, args: argparse.Namespace) -> int:
     install_stop_handlers()
     out = output_path(exp, args.out)
     logdir = out.with_suffix(".logs")
-    kids = Children(logdir, args.verbose)
+    kids = Children(logdir, args.verbose, args.aux_nice)
     exp_args = [str(exp.path)] + [a for s in (args.set or []) for a in ("--set", s)]
     svc_file = args.zconfig or (str(DEPLOY / "service.json5") if (DEPLOY / "service.json5").exists()
                                 else None)

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import threading
+import time
 
 import zenoh
 
@@ -44,7 +44,11 @@ def main(args: argparse.Namespace) -> int:
         log.info("Zenoh router %s listening on %s", s.zid(), ", ".join(eps))
         print(f"READY {' '.join(eps)}", flush=True)  # the launcher waits for this line
         try:
-            threading.Event().wait()
+            # timed, not Event().wait(): a SIGTERM the kernel hands to one of Zenoh's threads
+            # only flags Python's handler, which runs once the main thread wakes (a router
+            # blocked forever in an untimed wait once ignored the launcher's stop)
+            while True:
+                time.sleep(0.2)
         except Stop:
             log.info("router stopping")
     return 0

@@ -38,6 +38,7 @@ from types import TracebackType
 from typing import Any
 
 import numpy as np
+import orjson
 from mcap.exceptions import McapError
 from mcap.records import Channel, Footer, Message
 from mcap.stream_reader import StreamReader
@@ -144,10 +145,10 @@ def encode(msg: Mapping[str, Any]) -> bytes:
     """Compact JSON bytes; ``Unloggable`` for what ``to_json`` refuses or beyond
     ``MAX_JSON_BYTES``. The bounded conversion only runs when the fast path refuses."""
     data = None
-    if _flat(msg):
+    if _flat(msg):  # orjson: a tenth of json.dumps's time (docs/benchmarks.md, "Logger cost")
         try:
-            data = json.dumps(msg, separators=(",", ":"), allow_nan=False).encode()
-        except ValueError:  # NaN or inf
+            data = orjson.dumps(msg)  # NaN and inf as null, as to_json writes them
+        except orjson.JSONEncodeError:  # a str no UTF-8 holds (a lone surrogate)
             data = None
     if data is None:
         data = json.dumps(to_json(msg), separators=(",", ":"), allow_nan=False).encode()

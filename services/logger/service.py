@@ -170,7 +170,7 @@ class LoggerService:
         self.token = declare_alive(s, self.keys.alive("logger"))
 
     def _take(self, sample: zenoh.Sample) -> None:
-        self._write(str(sample.key_expr), sample.payload.to_bytes(), time.time_ns())
+        self.write(str(sample.key_expr), sample.payload.to_bytes(), time.time_ns())
 
     def _admit(self, topic: str) -> bool:
         """Whether ``topic`` has or may open a channel: the experiment's own keys always, another
@@ -188,7 +188,8 @@ class LoggerService:
             self.log.warning("%s: %s; messages on new keys are counted, not written (max_keys = %d)",
                              key[:200], reason, self.max_keys)
 
-    def _write(self, key: str, raw: bytes, now: int) -> None:
+    def write(self, key: str, raw: bytes, now: int) -> None:
+        """One payload received on ``key`` at ``now`` (ns): logged, kept or counted, never raised."""
         if len(key) > MAX_KEY_CHARS:
             self._refuse(key, "key_too_long")
         else:
@@ -245,7 +246,7 @@ class LoggerService:
         self._status_seen = seen
         k = self.ticks.last.get(self.keys.y, 0)  # the plant's last tick (a forged one is not taken)
         raw = codec.encode({"k": k, "t": k * self.exp.ts, **got})
-        self._write(self.keys.rejects("logger"), raw, time.time_ns())  # _status_at: no recursion
+        self.write(self.keys.rejects("logger"), raw, time.time_ns())  # _status_at: no recursion
         self.pub_rejects.put(raw)
 
     def run(self) -> int:

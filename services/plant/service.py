@@ -103,7 +103,6 @@ class PlantService:
         self.config = ConfigEndpoint(s, k.config("plant"), self._params, self._validate, self.log,
                                      fixed=FIXED)
         self.epoch = 0
-        self.owner_lost = threading.Event()
         self.joined = threading.Event()  # a controller (re)declared its token: give it back?
         self.settled_at: int | None = None  # the tick at which to decide that
         self.reclaim_at: int | None = None  # [loop].reclaim: when the returning owner takes over
@@ -164,11 +163,11 @@ class PlantService:
             return
         self.alive_ctrls.discard(name)
         self.silenced.discard(name)  # if it comes back it is a new process (or woke up): judged anew
-        if name == self.owner:
-            self.owner_lost.set()
-            # wake the main loop if it is blocked waiting for this controller's u
-            self.s.put(self.keys.u, b"", attachment=WAKE,
-                       allowed_destination=zenoh.Locality.SESSION_LOCAL)
+        # Whoever left, not only the owner as this thread sees it: a router restart drops every
+        # token at once, and the main thread may be handing the actuator to this very standby
+        # right now (it left a standby driving that was gone: 1 in 4 stress runs). The main
+        # thread checks the owner against alive_ctrls each tick; this wakes it if it waits for u.
+        self.s.put(self.keys.u, b"", attachment=WAKE, allowed_destination=zenoh.Locality.SESSION_LOCAL)
 
     def _on_logger(self, sample: zenoh.Sample) -> None:
         if sample.kind == zenoh.SampleKind.PUT:
@@ -256,10 +255,8 @@ class PlantService:
     def _check_owner(self, k: int) -> None:
         if self.unsent:
             self._flush_status()
-        if self.owner_lost.is_set():
-            self.owner_lost.clear()
-            if self.owner is not None and self.owner not in self.alive_ctrls:
-                self._switch(k, self._fallback_owner(), f"{self.owner} left the bus")
+        if self.owner is not None and self.owner not in self.alive_ctrls:
+            self._switch(k, self._fallback_owner(), f"{self.owner} left the bus")
         if self.joined.is_set():
             self.joined.clear()
             self.settled_at = k + JOIN_SETTLE
@@ -316,10 +313,12 @@ class PlantService:
                 return arbiter.idle_u(self.args.fallback, self.u_hold, float(self.args.safe_u))
             sample = self.sub_u.recv()
             if sample.attachment is not None and sample.attachment.to_bytes() == WAKE:
+                before = (self.owner, self.epoch)
                 self._check_owner(k)
-                payload = y_of()  # the same y_k, now naming the new owner
-                resender.arm(payload)
-                self.pub_y.put(payload)
+                if (self.owner, self.epoch) != before:  # a standby that left changes nothing
+                    payload = y_of()  # the same y_k, now naming the new owner
+                    resender.arm(payload)
+                    self.pub_y.put(payload)
                 continue
             msg = self._decode_u(sample)
             if msg is None:
@@ -354,8 +353,13 @@ class PlantService:
             {"logger"} if self.args.wait_logger else set())
         wait_alive(self.s, keys.alive(), f"{keys.root}/alive/", needed, self.log,
                    self.args.startup_timeout)
-        if self.args.wait_logger:  # seen by the query above; our subscriber's copy may lag it
-            t0 = time.monotonic()
+        # seen by the query above; our subscribers' copies may lag it (the owner is checked
+        # against alive_ctrls every tick)
+        ctrls = {c.name for c in exp.controllers}
+        t0 = time.monotonic()
+        while not ctrls <= self.alive_ctrls and time.monotonic() - t0 < 5.0:
+            time.sleep(0.01)
+        if self.args.wait_logger:
             while not self.loggers and time.monotonic() - t0 < 5.0:
                 self.logger_back.wait(0.05)
         n = exp.ticks
