@@ -5,8 +5,8 @@ experiments/mrac_demo.toml for ``--ticks`` ticks, read back from its log and pac
 services send them): µs per message of each stage of the logger's path, measured over the whole
 message list, ``--reps`` times, median:
   decode      msgpack.unpackb
-  json        mcap_io.encode (the logger's JSON: fast path for flat maps, bounded otherwise)
-  orjson      orjson.dumps of the same map (if orjson is installed), for comparison
+  json.dumps  the standard library's JSON of the same maps (what the logger used before orjson)
+  encode      mcap_io.encode, the logger's JSON: orjson for flat maps, bounded conversion otherwise
   mcap bare   mcap's own Writer.add_message of the already encoded bytes (same chunking and
               compression as the logger)
   McapLog     McapLog.write_data (lock, channel, sequence) of the encoded bytes
@@ -96,13 +96,9 @@ def stages(msgs: list[tuple[str, bytes]], reps: int, tmp: Path) -> dict[str, flo
     n = len(msgs)
     res: dict[str, float] = {}
     res["decode"] = _median_us(lambda: [msgpack.unpackb(raw) for _, raw in msgs], n, reps)
-    res["json"] = _median_us(lambda: [encode(m) for _, m in decoded], n, reps)
-    try:
-        import orjson
-    except ImportError:
-        orjson = None
-    if orjson is not None:
-        res["orjson"] = _median_us(lambda: [orjson.dumps(m) for _, m in decoded], n, reps)
+    res["json.dumps"] = _median_us(lambda: [json.dumps(m, separators=(",", ":")).encode()
+                                            for _, m in decoded], n, reps)
+    res["encode"] = _median_us(lambda: [encode(m) for _, m in decoded], n, reps)
 
     def bare() -> None:
         w = Writer(io.BytesIO(), chunk_size=1 << 20, compression=COMPRESSION)

@@ -261,14 +261,15 @@ def final_status(sub: Any, deadline: float) -> dict[str, Any] | None:
 
 
 def logger_rate(path: Path) -> float:
-    """Cross-check from the log: cycles/s between the logger's receipt of the first and last y."""
+    """Cross-check from the log: cycles/s between the logger's receipt of the first and last y
+    (publish_time: the wall clock at receipt; log_time is the loop's own time)."""
     from mcap.reader import make_reader
 
     times = []
     with open(path, "rb") as f:
         for _, ch, msg in make_reader(f).iter_messages():
             if ch.topic.endswith("/plant/y"):
-                times.append(msg.log_time)
+                times.append(msg.publish_time)
     if len(times) < 2:
         return float("nan")
     return (len(times) - 1) / ((max(times) - min(times)) * 1e-9)
