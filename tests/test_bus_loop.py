@@ -16,7 +16,9 @@ from conftest import (
     REPO,
     adaptlab,
     client_session,
+    free_port,
     have_procs_matching,
+    pids_matching,
     spawn,
     wait_past_tick,
     wait_until,
@@ -185,3 +187,33 @@ def test_logger_loses_nothing_on_a_loaded_machine(tmp_path: Path, short_exp):
         ks = sorted(m["k"] for m in log[f"adaptlab/mrac/{key}"])
         assert ks == list(range(4000)), key
     assert sorted(m["k"] for m in log["adaptlab/mrac/reference/r"])[:4000] == list(range(4000))
+
+
+def test_aux_nice_lowers_only_the_services_off_the_critical_path(tmp_path: Path, short_exp):
+    """`up --aux-nice 7`: logger and reference at niceness 7, plant, controller, router at 0."""
+    import os
+
+    exp_path = short_exp(loop={"duration": 600.0})
+    port = free_port()
+    up = spawn("up", str(exp_path), "--port", str(port), "--out", str(tmp_path / "n.mcap"),
+               "--aux-nice", "7", stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    plant_log = tmp_path / "n.logs" / "plant.log"
+    try:
+        wait_until(lambda: plant_log.exists() and "running" in plant_log.read_text(), 60, "plant running")
+        with client_session(f"tcp/127.0.0.1:{port}") as s:
+            wait_past_tick(s, "adaptlab/mrac", 10, 60)  # every service is up
+
+            def nice(*who: str) -> int:
+                (pid,) = pids_matching(str(exp_path), *who)
+                return os.getpriority(os.PRIO_PROCESS, pid)
+
+            got = {w: nice(f"services {w}") for w in ("logger", "reference", "plant", "controller")}
+            (router,) = pids_matching("services router", f"127.0.0.1:{port}")
+            got["router"] = os.getpriority(os.PRIO_PROCESS, router)
+    finally:
+        up.send_signal(signal.SIGINT)
+        up.communicate(timeout=60)
+    base = os.getpriority(os.PRIO_PROCESS, 0)  # what `up` inherits from this test
+    aux = min(base + 7, 19)
+    assert got == {"logger": aux, "reference": aux, "plant": base, "controller": base,
+                   "router": base}, got
