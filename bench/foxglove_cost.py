@@ -33,9 +33,18 @@ from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from loop_rate import EXP, REPO, STATUS_WAIT_S, final_status, med, router  # noqa: E402
+from loop_rate import (  # noqa: E402
+    EXP,
+    REPO,
+    STATUS_WAIT_S,
+    cpu_by_role,
+    final_status,
+    med,
+    plant_statuses,
+    router,
+)
 
-from services.core import bus, codec  # noqa: E402
+from services.core import bus  # noqa: E402
 from services.core.experiment import load  # noqa: E402
 from services.core.keys import Keys  # noqa: E402
 from services.launcher import free_port  # noqa: E402
@@ -95,28 +104,6 @@ def role_client(port: int) -> int:
 
 
 # ---------------------------------------------------------------- one run of the loop
-def cpu_by_role(endpoint: str, extra: dict[int, str]) -> dict[str, float]:
-    """CPU seconds used so far by the processes of one run, per role (``plant``, ``controller``,
-    ``foxglove``, ``router``, ...: their command lines name the run's router endpoint), and by the
-    ``extra`` pids under the given names (the client)."""
-    hz = os.sysconf("SC_CLK_TCK")
-    out: dict[str, float] = {}
-    for name in os.listdir("/proc"):
-        if not name.isdigit():
-            continue
-        pid = int(name)
-        try:
-            argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
-            if pid not in extra and endpoint.encode() not in b" ".join(argv):
-                continue
-            fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        role = extra.get(pid) or (argv[3].decode() if argv[1:3] == [b"-m", b"services"] else "?")
-        out[role] = out.get(role, 0.0) + (int(fields[11]) + int(fields[12])) / hz  # utime + stime
-    return out
-
-
 def run_up(duration: float, out: Path, foxglove: str, timing: str = "lockstep") -> dict[str, Any]:
     """``up`` on a router of ours; ``foxglove``: "off", "idle" (bridge, no client), "client" or
     "client_nice" (the client at nice 10). Returns the plant's final status (rate_hz), what the
@@ -145,13 +132,7 @@ def run_up(duration: float, out: Path, foxglove: str, timing: str = "lockstep") 
                               text=True, env=env)
         try:
             while up.poll() is None and done is None:
-                while (sample := sub.try_recv()) is not None:
-                    try:
-                        st = codec.decode_any(sample.payload.to_bytes())
-                    except codec.Reject:
-                        continue
-                    if st.get("service") != "plant":
-                        continue
+                for _, st in plant_statuses(sub):
                     if st.get("state") == "running" and st.get("k") == 0:
                         cpu0 = cpu_by_role(endpoint, extra)
                     elif st.get("state") == "done":

@@ -172,10 +172,10 @@ def run_up(sets: list[str], out: Path, *, logger: bool, mode: str = "lockstep",
     ``rate_hz``, timing stats), the ``done`` message on the loop's ``run/status`` (docs/topics.md)
     as this process received it from the bus, plus ``cpu_us_per_tick``: CPU time (user + system,
     /proc) of each process of the loop between 20 % and 80 % of the run, per tick."""
-    ticks = load(EXP, parse_assignments(sets, "--set")).ticks
+    exp = load(EXP, parse_assignments(sets, "--set"))
     with router() as endpoint, bus.session(bus.make_config(connect=[endpoint]), "loop_rate",
                                            10.0) as s:
-        sub = s.declare_subscriber(Keys(load(EXP).loop).status)
+        sub = s.declare_subscriber(Keys(exp.loop).status)
         argv = [sys.executable, "-m", "services", "up", str(EXP), "--router", endpoint,
                 "--out", str(out), "--timing", mode, "--timeout", "600"]
         for a in sets:
@@ -190,27 +190,19 @@ def run_up(sets: list[str], out: Path, *, logger: bool, mode: str = "lockstep",
         err: list[str] = []
         reader = threading.Thread(target=lambda: err.extend(p.stderr or []), daemon=True)
         reader.start()
-        done, marks = None, []  # marks: (k, cpu seconds by process) at 20 % and 80 %
-        while p.poll() is None or done is None:
-            while (sample := sub.try_recv()) is not None:
-                try:
-                    st = codec.decode_any(sample.payload.to_bytes())
-                except codec.Reject:
-                    continue
-                if st.get("service") != "plant" or not isinstance(st.get("k"), int):
-                    continue
+        done, marks = None, []  # marks: (k, cpu seconds by role) at 20 % and 80 % of the run
+        while p.poll() is None:
+            for _, st in plant_statuses(sub):
                 if st.get("state") == "done":
                     done = st
-                elif len(marks) < 2 and st["k"] >= ticks * (0.2 if not marks else 0.8):
-                    marks.append((st["k"], cpu_by_process(endpoint)))
-            if p.poll() is not None and done is None:
-                done = final_status(sub, time.monotonic() + STATUS_WAIT_S)
-                break
+                elif (len(marks) < 2 and isinstance(st.get("k"), int)
+                      and st["k"] >= exp.ticks * (0.8 if marks else 0.2)):
+                    marks.append((st["k"], cpu_by_role(endpoint)))
             time.sleep(0.005)
-        p.wait(900)
         reader.join(10)
         if p.returncode != 0:
             raise RuntimeError(f"`up` failed ({p.returncode}):\n{''.join(err)[-3000:]}")
+        done = done or final_status(sub, time.monotonic() + STATUS_WAIT_S)
     if done is None:
         raise RuntimeError(f"no `done` status from the plant on the bus:\n{''.join(err)[-3000:]}")
     st = {k: v for k, v in done.items() if k not in ("state", "k", "service", "ticks")}
@@ -224,36 +216,46 @@ def run_up(sets: list[str], out: Path, *, logger: bool, mode: str = "lockstep",
     return st
 
 
-def cpu_by_process(endpoint: str) -> dict[str, float]:
-    """User + system CPU seconds so far of each process on ``endpoint`` (router, services),
-    summed by role (``controller`` over every controller)."""
-    tick_s = 1.0 / os.sysconf("SC_CLK_TCK")
+def cpu_by_role(endpoint: str, extra: dict[int, str] | None = None) -> dict[str, float]:
+    """CPU seconds used so far by the processes of one run, per role (``plant``, ``controller``,
+    ``router``, ``up``, ...: their command lines name the run's router endpoint), and by the
+    ``extra`` pids under the given names."""
+    extra = extra or {}
+    hz = os.sysconf("SC_CLK_TCK")
     out: dict[str, float] = {}
-    for pid in filter(str.isdigit, os.listdir("/proc")):
+    for name in os.listdir("/proc"):
+        if not name.isdigit():
+            continue
+        pid = int(name)
         try:
-            cmd = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
-            stat = Path(f"/proc/{pid}/stat").read_text()
+            argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+            if pid not in extra and endpoint.encode() not in b" ".join(argv):
+                continue
+            fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
         except OSError:
             continue
-        args = [c.decode(errors="replace") for c in cmd]
-        if endpoint not in args or "services" not in args:
-            continue
-        role = args[args.index("services") + 1]
-        fields = stat.rsplit(")", 1)[1].split()
-        out[role] = out.get(role, 0.0) + (int(fields[11]) + int(fields[12])) * tick_s
+        role = extra.get(pid) or (argv[3].decode() if argv[1:3] == [b"-m", b"services"] else "?")
+        out[role] = out.get(role, 0.0) + (int(fields[11]) + int(fields[12])) / hz  # utime + stime
     return out
+
+
+def plant_statuses(sub: Any) -> Iterator[tuple[str, dict[str, Any]]]:
+    """(key, message) of each plant ``run/status`` that ``sub`` has received so far."""
+    while (sample := sub.try_recv()) is not None:
+        try:
+            st = codec.decode_any(sample.payload.to_bytes())
+        except codec.Reject:
+            continue
+        if st.get("service") == "plant":
+            yield str(sample.key_expr), st
 
 
 def final_status(sub: Any, deadline: float) -> dict[str, Any] | None:
     """The plant's ``run/status`` with state ``done`` among what ``sub`` received (waiting for
     it until ``deadline``), or None."""
     while True:
-        while (sample := sub.try_recv()) is not None:
-            try:
-                st = codec.decode_any(sample.payload.to_bytes())
-            except codec.Reject:
-                continue
-            if st.get("service") == "plant" and st.get("state") == "done":
+        for _, st in plant_statuses(sub):
+            if st.get("state") == "done":
                 return st
         if time.monotonic() > deadline:
             return None
@@ -332,13 +334,9 @@ def run_many(exps: list[Path], tmp: Path) -> dict[str, dict[str, Any]]:
         done: dict[str, dict[str, Any]] = {}
         deadline = time.monotonic() + STATUS_WAIT_S
         while len(done) < len(names) and time.monotonic() < deadline:
-            while (sample := sub.try_recv()) is not None:
-                try:
-                    st = codec.decode_any(sample.payload.to_bytes())
-                except codec.Reject:
-                    continue
-                if st.get("service") == "plant" and st.get("state") == "done":
-                    done[str(sample.key_expr).split("/")[1]] = st
+            for key, st in plant_statuses(sub):
+                if st.get("state") == "done":
+                    done[key.split("/")[1]] = st
             time.sleep(0.01)
     if set(done) != set(names):
         raise RuntimeError(f"no final status from {sorted(set(names) - set(done))}")
@@ -356,7 +354,8 @@ def lost_ticks(path: Path, ticks: int) -> dict[str, int]:
 
     out = {}
     for key, msgs in read_mcap(path).items():
-        if is_per_tick(key.split("/", 2)[-1]) and not key.split("/", 2)[-1].startswith("reference"):
+        topic = key.split("/", 2)[-1]
+        if is_per_tick(topic) and not topic.startswith("reference"):
             n = ticks - len({m["k"] for m in msgs if isinstance(m.get("k"), int)})
             if n:
                 out[key] = n
@@ -555,7 +554,7 @@ def main() -> int:
     res: dict[str, Any] = {"machine": machine(), "pingpong": [], "loop_logger": [],
                            "loop_nologger": [], "logger_view": [], "load": [os.getloadavg()[0]],
                            "peer_pingpong": [], "peer_loop": [], "batched_pingpong": [],
-                           "cpu_logger": [], "cpu_nologger": [], "loop_nice": [], "cpu_nice": []}
+                           "cpu_logger": [], "cpu_nologger": [], "loop_nice": []}
     with tempfile.TemporaryDirectory(prefix="loop_rate_") as tmp:
         for r in range(args.rounds):
             x = pingpong(args.pings, args.ping_reps)
@@ -575,7 +574,6 @@ def main() -> int:
                 st = run_up(sets, Path(tmp) / f"nice{r}.mcap", logger=True,
                             extra=("--aux-nice", str(args.nice_ab)))
                 res["loop_nice"].append(st["rate_hz"])
-                res["cpu_nice"].append(st.get("cpu_us_per_tick", {}))
                 log(f"round {r + 1}/{args.rounds}: loop with logger, --aux-nice {args.nice_ab}: "
                     f"{st['rate_hz']:.0f} cycles/s")
             st = run_up(sets, Path(tmp) / f"off{r}.mcap", logger=False)

@@ -142,26 +142,12 @@ def client_session(endpoint: str):
 
 def wait_past_tick(session, loop_root: str, k: int, timeout: float) -> None:
     """Block until the live loop's plant has published a ``y`` beyond tick ``k``."""
-    import threading
-
-    import msgpack
-
-    past = threading.Event()
-
-    def on_y(sample) -> None:
-        msg = msgpack.unpackb(sample.payload.to_bytes())
-        if isinstance(msg, dict) and isinstance(msg.get("k"), int) and msg["k"] > k:
-            past.set()
-
-    sub = session.declare_subscriber(f"{loop_root}/plant/y", on_y)
-    try:
-        if not past.wait(timeout):
-            raise AssertionError(f"the loop did not pass tick {k} within {timeout} s")
-    finally:
-        sub.undeclare()
+    wait_for_message(session, f"{loop_root}/plant/y",
+                     lambda m: isinstance(m.get("k"), int) and m["k"] > k, timeout,
+                     f"the loop did not pass tick {k}")
 
 
-def wait_for_message(session, key: str, pred, timeout: float) -> dict:
+def wait_for_message(session, key: str, pred, timeout: float, what: str = "") -> dict:
     """Block until a message on ``key`` (msgpack map) satisfies ``pred``; returns the first."""
     import threading
 
@@ -179,7 +165,7 @@ def wait_for_message(session, key: str, pred, timeout: float) -> dict:
     sub = session.declare_subscriber(key, on_msg)
     try:
         if not seen.wait(timeout):
-            raise AssertionError(f"no such message on {key} within {timeout} s")
+            raise AssertionError(f"{what or f'no such message on {key}'} within {timeout} s")
     finally:
         sub.undeclare()
     return got[0]

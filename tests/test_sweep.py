@@ -390,7 +390,7 @@ def test_an_unreachable_dask_scheduler_exits_2_before_anything_is_written(tmp_pa
     behind (they were written, empty, before the scheduler was tried)."""
     addr = f"tcp://127.0.0.1:{free_port()}"
     out = tmp_path / "sub" / "d.csv"
-    # Dask's own connect timeout (20 s by default) is the wait before giving up: 2 s here
+    # Dask's own connect timeout (30 s by default) is the wait before giving up: 2 s here
     env = {**os.environ, "DASK_DISTRIBUTED__COMM__TIMEOUTS__CONNECT": "2s"}
     p = adaptlab("sweep", str(DEMO), "--vary", f"{GAMMA}=list:1,2", "--out", str(out),
                  "--dask", addr, "--quiet", check=False, env=env)

@@ -14,9 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from services.algorithms.shapes import Field
-
-# field kinds: "int" (not bool), "num" (finite int or float), "str", "bool"
+from services.algorithms.shapes import Field  # its kinds: "int", "num", "str", "bool"
 
 
 @dataclass(frozen=True)

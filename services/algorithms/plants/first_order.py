@@ -53,8 +53,8 @@ class FirstOrderPlant(Params):
 
     # The LTI coefficients come from scipy (cached per (a, b, ts)); the nonlinear path recomputes
     # them per sample. Asked on first use, not at construction: every service builds the plant to
-    # check the experiment, and only the plant service and simulate step it (docs/benchmarks.md,
-    # "Start-up").
+    # check the experiment, and only the plant service and simulate step it (scipy.signal is 0.8 s
+    # of import in each of the others).
     @property
     def phi(self) -> float:
         return zoh_first_order_scipy(self.a, self.b, self.ts)[0]
