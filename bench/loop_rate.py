@@ -167,7 +167,8 @@ def pingpong(n: int, reps: int, peer: bool = False, batched: bool = False) -> fl
 
 # ---------------------------------------------------------------- the real loop
 def run_up(sets: list[str], out: Path, *, logger: bool, mode: str = "lockstep",
-           peer: bool = False, extra: tuple[str, ...] = ()) -> dict[str, Any]:
+           peer: bool = False, extra: tuple[str, ...] = (),
+           env: dict[str, str] | None = None) -> dict[str, Any]:
     """``adaptlab up`` on a router of ours; returns the plant's final status (``wall_s``,
     ``rate_hz``, timing stats), the ``done`` message on the loop's ``run/status`` (docs/topics.md)
     as this process received it from the bus, plus ``cpu_us_per_tick``: CPU time (user + system,
@@ -186,7 +187,7 @@ def run_up(sets: list[str], out: Path, *, logger: bool, mode: str = "lockstep",
             argv.append("--peer")
         argv += extra
         p = subprocess.Popen(argv, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                             text=True)
+                             text=True, env={**os.environ, **(env or {})})
         err: list[str] = []
         reader = threading.Thread(target=lambda: err.extend(p.stderr or []), daemon=True)
         reader.start()
@@ -402,6 +403,16 @@ def scaling_table(sc: dict[str, Any], ticks: int) -> str:
 
 
 # ---------------------------------------------------------------- report
+def variants(args: argparse.Namespace) -> list[tuple[str, tuple[str, ...], dict[str, str]]]:
+    """(label, extra `up` arguments, extra environment) of each loop run beside the plain one."""
+    out = []
+    if args.nice_ab:
+        out.append((f"`up --aux-nice {args.nice_ab}`", ("--aux-nice", str(args.nice_ab)), {}))
+    if args.express_ab:
+        out.append(("every publisher express", (), {bus.EXPRESS_ALL_ENV: "1"}))
+    return out
+
+
 def machine() -> dict[str, str]:
     model = ""
     try:
@@ -451,11 +462,10 @@ def table(res: dict[str, Any], args: argparse.Namespace) -> str:
         f"| **ratio loop / ping-pong**, no logger | **{med(off) / med(pp):.2f}** | "
         f"{f(f'{a / b:.2f}' for a, b in zip(off, pp, strict=True))} | |",
     ]
-    if res["loop_nice"]:
-        nn = res["loop_nice"]
-        lines.append(f"| lockstep loop + logger, `up --aux-nice {args.nice_ab}` | {med(nn):.0f} "
+    for label, nn in res["loop_variants"].items():
+        lines.append(f"| lockstep loop + logger, {label} | {med(nn):.0f} "
                      f"| {f(f'{x:.0f}' for x in nn)} | {1e6 / med(nn):.0f} |")
-        lines.append(f"| ratio loop / ping-pong, with logger, --aux-nice {args.nice_ab} | "
+        lines.append(f"| ratio loop / ping-pong, with logger, {label} | "
                      f"{med(nn) / med(pp):.2f} | | |")
     bpp = res.get("batched_pingpong")
     if bpp:
@@ -473,33 +483,35 @@ def table(res: dict[str, Any], args: argparse.Namespace) -> str:
             f"| ratio peer loop / client ping-pong | {med(pl) / med(pp):.2f} | | |",
         ]
     if any(res["cpu_logger"]):
-        roles = sorted({r for d in res["cpu_logger"] + res["cpu_nologger"] for r in d},
+        cols = {"with logger": res["cpu_logger"], **{f"with logger, {label}": c for label, c in
+                                                    res["cpu_variants"].items()},
+                "without": res["cpu_nologger"]}
+        roles = sorted({r for c in cols.values() for d in c for r in d},
                        key=lambda r: -med([d.get(r, 0.0) for d in res["cpu_logger"]]))
         lines += ["", "CPU per tick of each process of the lockstep loop (user + system from /proc, "
-                  "between 20 % and 80 % of the run; medians over rounds):", "",
-                  "| process | with logger (µs per tick) | without (µs per tick) |",
-                  "| --- | ---: | ---: |"]
-        tot = [0.0, 0.0]
+                  "between 20 % and 80 % of the run; medians over rounds; µs per tick):", "",
+                  "| process | " + " | ".join(cols) + " |", "| --- |" + " ---: |" * len(cols)]
+        tot = [0.0] * len(cols)
         for r in roles:
-            a = med([d[r] for d in res["cpu_logger"] if r in d])
-            b = med([d[r] for d in res["cpu_nologger"] if r in d])
-            tot = [tot[0] + (a if a == a else 0.0), tot[1] + (b if b == b else 0.0)]
-            lines.append(f"| {r} | {a:.0f} | {'-' if b != b else f'{b:.0f}'} |")
-        lines.append(f"| all (on {mc['nproc']} CPUs) | {tot[0]:.0f} | {tot[1]:.0f} |")
+            vals = [med([d[r] for d in c if r in d]) for c in cols.values()]
+            tot = [a + (v if v == v else 0.0) for a, v in zip(tot, vals, strict=True)]
+            lines.append(f"| {r} | " + " | ".join("-" if v != v else f"{v:.0f}" for v in vals) + " |")
+        lines.append(f"| all (on {mc['nproc']} CPUs) | " + " | ".join(f"{v:.0f}" for v in tot) + " |")
     if res.get("realtime"):
         lines += [
             "",
             f"Realtime loop with the logger (`--timing realtime --set loop.ts=1/HZ`, "
             f"{args.rt_seconds:g} s at each rate):",
             "",
-            "| rate | --aux-nice | overruns | skipped periods | late u | lateness p50 / p99 / max "
+            "| rate | variant | overruns | skipped periods | late u | lateness p50 / p99 / max "
             "(µs) | period jitter p50 / p99 / max (µs) | ticks missing in the log |",
             "| ---: | ---: | ---: | ---: | ---: | --- | --- | ---: |",
         ]
         for rt in res["realtime"]:
             n = rt["ticks"]
             lines.append(
-                f"| {rt['hz']:g} Hz | {rt['nice']} | {rt['overruns']} ({100 * rt['overruns'] / n:.2f} %) | "
+                f"| {rt['hz']:g} Hz | {rt['variant']} | "
+                f"{rt['overruns']} ({100 * rt['overruns'] / n:.2f} %) | "
                 f"{rt['skipped']} | {rt['late']} ({100 * rt['late'] / n:.2f} %) | "
                 f"{rt['lateness_p50_us']:.0f} / {rt['lateness_p99_us']:.0f} / "
                 f"{rt['lateness_max_us']:.0f} | {rt['jitter_p50_us']:.0f} / "
@@ -536,6 +548,9 @@ def main() -> int:
     p.add_argument("--nice-ab", type=int, default=0, metavar="N",
                    help="also run each loop with `up --aux-nice N` (logger, reference niced), "
                         "side by side with --aux-nice 0")
+    p.add_argument("--express-ab", action="store_true",
+                   help="also run each loop with every publisher express (ADAPTLAB_EXPRESS_ALL=1, "
+                        "as before issue 12), side by side with the topics' own setting")
     p.add_argument("--md", metavar="FILE", help="also write the markdown table to FILE")
     p.add_argument("--json", metavar="FILE", help="also write the raw numbers as JSON")
     # child roles of the ping-pong (internal)
@@ -554,7 +569,9 @@ def main() -> int:
     res: dict[str, Any] = {"machine": machine(), "pingpong": [], "loop_logger": [],
                            "loop_nologger": [], "logger_view": [], "load": [os.getloadavg()[0]],
                            "peer_pingpong": [], "peer_loop": [], "batched_pingpong": [],
-                           "cpu_logger": [], "cpu_nologger": [], "loop_nice": []}
+                           "cpu_logger": [], "cpu_nologger": [],
+                           "loop_variants": {label: [] for label, _, _ in variants(args)},
+                           "cpu_variants": {label: [] for label, _, _ in variants(args)}}
     with tempfile.TemporaryDirectory(prefix="loop_rate_") as tmp:
         for r in range(args.rounds):
             x = pingpong(args.pings, args.ping_reps)
@@ -570,11 +587,11 @@ def main() -> int:
             res["logger_view"].append(st["logger_rate_hz"])
             log(f"round {r + 1}/{args.rounds}: loop with logger {st['rate_hz']:.0f} cycles/s "
                 f"(logger's view {st['logger_rate_hz']:.0f})")
-            if args.nice_ab:
-                st = run_up(sets, Path(tmp) / f"nice{r}.mcap", logger=True,
-                            extra=("--aux-nice", str(args.nice_ab)))
-                res["loop_nice"].append(st["rate_hz"])
-                log(f"round {r + 1}/{args.rounds}: loop with logger, --aux-nice {args.nice_ab}: "
+            for i, (label, extra, env) in enumerate(variants(args)):
+                st = run_up(sets, Path(tmp) / f"var{i}-{r}.mcap", logger=True, extra=extra, env=env)
+                res["loop_variants"][label].append(st["rate_hz"])
+                res["cpu_variants"][label].append(st.get("cpu_us_per_tick", {}))
+                log(f"round {r + 1}/{args.rounds}: loop with logger, {label}: "
                     f"{st['rate_hz']:.0f} cycles/s")
             st = run_up(sets, Path(tmp) / f"off{r}.mcap", logger=False)
             res["loop_nologger"].append(st["rate_hz"])
@@ -591,12 +608,12 @@ def main() -> int:
             n = round(args.rt_seconds * hz)
             log(f"realtime {hz:g} Hz for {args.rt_seconds:g} s")
             out = Path(tmp) / f"rt{hz:g}.mcap"
-            for nice in (0, args.nice_ab) if args.nice_ab else (0,):
+            for label, extra, env in [("as is", (), {}), *variants(args)]:
                 st = run_up([f"loop.ts={1 / hz!r}", f"loop.duration={n / hz!r}"], out,
-                            logger=True, mode="realtime", extra=("--aux-nice", str(nice)))
-                res["realtime"].append({**st, "ticks": n, "hz": hz, "nice": nice,
+                            logger=True, mode="realtime", extra=extra, env=env)
+                res["realtime"].append({**st, "ticks": n, "hz": hz, "variant": label,
                                         "lost": lost_ticks(out, n)})
-                log(f"realtime {hz:g} Hz, --aux-nice {nice}: {st}")
+                log(f"realtime {hz:g} Hz, {label}: {st}")
         if args.scale:
             res["scale"] = scaling(args, Path(tmp))
     res["load"].append(os.getloadavg()[0])

@@ -308,3 +308,20 @@ def test_schemas_name_the_fields_that_come_later() -> None:
     rej = json_schema("rejects/plant", {"k": 1, "t": 0.01, "adaptlab/l/plant/u:stale_tick": 2})
     assert rej["additionalProperties"] == {"type": "integer"}
     assert rej["required"] == ["k", "t"]
+
+
+def test_only_what_a_tick_waits_on_is_express(monkeypatch: pytest.MonkeyPatch) -> None:
+    """y, u, rf, clock and the logger's receipts go out at once; what only the logger reads, or
+    a service reads ahead (r) or at a handover (state), may share a batch (docs/topics.md)."""
+    from services.core import bus
+
+    root = "adaptlab/mrac"
+    at_once = ["plant/y", "plant/u", "plant/clock", "precomp/pc/rf", "logger/written"]
+    batched = ["plant/applied", "plant/truth", "plant/timing", "reference/r", "controller/a/state",
+               "precomp/pc/state", "run/status", "rejects/plant"]
+    monkeypatch.delenv(bus.EXPRESS_ALL_ENV, raising=False)
+    assert [k for k in at_once if not bus.express(f"{root}/{k}")] == []
+    assert [k for k in batched if bus.express(f"{root}/{k}")] == []
+    assert bus.express("bench/ping") and bus.express(f"{root}/not/a/topic")
+    monkeypatch.setenv(bus.EXPRESS_ALL_ENV, "1")
+    assert all(bus.express(f"{root}/{k}") for k in batched)

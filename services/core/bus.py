@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -21,11 +22,13 @@ from typing import Any
 import zenoh
 
 from services.core.codec import ENCODING
+from services.core.topics import topic_of
 
 log = logging.getLogger("adaptlab.bus")
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 DEFAULT_TLS_ENDPOINT = "tls/127.0.0.1:7447"
+EXPRESS_ALL_ENV = "ADAPTLAB_EXPRESS_ALL"
 REPO_DEPLOY = Path(__file__).resolve().parents[2] / "deploy"
 
 
@@ -198,7 +201,19 @@ def session(conf: zenoh.Config, who: str, timeout: float = 30.0) -> Iterator[zen
         s.close()  # an open session at exit can hang the interpreter
 
 
+def express(key: str) -> bool:
+    """Whether ``key`` is sent at once: a loop topic as its table says (services/core/topics.py,
+    docs/topics.md), any other key (a benchmark's, a test's) always; every key with
+    ``ADAPTLAB_EXPRESS_ALL=1`` in the environment (the A/B of bench/loop_rate.py --express-ab)."""
+    if os.environ.get(EXPRESS_ALL_ENV) == "1":
+        return True
+    parts = key.split("/", 2)
+    t = topic_of(parts[2]) if len(parts) == 3 and parts[0] == "adaptlab" else None
+    return t is None or t.express
+
+
 def publisher(s: zenoh.Session, key: str) -> zenoh.Publisher:
-    """Loop publishers are express (no batching) and block rather than drop under congestion."""
-    return s.declare_publisher(key, encoding=zenoh.Encoding(ENCODING), express=True,
+    """Loop publishers block rather than drop under congestion; express (unbatched) where
+    ``express`` says."""
+    return s.declare_publisher(key, encoding=zenoh.Encoding(ENCODING), express=express(key),
                                congestion_control=zenoh.CongestionControl.BLOCK)

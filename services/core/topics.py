@@ -26,6 +26,9 @@ class Topic:
     optional: tuple[Field, ...] = ()
     open: str = ""  # what else it carries, when it is open to algorithm-specific fields
     extra: str = ""  # the kind of every field it may carry besides the declared ones (rejects/*)
+    # sent at once (Zenoh express) only where a service waits on it within a tick; the rest may
+    # share a batch: it costs a third less CPU per tick (docs/benchmarks.md, "Express or batched")
+    express: bool = False
 
     def kinds(self, optional: bool = False) -> dict[str, str]:
         """name -> kind of the required (or the optional) fields, as ``codec.decode`` takes them."""
@@ -40,19 +43,19 @@ T = Field("t", "num", "s, k·ts (virtual time in lockstep)")
 
 TOPICS: tuple[Topic, ...] = (
     Topic("plant/y", "plant", (K, T, Field("y", "num", "V, measured (noise included)")),
-          "every tick, first",
+          "every tick, first", express=True,
           optional=(Field("owner", "str", "the controller whose u_k will be applied; empty: none"),
                     Field("epoch", "int", "incremented at every handover"))),
     Topic("plant/u", "the controller that owns the actuator",
           (K, T, Field("u", "num", "V"), Field("controller", "str", "its name"),
-           Field("epoch", "int", "the epoch of the y_k it answers")), "once per y_k"),
+           Field("epoch", "int", "the epoch of the y_k it answers")), "once per y_k", express=True),
     Topic("plant/applied", "plant",
           (K, T, Field("u", "num", "V actually applied over [k, k+1)"),
            Field("source", "str", "the owner it came from; empty: a fallback")), "every tick"),
     Topic("plant/truth", "plant", (K, T), "at tick 0 and whenever a value changes (hold it)",
           open="the model's true parameters (below)"),
     Topic("plant/clock", "plant", (K, T, Field("every", "int", "ticks between clock messages")),
-          "every `every` ticks, before y_k: the reference paces itself on it"),
+          "every `every` ticks, before y_k: the reference paces itself on it", express=True),
     Topic("plant/timing", "plant (realtime)", (K, T),
           "every 0.5 s and at the end",
           optional=(*TIMING[:2], Field("late", "int"),
@@ -67,7 +70,7 @@ TOPICS: tuple[Topic, ...] = (
           "once per step, before u", open="the algorithm's internals (below)"),
     Topic("precomp/*/rf", "precompensator <name>",
           (K, T, Field("rf", "num", "V, the set-point r_{k+m}/b̂ for the existing loop (eq. 4.7)")),
-          "once per y_k it serves"),
+          "once per y_k it serves", express=True),
     Topic("precomp/*/state", "precompensator <name>", (K, T, Field("rf", "num", "V")),
           "once per rf", open="the algorithm's internals (below)"),
     Topic("run/status", "plant",
@@ -94,7 +97,7 @@ TOPICS: tuple[Topic, ...] = (
                     Field("why", "str", "not_restarted: its policy or the limit"))),
     Topic("logger/written", "logger", (Field("k", "int", "the last plant/applied tick it wrote"), T),
           "every 50 ticks of plant/applied written and at the run's last; not in the log itself "
-          "(a lockstep plant keeps at most 400 ticks ahead of it, docs/reliability.md)"),
+          "(a lockstep plant keeps at most 400 ticks ahead of it, docs/reliability.md)", express=True),
     Topic("rejects/*", "each service", (K, T), "periodically while there are any, and at the end",
           open="one int per `<key>:<reason>` counted", extra="int"),
 )
@@ -170,12 +173,14 @@ def _kind_of(v: Any) -> str | None:
 
 def markdown_table() -> str:
     """The table of docs/topics.md (between its topics:begin/end markers)."""
-    rows = ["| key | publisher | fields | optional fields | when |", "| --- | --- | --- | --- | --- |"]
+    rows = ["| key | publisher | fields | optional fields | when | express |",
+            "| --- | --- | --- | --- | --- | --- |"]
 
     def fmt(fs: tuple[Field, ...]) -> str:
         return ", ".join(f"`{f.name}` {f.kind}" + (f" ({f.doc})" if f.doc else "") for f in fs)
 
     for t in TOPICS:
         opt = fmt(t.optional) + ("; " if t.optional and t.open else "") + (t.open if t.open else "")
-        rows.append(f"| `{t.key}` | {t.publisher} | {fmt(t.fields)} | {opt or '-'} | {t.when} |")
+        rows.append(f"| `{t.key}` | {t.publisher} | {fmt(t.fields)} | {opt or '-'} | {t.when} | "
+                    f"{'yes' if t.express else 'no'} |")
     return "\n".join(rows)
