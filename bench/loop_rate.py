@@ -410,6 +410,7 @@ def variants(args: argparse.Namespace) -> list[tuple[str, tuple[str, ...], dict[
         out.append((f"`up --aux-nice {args.nice_ab}`", ("--aux-nice", str(args.nice_ab)), {}))
     if args.express_ab:
         out.append(("every publisher express", (), {bus.EXPRESS_ALL_ENV: "1"}))
+    out += [(f"`up {v}`", tuple(v.split()), {}) for v in args.variant]
     return out
 
 
@@ -551,6 +552,9 @@ def main() -> int:
     p.add_argument("--express-ab", action="store_true",
                    help="also run each loop with every publisher express (ADAPTLAB_EXPRESS_ALL=1, "
                         "as before issue 12), side by side with the topics' own setting")
+    p.add_argument("--variant", action="append", default=[], metavar="'UP FLAGS'",
+                   help="also run each loop with these `up` flags, side by side (repeatable; "
+                        "e.g. '--rt-priority 20 --spin-us 50')")
     p.add_argument("--md", metavar="FILE", help="also write the markdown table to FILE")
     p.add_argument("--json", metavar="FILE", help="also write the raw numbers as JSON")
     # child roles of the ping-pong (internal)

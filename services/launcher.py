@@ -38,6 +38,7 @@ STOP_TIMEOUT_S = 10.0
 
 AUX = ("logger", "reference", "foxglove")  # off the critical path: buffered, paced ahead
 AUX_NICE = 0
+PLANT_FIRST = 1  # with --rt-priority P the plant runs at P + 1: its deadline preempts the rest
 
 
 def add_args(p: argparse.ArgumentParser) -> None:
@@ -79,6 +80,12 @@ def add_args(p: argparse.ArgumentParser) -> None:
                    help=f"niceness of the services off the loop's critical path ({', '.join(AUX)}): "
                         f"the plant, controllers and router get the CPU first when both cores are "
                         f"busy (default {AUX_NICE}; 0 = all alike; docs/benchmarks.md)")
+    p.add_argument("--rt-priority", type=int, default=0, metavar="P",
+                   help="run the router, controllers and precompensator under SCHED_FIFO at "
+                        f"priority P and the plant at P+{PLANT_FIRST}, so their wake-ups preempt "
+                        f"everything else ({', '.join(AUX)} stay normal); 1-98, needs root or an "
+                        "rtprio limit (ulimit -r); Zenoh's threads inherit it (default 0: off; "
+                        "docs/benchmarks.md)")
     p.add_argument("--verbose", "-v", action="store_true", help="show the services' logs live")
     p.add_argument("--timeout", type=float, default=None, metavar="S",
                    help="abort if the run takes longer than S seconds of wall time")
@@ -107,9 +114,27 @@ def _die_with_parent() -> None:
         pass
 
 
+def check_rt_priority(prio: int) -> None:
+    """Refuse --rt-priority at once, with the reason, where the host does not allow it (tried on
+    ourselves and undone: a child's refusal would only show in its log)."""
+    if prio == 0:
+        return
+    top = os.sched_get_priority_max(os.SCHED_FIFO) - PLANT_FIRST
+    if not 1 <= prio <= top:
+        raise ExperimentError(f"--rt-priority {prio}: expected 1 to {top} (the plant runs at "
+                              f"P+{PLANT_FIRST})")
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+    except PermissionError:
+        raise ExperimentError(f"--rt-priority {prio}: SCHED_FIFO refused; it needs root, "
+                              "CAP_SYS_NICE or an rtprio limit (ulimit -r)") from None
+    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
 class Children:
-    def __init__(self, logdir: Path, verbose: bool, aux_nice: int = 0) -> None:
+    def __init__(self, logdir: Path, verbose: bool, aux_nice: int = 0, rt_priority: int = 0) -> None:
         self.aux_nice = aux_nice
+        self.rt_priority = rt_priority
         self.procs: dict[str, subprocess.Popen] = {}
         self.argv: dict[str, tuple[list[str], int | None]] = {}  # how each was started
         self.logdir = logdir
@@ -126,11 +151,15 @@ class Children:
         self.argv[name] = (argv, stdout)
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
         nice = self.aux_nice if name in AUX else 0
+        fifo = 0 if name in AUX or not self.rt_priority else (
+            self.rt_priority + (PLANT_FIRST if name == "plant" else 0))
 
         def pre() -> None:
             _die_with_parent()
             if nice:
                 os.nice(nice)
+            if fifo:  # before exec: every thread the service (and Zenoh) starts inherits it
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(fifo))
 
         p = subprocess.Popen([sys.executable, "-m", "services", *argv], stdout=stdout,
                              stderr=err, stdin=subprocess.DEVNULL, start_new_session=True,
@@ -201,10 +230,11 @@ def main(exp: Experiment, args: argparse.Namespace) -> int:
         from services.foxglove.bridge import port_problem
         if why := port_problem("127.0.0.1", args.foxglove):
             raise ExperimentError(f"up --foxglove: {why}")
+    check_rt_priority(args.rt_priority)
     install_stop_handlers()
     out = output_path(exp, args.out)
     logdir = out.with_suffix(".logs")
-    kids = Children(logdir, args.verbose, args.aux_nice)
+    kids = Children(logdir, args.verbose, args.aux_nice, args.rt_priority)
     exp_args = [str(exp.path)] + [a for s in (args.set or []) for a in ("--set", s)]
     svc_file = args.zconfig or (str(DEPLOY / "service.json5") if (DEPLOY / "service.json5").exists()
                                 else None)

@@ -189,31 +189,47 @@ def test_logger_loses_nothing_on_a_loaded_machine(tmp_path: Path, short_exp):
     assert sorted(m["k"] for m in log["adaptlab/mrac/reference/r"])[:4000] == list(range(4000))
 
 
-def test_aux_nice_lowers_only_the_services_off_the_critical_path(tmp_path: Path, short_exp):
-    """`up --aux-nice 7`: logger and reference at niceness 7, plant, controller, router at 0."""
+def test_aux_nice_and_rt_priority_reach_only_their_services(tmp_path: Path, short_exp):
+    """`up --aux-nice 7 --rt-priority 5`: logger and reference at niceness 7 under the normal
+    policy; router and controller under SCHED_FIFO 5, the plant at 6, every thread of theirs
+    (Zenoh's included) as well, at niceness 0."""
     import os
 
     exp_path = short_exp(loop={"duration": 600.0})
     port = free_port()
     up = spawn("up", str(exp_path), "--port", str(port), "--out", str(tmp_path / "n.mcap"),
-               "--aux-nice", "7", stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+               "--aux-nice", "7", "--rt-priority", "5",
+               "--timing", "realtime",  # 100 Hz: a lockstep loop at FIFO would starve other tests
+               stdout=subprocess.PIPE,
+               stderr=subprocess.PIPE, text=True)
     plant_log = tmp_path / "n.logs" / "plant.log"
+
+    def sched(pid: int) -> tuple[int, set[tuple[int, int]]]:
+        """niceness, and the (policy, priority) of each of its threads"""
+        tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+        return os.getpriority(os.PRIO_PROCESS, pid), {
+            (os.sched_getscheduler(t), os.sched_getparam(t).sched_priority) for t in tids}
+
     try:
         wait_until(lambda: plant_log.exists() and "running" in plant_log.read_text(), 60, "plant running")
         with client_session(f"tcp/127.0.0.1:{port}") as s:
             wait_past_tick(s, "adaptlab/mrac", 10, 60)  # every service is up
-
-            def nice(*who: str) -> int:
-                (pid,) = pids_matching(str(exp_path), *who)
-                return os.getpriority(os.PRIO_PROCESS, pid)
-
-            got = {w: nice(f"services {w}") for w in ("logger", "reference", "plant", "controller")}
+            got = {w: sched(*pids_matching(str(exp_path), f"services {w}"))
+                   for w in ("logger", "reference", "plant", "controller")}
             (router,) = pids_matching("services router", f"127.0.0.1:{port}")
-            got["router"] = os.getpriority(os.PRIO_PROCESS, router)
+            got["router"] = sched(router)
     finally:
         up.send_signal(signal.SIGINT)
         up.communicate(timeout=60)
     base = os.getpriority(os.PRIO_PROCESS, 0)  # what `up` inherits from this test
-    aux = min(base + 7, 19)
-    assert got == {"logger": aux, "reference": aux, "plant": base, "controller": base,
-                   "router": base}, got
+    aux = (min(base + 7, 19), {(os.SCHED_OTHER, 0)})
+    fifo = (base, {(os.SCHED_FIFO, 5)})
+    assert got == {"logger": aux, "reference": aux, "plant": (base, {(os.SCHED_FIFO, 6)}),
+                   "controller": fifo, "router": fifo}, got
+
+
+def test_rt_priority_out_of_range_is_refused_before_anything_starts(tmp_path: Path, short_exp):
+    r = adaptlab("up", str(short_exp()), "--port", str(free_port()), "--out",
+                 str(tmp_path / "x.mcap"), "--rt-priority", "99", check=False)
+    assert r.returncode != 0 and "--rt-priority 99: expected 1 to 98" in r.stderr, r.stderr
+    assert not (tmp_path / "x.logs").exists()
