@@ -502,22 +502,32 @@ def table(res: dict[str, Any], args: argparse.Namespace) -> str:
         lines += [
             "",
             f"Realtime loop with the logger (`--timing realtime --set loop.ts=1/HZ`, "
-            f"{args.rt_seconds:g} s at each rate):",
+            f"{args.rt_seconds:g} s at each rate, {args.rt_rounds} alternated round(s); medians, "
+            "then each round's value):",
             "",
-            "| rate | variant | overruns | skipped periods | late u | lateness p50 / p99 / max "
-            "(µs) | period jitter p50 / p99 / max (µs) | ticks missing in the log |",
-            "| ---: | ---: | ---: | ---: | ---: | --- | --- | ---: |",
+            "| rate | variant | overruns (%) | late u (%) | lateness p99 (µs) | period jitter p99 "
+            "(µs) | jitter p50 / max (µs), medians | ticks missing in the log |",
+            "| ---: | --- | --- | --- | --- | --- | --- | ---: |",
         ]
+        groups: dict[tuple[float, str], list[dict[str, Any]]] = {}
         for rt in res["realtime"]:
-            n = rt["ticks"]
+            groups.setdefault((rt["hz"], rt["variant"]), []).append(rt)
+
+        def col(runs: list[dict[str, Any]], of: Any, fmt: str) -> str:
+            xs = [of(rt) for rt in runs]
+            each = f" ({', '.join(format(x, fmt) for x in xs)})" if len(xs) > 1 else ""
+            return f"{format(med(xs), fmt)}{each}"
+
+        for (hz, label), runs in groups.items():
             lines.append(
-                f"| {rt['hz']:g} Hz | {rt['variant']} | "
-                f"{rt['overruns']} ({100 * rt['overruns'] / n:.2f} %) | "
-                f"{rt['skipped']} | {rt['late']} ({100 * rt['late'] / n:.2f} %) | "
-                f"{rt['lateness_p50_us']:.0f} / {rt['lateness_p99_us']:.0f} / "
-                f"{rt['lateness_max_us']:.0f} | {rt['jitter_p50_us']:.0f} / "
-                f"{rt['jitter_p99_us']:.0f} / {rt['jitter_max_us']:.0f} | "
-                f"{sum(rt['lost'].values())} |")
+                f"| {hz:g} Hz | {label} | "
+                f"{col(runs, lambda rt: 100 * rt['overruns'] / rt['ticks'], '.2f')} | "
+                f"{col(runs, lambda rt: 100 * rt['late'] / rt['ticks'], '.2f')} | "
+                f"{col(runs, lambda rt: rt['lateness_p99_us'], '.0f')} | "
+                f"{col(runs, lambda rt: rt['jitter_p99_us'], '.0f')} | "
+                f"{med([rt['jitter_p50_us'] for rt in runs]):.0f} / "
+                f"{med([rt['jitter_max_us'] for rt in runs]):.0f} | "
+                f"{sum(sum(rt['lost'].values()) for rt in runs)} |")
     if res.get("scale"):
         lines.append(scaling_table(res["scale"], args.scale_ticks).rstrip("\n"))
     return "\n".join(lines) + "\n"
@@ -546,6 +556,8 @@ def main() -> int:
     p.add_argument("--scale-ticks", type=int, default=5000, help="ticks per --scale run (5000)")
     p.add_argument("--rt-hz", default="1000", metavar="HZ,HZ,...",
                    help="realtime rates measured, --rt-seconds each (1000)")
+    p.add_argument("--rt-rounds", type=int, default=1, metavar="N",
+                   help="realtime rounds, alternated over rates and variants (1)")
     p.add_argument("--nice-ab", type=int, default=0, metavar="N",
                    help="also run each loop with `up --aux-nice N` (logger, reference niced), "
                         "side by side with --aux-nice 0")
@@ -608,7 +620,8 @@ def main() -> int:
                 log(f"round {r + 1}/{args.rounds}: peer mode: ping-pong "
                     f"{res['peer_pingpong'][-1]:.0f}, loop with logger {st['rate_hz']:.0f}")
         res["realtime"] = []
-        for hz in ([float(x) for x in args.rt_hz.split(",")] if args.rt_seconds > 0 else []):
+        rates = [float(x) for x in args.rt_hz.split(",")] if args.rt_seconds > 0 else []
+        for hz in (hz for _ in range(args.rt_rounds) for hz in rates):
             n = round(args.rt_seconds * hz)
             log(f"realtime {hz:g} Hz for {args.rt_seconds:g} s")
             out = Path(tmp) / f"rt{hz:g}.mcap"
