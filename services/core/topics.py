@@ -27,7 +27,7 @@ class Topic:
     open: str = ""  # what else it carries, when it is open to algorithm-specific fields
     extra: str = ""  # the kind of every field it may carry besides the declared ones (rejects/*)
     # sent at once (Zenoh express) only where a service waits on it within a tick; the rest may
-    # share a batch: it costs a third less CPU per tick (docs/benchmarks.md, "Express or batched")
+    # share a batch: a tenth less CPU per tick, 9 % more cycles/s (docs/benchmarks.md, "Express or batched")
     express: bool = False
 
     def kinds(self, optional: bool = False) -> dict[str, str]:
