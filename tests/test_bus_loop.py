@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import signal
 import subprocess
 import sys
@@ -206,9 +207,11 @@ def test_aux_nice_and_rt_priority_reach_only_their_services(tmp_path: Path, shor
 
     def sched(pid: int) -> tuple[int, set[tuple[int, int]]]:
         """niceness, and the (policy, priority) of each of its threads"""
-        tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
-        return os.getpriority(os.PRIO_PROCESS, pid), {
-            (os.sched_getscheduler(t), os.sched_getparam(t).sched_priority) for t in tids}
+        got = set()
+        for tid in (int(t) for t in os.listdir(f"/proc/{pid}/task")):
+            with contextlib.suppress(ProcessLookupError):  # a pool thread that just ended
+                got.add((os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority))
+        return os.getpriority(os.PRIO_PROCESS, pid), got
 
     try:
         wait_until(lambda: plant_log.exists() and "running" in plant_log.read_text(), 60, "plant running")
