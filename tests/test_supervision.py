@@ -152,6 +152,28 @@ def test_a_lost_r_is_known_at_once_and_backfilled_from_the_history() -> None:
     assert [buf.get(k, 0.0) for k in (10, 11, 12)] == [10.0, 11.0, 12.0]
 
 
+def test_a_wait_for_r_ends_when_a_later_burst_shows_it_went_out_before_we_joined() -> None:
+    """A restarted controller's first y_672 comes before any r: it waits. The next burst starts at
+    r_700, so r_672 went out before the restart; the wait ends there, not after its 60 s, and
+    the history fills it in (it waited R_WAIT_S = 5 s and held a realtime loop's actuator for
+    ~500 ticks before)."""
+    import logging
+    import threading
+
+    from services.controller.inbox import ReferenceBuffer
+    from services.core.codec import Rejects
+    from services.core.keys import Keys
+
+    buf = ReferenceBuffer(Keys("l"), Rejects(logging.getLogger("t")), 10_000)
+    got: list[float | None] = []
+    waiter = threading.Thread(target=lambda: got.append(buf.get(672, 60.0)), daemon=True)
+    waiter.start()
+    buf.on_sample(_Sample({"k": 700, "t": 7.0, "r": 1.0}))
+    waiter.join(30.0)
+    assert not waiter.is_alive() and got == [None]
+    assert buf.backfill(672, [0.5] * 28) == 28 and buf.get(672, 0.0) == 0.5
+
+
 def test_a_late_joiner_takes_r_of_any_tick_of_the_run_and_refuses_forged_ones() -> None:
     """Restarted at tick 7216, the first r it hears is r_7241 (the old rule, "4096 past a floor
     of 0", refused it and the restarted controller stalled the loop); a tick past the run, or a

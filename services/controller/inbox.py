@@ -101,8 +101,10 @@ class ReferenceBuffer:
         with self._cv:
             if k not in self._r and self.lost(k):
                 return None  # before we joined, or a later tick came: this one is not coming
-            if k not in self._r:
-                self._cv.wait_for(lambda: k in self._r or self._gave_up(), timeout)
+            if k not in self._r:  # ends as soon as k is known lost: a restarted controller's
+                # first y names a tick whose r went out before it joined, and the first burst
+                # it hears says so (it backfills at once instead of after ``timeout``)
+                self._cv.wait_for(lambda: k in self._r or self._gave_up() or self.lost(k), timeout)
             v = self._r.get(k)
             if v is not None or self.forget_missed:
                 self.floor = k
