@@ -123,11 +123,12 @@ def test_ten_thousand_hostile_payloads_are_counted_and_change_nothing(tmp_path: 
     applied = {m["k"]: m["u"] for m in log[f"{ROOT}/plant/applied"]}
     theta = {m["k"]: m["theta1"] for m in log[f"{ROOT}/controller/mrac/state"]}
     # Nothing was applied: every logged tick is simulate's (one forged u would change every tick
-    # after it). The log itself can miss ticks under load: a known loss of the logger's, up to 43
-    # in a row under two CPU hogs (docs/reliability.md), which this test is not about.
+    # after it). And nothing is missing from the log: the lockstep plant keeps within 400 ticks
+    # of the logger's receipts, whatever else floods the bus (docs/reliability.md, "Logger").
     ks = sorted(set(applied) & set(theta))
     missing = n - len(ks)
-    assert ks[-1] == n - 1 and missing <= 100, missing
+    print(f"ticks missing from the log: {missing}")
+    assert ks == list(range(n)), missing
     assert all(applied[k] == sim.u[k] and theta[k] == sim.outputs["theta1"][k] for k in ks)
 
     counted: dict[str, Counter[str]] = {}
@@ -148,9 +149,8 @@ def test_ten_thousand_hostile_payloads_are_counted_and_change_nothing(tmp_path: 
     assert counted["reference"] == {clock: sent[clock]}
     assert counted["controller/mrac"] == {y: sent[y], r: sent[r], f"{ROOT}/precomp/*/rf": sent[rf],
                                           intruder: sent[intruder]}
-    # the logger kept each one: as sent, or as undecodable, or as too deep (exactly, when it
-    # lost none of the loop's own messages either)
+    # the logger kept each one: as sent, or as undecodable, or as too deep
     for key in targets:
         kept = (sum(1 for m in log.get(key, []) if "fuzz" in m) + len(log.get(f"_malformed/{key}", []))
                 + len(log.get(f"_oversize/{key}", [])))
-        assert kept == sent[key] if missing == 0 else kept <= sent[key], (key, kept, missing)
+        assert kept == sent[key], (key, kept)
