@@ -50,7 +50,8 @@ def log(msg: str) -> None:
 
 
 # ---------------------------------------------------------------- ping-pong (child roles)
-def _client(endpoint: str, who: str, peer: bool = False) -> Any:
+def client(endpoint: str, who: str, peer: bool = False) -> Any:
+    """A session as the services open one (deploy/service.json5) to ``endpoint``."""
     conf = bus.make_config(file=str(bus.REPO_DEPLOY / "service.json5"), connect=[endpoint],
                            mode="peer" if peer else None)
     return bus.session(conf, who, 10.0)
@@ -66,7 +67,7 @@ def _pub(s: Any, key: str, batched: bool) -> Any:
 
 
 def role_pong(endpoint: str, peer: bool, batched: bool) -> int:
-    with _client(endpoint, "pong", peer) as s:
+    with client(endpoint, "pong", peer) as s:
         pub = _pub(s, "bench/pong", batched)
         sub = s.declare_subscriber("bench/ping")
         while True:
@@ -80,7 +81,7 @@ def role_ping(endpoint: str, n: int, reps: int, peer: bool, batched: bool) -> in
     """Prints one JSON line: round trips per second of each repetition."""
     # about the size of a y_k payload
     payload = codec.encode({"k": 123456, "t": 1234.56, "y": 0.123456789, "owner": "mrac", "epoch": 0})
-    with _client(endpoint, "ping", peer) as s:
+    with client(endpoint, "ping", peer) as s:
         pub = _pub(s, "bench/ping", batched)
         sub = s.declare_subscriber("bench/pong")
         deadline = time.monotonic() + 10.0

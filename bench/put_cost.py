@@ -24,7 +24,6 @@ import struct
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
 from importlib.metadata import version
 from pathlib import Path
 
@@ -32,32 +31,11 @@ import msgpack
 import zenoh
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))  # run from a checkout without installing
-
-from services.launcher import free_port  # noqa: E402
+sys.path.insert(0, str(REPO / "bench"))  # loop_rate puts the checkout itself on the path
+from loop_rate import client, router  # noqa: E402
 
 PAYLOAD = msgpack.packb({"k": 123456, "t": 1234.56, "u": 0.5, "controller": "mrac", "epoch": 1})
 END = b"end"
-
-
-def _conf(endpoint: str) -> zenoh.Config:
-    c = zenoh.Config()
-    c.insert_json5("mode", '"client"')
-    c.insert_json5("connect/endpoints", f'["{endpoint}"]')
-    return c
-
-
-@contextlib.contextmanager
-def router() -> Iterator[str]:
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    p = subprocess.Popen([sys.executable, "-m", "services", "router", "--listen", endpoint],
-                         cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    try:
-        time.sleep(1.5)
-        yield endpoint
-    finally:
-        p.terminate()
-        p.wait(10)
 
 
 def _spin_until(t: float) -> None:
@@ -68,7 +46,7 @@ def _spin_until(t: float) -> None:
 def put_cost(endpoint: str, n: int, spacing_us: float) -> dict[str, float]:
     """µs a put holds the caller: (express|batched) x (back to back|spaced), median of 3 reps."""
     out: dict[str, float] = {}
-    with zenoh.open(_conf(endpoint)) as tx, zenoh.open(_conf(endpoint)) as rx:
+    with client(endpoint, "put_cost tx") as tx, client(endpoint, "put_cost rx") as rx:
         rx.declare_subscriber("bench/put", lambda _s: None)
         time.sleep(0.3)
         for express in (True, False):
@@ -93,7 +71,7 @@ def put_cost(endpoint: str, n: int, spacing_us: float) -> dict[str, float]:
 
 
 def role_rx(endpoint: str) -> int:
-    with zenoh.open(_conf(endpoint)) as s:
+    with client(endpoint, "put_cost rx") as s:
         sub = s.declare_subscriber("bench/lat/**")
         print("ready", flush=True)
         lat: dict[str, list[float]] = {}
@@ -119,8 +97,8 @@ def latency(endpoint: str, seconds: float, period_us: float, sessions: int) -> d
     assert rx.stdout is not None
     rx.stdout.readline()
     with contextlib.ExitStack() as st:
-        a = st.enter_context(zenoh.open(_conf(endpoint)))
-        b = st.enter_context(zenoh.open(_conf(endpoint))) if sessions == 2 else a
+        a = st.enter_context(client(endpoint, "put_cost tx"))
+        b = st.enter_context(client(endpoint, "put_cost tx2")) if sessions == 2 else a
         pe = a.declare_publisher("bench/lat/express", express=True)
         pb = b.declare_publisher("bench/lat/batched", express=False)
         time.sleep(0.5)

@@ -126,9 +126,7 @@ def test_ten_thousand_hostile_payloads_are_counted_and_change_nothing(tmp_path: 
     # after it). And nothing is missing from the log: the lockstep plant keeps within 400 ticks
     # of the logger's receipts, whatever else floods the bus (docs/reliability.md, "Logger").
     ks = sorted(set(applied) & set(theta))
-    missing = n - len(ks)
-    print(f"ticks missing from the log: {missing}")
-    assert ks == list(range(n)), missing
+    assert ks == list(range(n)), f"{n - len(ks)} ticks missing from the log"
     assert all(applied[k] == sim.u[k] and theta[k] == sim.outputs["theta1"][k] for k in ks)
 
     counted: dict[str, Counter[str]] = {}

@@ -145,7 +145,7 @@ def encode(msg: Mapping[str, Any]) -> bytes:
     """Compact JSON bytes; ``Unloggable`` for what ``to_json`` refuses or beyond
     ``MAX_JSON_BYTES``. The bounded conversion only runs when the fast path refuses."""
     data = None
-    if _flat(msg):  # orjson: a tenth of json.dumps's time (docs/benchmarks.md, "Logger cost")
+    if _flat(msg):  # with orjson 2.3 µs a message, json.dumps alone 3.8 (docs/benchmarks.md, "Logger cost")
         try:
             data = orjson.dumps(msg)  # NaN and inf as null, as to_json writes them
         except orjson.JSONEncodeError:  # a str no UTF-8 holds (a lone surrogate)
