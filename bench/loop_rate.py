@@ -27,6 +27,7 @@ import tempfile
 import threading
 import time
 from collections.abc import Iterator
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -115,6 +116,36 @@ def role_ping(endpoint: str, n: int, reps: int, peer: bool, batched: bool) -> in
     return 0
 
 
+SINK_TOKEN = "bench/sink"
+
+
+def role_sink(endpoint: str) -> int:
+    """A subscriber to every key of every loop that drops what it receives: what a second
+    process receiving the whole bus costs the loop, without the logger's own work."""
+    with client(endpoint, "sink") as s:
+        sub = s.declare_subscriber("adaptlab/**", zenoh.handlers.FifoChannel(16384))
+        # declared after the subscriber, so it is in place once the token is seen; killed, not stopped
+        token = s.liveliness().declare_token(SINK_TOKEN)  # noqa: F841 (dropped, it is undeclared)
+        while True:
+            sub.recv()
+
+
+@contextlib.contextmanager
+def sink_process(endpoint: str, s: Any) -> Iterator[None]:
+    """``role_sink`` running on ``endpoint`` (its subscription in place) while in the block."""
+    p = subprocess.Popen(_me("--role", "sink", "--endpoint", endpoint), cwd=REPO)
+    try:
+        deadline = time.monotonic() + 20.0
+        while not any(r.ok is not None for r in s.liveliness().get(SINK_TOKEN, timeout=0.5)):
+            if p.poll() is not None or time.monotonic() > deadline:
+                raise RuntimeError("the null subscriber did not come up")
+            time.sleep(0.05)
+        yield
+    finally:
+        p.kill()
+        p.wait()
+
+
 def _me(*args: str) -> list[str]:
     return [sys.executable, str(Path(__file__).resolve()), *args]
 
@@ -169,14 +200,18 @@ def pingpong(n: int, reps: int, peer: bool = False, batched: bool = False) -> fl
 # ---------------------------------------------------------------- the real loop
 def run_up(sets: list[str], out: Path, *, logger: bool, mode: str = "lockstep",
            peer: bool = False, extra: tuple[str, ...] = (),
-           env: dict[str, str] | None = None) -> dict[str, Any]:
+           env: dict[str, str] | None = None, sink: bool = False) -> dict[str, Any]:
     """``adaptlab up`` on a router of ours; returns the plant's final status (``wall_s``,
     ``rate_hz``, timing stats), the ``done`` message on the loop's ``run/status`` (docs/topics.md)
     as this process received it from the bus, plus ``cpu_us_per_tick``: CPU time (user + system,
-    /proc) of each process of the loop between 20 % and 80 % of the run, per tick."""
+    /proc) of each process of the loop between 20 % and 80 % of the run, per tick (``sink``: with
+    ``role_sink`` on the router too, as role ``sink``)."""
     exp = load(EXP, parse_assignments(sets, "--set"))
-    with router() as endpoint, bus.session(bus.make_config(connect=[endpoint]), "loop_rate",
-                                           10.0) as s:
+    with contextlib.ExitStack() as stack:
+        endpoint = stack.enter_context(router())
+        s = stack.enter_context(bus.session(bus.make_config(connect=[endpoint]), "loop_rate", 10.0))
+        if sink:
+            stack.enter_context(sink_process(endpoint, s))
         sub = s.declare_subscriber(Keys(exp.loop).status)
         argv = [sys.executable, "-m", "services", "up", str(EXP), "--router", endpoint,
                 "--out", str(out), "--timing", mode, "--timeout", "600"]
@@ -236,7 +271,9 @@ def cpu_by_role(endpoint: str, extra: dict[int, str] | None = None) -> dict[str,
             fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
         except OSError:
             continue
-        role = extra.get(pid) or (argv[3].decode() if argv[1:3] == [b"-m", b"services"] else "?")
+        role = extra.get(pid) or (argv[3].decode() if argv[1:3] == [b"-m", b"services"] else
+                                  argv[argv.index(b"--role") + 1].decode() if b"--role" in argv
+                                  else "?")
         out[role] = out.get(role, 0.0) + (int(fields[11]) + int(fields[12])) / hz  # utime + stime
     return out
 
@@ -404,14 +441,25 @@ def scaling_table(sc: dict[str, Any], ticks: int) -> str:
 
 
 # ---------------------------------------------------------------- report
-def variants(args: argparse.Namespace) -> list[tuple[str, tuple[str, ...], dict[str, str]]]:
-    """(label, extra `up` arguments, extra environment) of each loop run beside the plain one."""
+@dataclass(frozen=True)
+class Variant:
+    """A loop run beside the plain one: its label, extra `up` arguments, extra environment; or
+    (``sink``) the loop without its logger and with ``role_sink`` on the bus instead."""
+    label: str
+    extra: tuple[str, ...] = ()
+    env: dict[str, str] = field(default_factory=dict)
+    sink: bool = False
+
+
+def variants(args: argparse.Namespace) -> list[Variant]:
     out = []
     if args.nice_ab:
-        out.append((f"`up --aux-nice {args.nice_ab}`", ("--aux-nice", str(args.nice_ab)), {}))
+        out.append(Variant(f"`up --aux-nice {args.nice_ab}`", ("--aux-nice", str(args.nice_ab))))
     if args.express_ab:
-        out.append(("every publisher express", (), {bus.EXPRESS_ALL_ENV: "1"}))
-    out += [(f"`up {v}`", tuple(v.split()), {}) for v in args.variant]
+        out.append(Variant("every publisher express", env={bus.EXPRESS_ALL_ENV: "1"}))
+    if args.sink_ab:
+        out.append(Variant("no logger; a null subscriber to every key instead", sink=True))
+    out += [Variant(f"`up {v}`", tuple(v.split())) for v in args.variant]
     return out
 
 
@@ -464,10 +512,12 @@ def table(res: dict[str, Any], args: argparse.Namespace) -> str:
         f"| **ratio loop / ping-pong**, no logger | **{med(off) / med(pp):.2f}** | "
         f"{f(f'{a / b:.2f}' for a, b in zip(off, pp, strict=True))} | |",
     ]
+    sinks = {v.label for v in variants(args) if v.sink}
     for label, nn in res["loop_variants"].items():
-        lines.append(f"| lockstep loop + logger, {label} | {med(nn):.0f} "
+        sink = label in sinks
+        lines.append(f"| lockstep loop{'' if sink else ' + logger'}, {label} | {med(nn):.0f} "
                      f"| {f(f'{x:.0f}' for x in nn)} | {1e6 / med(nn):.0f} |")
-        lines.append(f"| ratio loop / ping-pong, with logger, {label} | "
+        lines.append(f"| ratio loop / ping-pong, {'' if sink else 'with logger, '}{label} | "
                      f"{med(nn) / med(pp):.2f} | | |")
     bpp = res.get("batched_pingpong")
     if bpp:
@@ -485,8 +535,9 @@ def table(res: dict[str, Any], args: argparse.Namespace) -> str:
             f"| ratio peer loop / client ping-pong | {med(pl) / med(pp):.2f} | | |",
         ]
     if any(res["cpu_logger"]):
-        cols = {"with logger": res["cpu_logger"], **{f"with logger, {label}": c for label, c in
-                                                    res["cpu_variants"].items()},
+        cols = {"with logger": res["cpu_logger"],
+                **{label if label in sinks else f"with logger, {label}": c
+                   for label, c in res["cpu_variants"].items()},
                 "without": res["cpu_nologger"]}
         roles = sorted({r for c in cols.values() for d in c for r in d},
                        key=lambda r: -med([d.get(r, 0.0) for d in res["cpu_logger"]]))
@@ -565,19 +616,25 @@ def main() -> int:
     p.add_argument("--express-ab", action="store_true",
                    help="also run each loop with every publisher express (ADAPTLAB_EXPRESS_ALL=1, "
                         "as before issue 12), side by side with the topics' own setting")
+    p.add_argument("--sink-ab", action="store_true",
+                   help="also run each loop without its logger and with a subscriber to every "
+                        "key that drops what it gets: what Zenoh's delivery to a second process "
+                        "costs, apart from the logger's own work")
     p.add_argument("--variant", action="append", default=[], metavar="'UP FLAGS'",
                    help="also run each loop with these `up` flags, side by side (repeatable; "
                         "e.g. '--rt-priority 20 --spin-us 50')")
     p.add_argument("--md", metavar="FILE", help="also write the markdown table to FILE")
     p.add_argument("--json", metavar="FILE", help="also write the raw numbers as JSON")
     # child roles of the ping-pong (internal)
-    p.add_argument("--role", choices=("ping", "pong"), help=argparse.SUPPRESS)
+    p.add_argument("--role", choices=("ping", "pong", "sink"), help=argparse.SUPPRESS)
     p.add_argument("--endpoint", help=argparse.SUPPRESS)
     p.add_argument("--n", type=int, default=5000, help=argparse.SUPPRESS)
     p.add_argument("--reps", type=int, default=3, help=argparse.SUPPRESS)
     args = p.parse_args()
     if args.role == "pong":
         return role_pong(args.endpoint, args.peer, args.batched)
+    if args.role == "sink":
+        return role_sink(args.endpoint)
     if args.role == "ping":
         return role_ping(args.endpoint, args.n, args.reps, args.peer, args.batched)
 
@@ -587,8 +644,8 @@ def main() -> int:
                            "loop_nologger": [], "logger_view": [], "load": [os.getloadavg()[0]],
                            "peer_pingpong": [], "peer_loop": [], "batched_pingpong": [],
                            "cpu_logger": [], "cpu_nologger": [],
-                           "loop_variants": {label: [] for label, _, _ in variants(args)},
-                           "cpu_variants": {label: [] for label, _, _ in variants(args)}}
+                           "loop_variants": {v.label: [] for v in variants(args)},
+                           "cpu_variants": {v.label: [] for v in variants(args)}}
     with tempfile.TemporaryDirectory(prefix="loop_rate_") as tmp:
         for r in range(args.rounds):
             x = pingpong(args.pings, args.ping_reps)
@@ -604,12 +661,12 @@ def main() -> int:
             res["logger_view"].append(st["logger_rate_hz"])
             log(f"round {r + 1}/{args.rounds}: loop with logger {st['rate_hz']:.0f} cycles/s "
                 f"(logger's view {st['logger_rate_hz']:.0f})")
-            for i, (label, extra, env) in enumerate(variants(args)):
-                st = run_up(sets, Path(tmp) / f"var{i}-{r}.mcap", logger=True, extra=extra, env=env)
-                res["loop_variants"][label].append(st["rate_hz"])
-                res["cpu_variants"][label].append(st.get("cpu_us_per_tick", {}))
-                log(f"round {r + 1}/{args.rounds}: loop with logger, {label}: "
-                    f"{st['rate_hz']:.0f} cycles/s")
+            for i, v in enumerate(variants(args)):
+                st = run_up(sets, Path(tmp) / f"var{i}-{r}.mcap", logger=not v.sink, extra=v.extra,
+                            env=v.env, sink=v.sink)
+                res["loop_variants"][v.label].append(st["rate_hz"])
+                res["cpu_variants"][v.label].append(st.get("cpu_us_per_tick", {}))
+                log(f"round {r + 1}/{args.rounds}: loop, {v.label}: {st['rate_hz']:.0f} cycles/s")
             st = run_up(sets, Path(tmp) / f"off{r}.mcap", logger=False)
             res["loop_nologger"].append(st["rate_hz"])
             res["cpu_nologger"].append(st.get("cpu_us_per_tick", {}))
@@ -626,12 +683,12 @@ def main() -> int:
             n = round(args.rt_seconds * hz)
             log(f"realtime {hz:g} Hz for {args.rt_seconds:g} s")
             out = Path(tmp) / f"rt{hz:g}.mcap"
-            for label, extra, env in [("as is", (), {}), *variants(args)]:
+            for v in [Variant("as is"), *(v for v in variants(args) if not v.sink)]:
                 st = run_up([f"loop.ts={1 / hz!r}", f"loop.duration={n / hz!r}"], out,
-                            logger=True, mode="realtime", extra=extra, env=env)
-                res["realtime"].append({**st, "ticks": n, "hz": hz, "variant": label,
+                            logger=True, mode="realtime", extra=v.extra, env=v.env)
+                res["realtime"].append({**st, "ticks": n, "hz": hz, "variant": v.label,
                                         "lost": lost_ticks(out, n)})
-                log(f"realtime {hz:g} Hz, {label}: {st}")
+                log(f"realtime {hz:g} Hz, {v.label}: {st}")
         if args.scale:
             res["scale"] = scaling(args, Path(tmp))
     res["load"].append(os.getloadavg()[0])
