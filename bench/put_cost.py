@@ -99,8 +99,9 @@ def latency(endpoint: str, seconds: float, period_us: float, sessions: int) -> d
     with contextlib.ExitStack() as st:
         a = st.enter_context(client(endpoint, "put_cost tx"))
         b = st.enter_context(client(endpoint, "put_cost tx2")) if sessions == 2 else a
-        pe = a.declare_publisher("bench/lat/express", express=True)
-        pb = b.declare_publisher("bench/lat/batched", express=False)
+        block = zenoh.CongestionControl.BLOCK
+        pe = a.declare_publisher("bench/lat/express", express=True, congestion_control=block)
+        pb = b.declare_publisher("bench/lat/batched", express=False, congestion_control=block)
         time.sleep(0.5)
         pad = PAYLOAD[8:]
         t = time.monotonic()
