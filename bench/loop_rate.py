@@ -119,10 +119,10 @@ def role_ping(endpoint: str, n: int, reps: int, peer: bool, batched: bool) -> in
 SINK_TOKEN = "bench/sink"
 
 
-def role_sink(endpoint: str) -> int:
+def role_sink(endpoint: str, peer: bool) -> int:
     """A subscriber to every key of every loop that drops what it receives: what a second
     process receiving the whole bus costs the loop, without the logger's own work."""
-    with client(endpoint, "sink") as s:
+    with client(endpoint, "sink", peer) as s:
         sub = s.declare_subscriber("adaptlab/**", zenoh.handlers.FifoChannel(16384))
         # declared after the subscriber, so it is in place once the token is seen; killed, not stopped
         token = s.liveliness().declare_token(SINK_TOKEN)  # noqa: F841 (dropped, it is undeclared)
@@ -131,9 +131,10 @@ def role_sink(endpoint: str) -> int:
 
 
 @contextlib.contextmanager
-def sink_process(endpoint: str, s: Any) -> Iterator[None]:
+def sink_process(endpoint: str, s: Any, peer: bool) -> Iterator[None]:
     """``role_sink`` running on ``endpoint`` (its subscription in place) while in the block."""
-    p = subprocess.Popen(_me("--role", "sink", "--endpoint", endpoint), cwd=REPO)
+    p = subprocess.Popen(_me("--role", "sink", "--endpoint", endpoint, *(["--peer"] if peer else [])),
+                         cwd=REPO)
     try:
         deadline = time.monotonic() + 20.0
         while not any(r.ok is not None for r in s.liveliness().get(SINK_TOKEN, timeout=0.5)):
@@ -211,7 +212,7 @@ def run_up(sets: list[str], out: Path, *, logger: bool, mode: str = "lockstep",
         endpoint = stack.enter_context(router())
         s = stack.enter_context(bus.session(bus.make_config(connect=[endpoint]), "loop_rate", 10.0))
         if sink:
-            stack.enter_context(sink_process(endpoint, s))
+            stack.enter_context(sink_process(endpoint, s, peer or "--peer" in extra))
         sub = s.declare_subscriber(Keys(exp.loop).status)
         argv = [sys.executable, "-m", "services", "up", str(EXP), "--router", endpoint,
                 "--out", str(out), "--timing", mode, "--timeout", "600"]
@@ -443,12 +444,18 @@ def scaling_table(sc: dict[str, Any], ticks: int) -> str:
 # ---------------------------------------------------------------- report
 @dataclass(frozen=True)
 class Variant:
-    """A loop run beside the plain one: its label, extra `up` arguments, extra environment; or
-    (``sink``) the loop without its logger and with ``role_sink`` on the bus instead."""
+    """A loop run beside the plain one: its label, extra `up` arguments, extra environment,
+    whether it has its logger; ``sink``: without the logger and with ``role_sink`` on the bus
+    instead (a peer too when ``--peer`` is among the `up` arguments)."""
     label: str
     extra: tuple[str, ...] = ()
     env: dict[str, str] = field(default_factory=dict)
     sink: bool = False
+    logger: bool = True
+
+    @property
+    def peer(self) -> bool:
+        return "--peer" in self.extra
 
 
 def variants(args: argparse.Namespace) -> list[Variant]:
@@ -458,7 +465,12 @@ def variants(args: argparse.Namespace) -> list[Variant]:
     if args.express_ab:
         out.append(Variant("every publisher express", env={bus.EXPRESS_ALL_ENV: "1"}))
     if args.sink_ab:
-        out.append(Variant("no logger; a null subscriber to every key instead", sink=True))
+        out.append(Variant("no logger; a null subscriber to every key instead", sink=True,
+                           logger=False))
+    if args.sink_ab and args.peer:  # the peer loop with the logger is --peer's own row
+        out.append(Variant("peer mode, no logger", ("--peer",), logger=False))
+        out.append(Variant("peer mode, no logger; a null peer subscriber to every key instead",
+                           ("--peer",), sink=True, logger=False))
     out += [Variant(f"`up {v}`", tuple(v.split())) for v in args.variant]
     return out
 
@@ -512,13 +524,16 @@ def table(res: dict[str, Any], args: argparse.Namespace) -> str:
         f"| **ratio loop / ping-pong**, no logger | **{med(off) / med(pp):.2f}** | "
         f"{f(f'{a / b:.2f}' for a, b in zip(off, pp, strict=True))} | |",
     ]
-    sinks = {v.label for v in variants(args) if v.sink}
+    by_label = {v.label: v for v in variants(args)}
+    unlogged = {v.label for v in variants(args) if not v.logger}  # their labels say so
     for label, nn in res["loop_variants"].items():
-        sink = label in sinks
-        lines.append(f"| lockstep loop{'' if sink else ' + logger'}, {label} | {med(nn):.0f} "
+        bare = label in unlogged
+        peer = by_label[label].peer and res.get("peer_pingpong")  # against the same mode's
+        lines.append(f"| lockstep loop{'' if bare else ' + logger'}, {label} | {med(nn):.0f} "
                      f"| {f(f'{x:.0f}' for x in nn)} | {1e6 / med(nn):.0f} |")
-        lines.append(f"| ratio loop / ping-pong, {'' if sink else 'with logger, '}{label} | "
-                     f"{med(nn) / med(pp):.2f} | | |")
+        lines.append(f"| ratio loop / {'peer ' if peer else ''}ping-pong, "
+                     f"{'' if bare else 'with logger, '}{label} | "
+                     f"{med(nn) / med(res['peer_pingpong'] if peer else pp):.2f} | | |")
     bpp = res.get("batched_pingpong")
     if bpp:
         lines.append(f"| ping-pong without express (batching on), client mode | {med(bpp):.0f} "
@@ -536,7 +551,7 @@ def table(res: dict[str, Any], args: argparse.Namespace) -> str:
         ]
     if any(res["cpu_logger"]):
         cols = {"with logger": res["cpu_logger"],
-                **{label if label in sinks else f"with logger, {label}": c
+                **{label if label in unlogged else f"with logger, {label}": c
                    for label, c in res["cpu_variants"].items()},
                 "without": res["cpu_nologger"]}
         roles = sorted({r for c in cols.values() for d in c for r in d},
@@ -634,7 +649,7 @@ def main() -> int:
     if args.role == "pong":
         return role_pong(args.endpoint, args.peer, args.batched)
     if args.role == "sink":
-        return role_sink(args.endpoint)
+        return role_sink(args.endpoint, args.peer)
     if args.role == "ping":
         return role_ping(args.endpoint, args.n, args.reps, args.peer, args.batched)
 
@@ -662,7 +677,7 @@ def main() -> int:
             log(f"round {r + 1}/{args.rounds}: loop with logger {st['rate_hz']:.0f} cycles/s "
                 f"(logger's view {st['logger_rate_hz']:.0f})")
             for i, v in enumerate(variants(args)):
-                st = run_up(sets, Path(tmp) / f"var{i}-{r}.mcap", logger=not v.sink, extra=v.extra,
+                st = run_up(sets, Path(tmp) / f"var{i}-{r}.mcap", logger=v.logger, extra=v.extra,
                             env=v.env, sink=v.sink)
                 res["loop_variants"][v.label].append(st["rate_hz"])
                 res["cpu_variants"][v.label].append(st.get("cpu_us_per_tick", {}))
@@ -683,7 +698,7 @@ def main() -> int:
             n = round(args.rt_seconds * hz)
             log(f"realtime {hz:g} Hz for {args.rt_seconds:g} s")
             out = Path(tmp) / f"rt{hz:g}.mcap"
-            for v in [Variant("as is"), *(v for v in variants(args) if not v.sink)]:
+            for v in [Variant("as is"), *(v for v in variants(args) if v.logger)]:
                 st = run_up([f"loop.ts={1 / hz!r}", f"loop.duration={n / hz!r}"], out,
                             logger=True, mode="realtime", extra=v.extra, env=v.env)
                 res["realtime"].append({**st, "ticks": n, "hz": hz, "variant": v.label,
