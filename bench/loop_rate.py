@@ -698,6 +698,7 @@ def main() -> int:
             n = round(args.rt_seconds * hz)
             log(f"realtime {hz:g} Hz for {args.rt_seconds:g} s")
             out = Path(tmp) / f"rt{hz:g}.mcap"
+            # each run's log is checked for lost ticks: the variants without a logger are left out
             for v in [Variant("as is"), *(v for v in variants(args) if v.logger)]:
                 st = run_up([f"loop.ts={1 / hz!r}", f"loop.duration={n / hz!r}"], out,
                             logger=True, mode="realtime", extra=v.extra, env=v.env)
