@@ -372,6 +372,7 @@ def _watch(exp: Experiment, kids: Children, endpoint: str, keys: Keys,
     with bus.session(conf, "launcher", 10.0) as s:
         sub = s.declare_subscriber(keys.status)
         sup.pub = s.declare_publisher(keys.supervisor, encoding=zenoh.Encoding(codec.ENCODING))
+        sup.session = s
         alive = s.liveliness().declare_subscriber(keys.alive("logger"), sup.on_logger, history=True)
         try:
             while True:
@@ -403,5 +404,5 @@ def _watch(exp: Experiment, kids: Children, endpoint: str, keys: Keys,
                     return 1
                 time.sleep(0.05)
         finally:
-            sup.pub = None
+            sup.pub, sup.session = None, None
             alive.undeclare()

@@ -15,7 +15,7 @@ from typing import Any
 
 import zenoh
 
-from services.core import codec
+from services.core import bus, codec
 from services.core.supervision import Supervision
 
 # without these the loop cannot go on: not restarting them ends the run
@@ -33,6 +33,7 @@ class Supervisor:
         self.events: list[dict[str, Any]] = []
         self.parts: list[Path] = []  # the logger's part files, in order
         self.pub: zenoh.Publisher | None = None
+        self.session: zenoh.Session | None = None  # pub's: events also wait for its router
         self.loggers: set[str] = set()  # alive (their tokens): events wait for one to log them
         self.unsent: list[dict[str, Any]] = []
 
@@ -45,7 +46,7 @@ class Supervisor:
     def _flush(self) -> None:
         """Events are kept until a logger is on the bus (a logger's own death and restart are
         published once the next one listens)."""
-        if self.pub is not None and self.loggers:
+        if self.pub is not None and self.loggers and self.session and bus.routed(self.session):
             for ev in self.unsent:
                 self.pub.put(codec.encode(ev))
             self.unsent.clear()

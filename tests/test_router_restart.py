@@ -22,6 +22,7 @@ from conftest import (
     wait_past_tick,
 )
 
+from services.core import bus
 from services.logger.mcap_io import read_mcap
 from services.offline.summary import summarize
 
@@ -73,3 +74,40 @@ def test_the_loop_survives_a_router_restart(tmp_path: Path) -> None:
     assert missing > 0.5 * DOWN_S / 0.01, s["gaps"][f"{ROOT}/plant/y"]
     for name in ("slow", "fast", "plant", "logger", "ref"):
         assert "Traceback" not in (tmp_path / f"{name}.log").read_text(), name
+
+
+def test_a_router_loss_is_known_before_its_liveliness_deletes_arrive() -> None:
+    """What the plant and the supervisor rely on to hold the switches they make while the
+    router is gone (bus.routed): the DELETEs of a router loss come in any order, so a controller's
+    may come before the logger's, but by the first of them the session already has no router."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    conf = bus.make_config(file=str(REPO / "deploy" / "service.json5"), connect=[endpoint])
+    router = start_router(endpoint)
+    try:
+        with bus.session(conf, "watcher", 10.0) as a, bus.session(conf, "tokens", 10.0) as b:
+            tokens = [b.liveliness().declare_token(f"test/alive/{i}") for i in range(8)]
+            seen: list[tuple[str, bool]] = []  # (kind, routed) at each sample
+
+            def on(sample: object) -> None:
+                seen.append((str(sample.kind), bus.routed(a)))  # type: ignore[attr-defined]
+
+            sub = a.liveliness().declare_subscriber("test/alive/*", on, history=True)
+            t0 = time.monotonic()
+            while len(seen) < len(tokens) and time.monotonic() - t0 < 10:
+                time.sleep(0.01)
+            assert bus.routed(a) and len(seen) == len(tokens), seen
+            router.kill()
+            router.wait(10)
+            while len(seen) < 2 * len(tokens) and time.monotonic() - t0 < 20:
+                time.sleep(0.01)
+            deletes = seen[len(tokens):]
+            assert len(deletes) == len(tokens) and all("DELETE" in k for k, _ in deletes), seen
+            assert not any(routed for _, routed in deletes), deletes
+            router = start_router(endpoint)
+            t1 = time.monotonic()
+            while not bus.routed(a) and time.monotonic() - t1 < 10:
+                time.sleep(0.05)
+            assert bus.routed(a), "the session did not get its router back"
+            sub.undeclare()
+    finally:
+        terminate_all([router])

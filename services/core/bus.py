@@ -212,6 +212,14 @@ def express(key: str) -> bool:
     return t is None or t.express
 
 
+def routed(s: zenoh.Session) -> bool:
+    """Whether a client session has its router now. A put made without it is lost, and the
+    liveliness DELETEs of a router loss come in any order: a controller's can make the plant
+    switch before the logger's says that nobody listens. What must reach the log (switches,
+    the supervisor's events) waits for this as well as for a logger."""
+    return any(True for _ in s.info.routers_zid())
+
+
 def publisher(s: zenoh.Session, key: str) -> zenoh.Publisher:
     """Loop publishers block rather than drop under congestion; express (unbatched) where
     ``express`` says."""

@@ -10,6 +10,7 @@ tick is applied (zero-order hold of the last good ``u`` when it is late, counted
 from __future__ import annotations
 
 import argparse
+import json
 import threading
 import time
 from collections import defaultdict
@@ -76,9 +77,11 @@ class _Resender:
 
 
 class PlantService:
-    def __init__(self, exp: Experiment, s: zenoh.Session, args: argparse.Namespace) -> None:
+    def __init__(self, exp: Experiment, s: zenoh.Session, args: argparse.Namespace,
+                 via_router: bool = True) -> None:
         self.exp = exp
         self.s = s
+        self.via_router = via_router  # client mode: statuses also wait for the router (bus.routed)
         self.args = args
         self.log = setup_logging("plant", args.verbose)
         self.keys = Keys(exp.loop)
@@ -459,7 +462,8 @@ class PlantService:
         self._flush_status()
 
     def _flush_status(self) -> None:
-        if self.loggers or not self.args.wait_logger:  # without a logger to wait for: at once
+        # without a logger to wait for: at once; in client mode never into a lost router link
+        if (self.loggers or not self.args.wait_logger) and (not self.via_router or bus.routed(self.s)):
             for payload in self.unsent:
                 self.pub_status.put(payload)
             self.unsent.clear()
@@ -492,4 +496,4 @@ def add_args(p: argparse.ArgumentParser) -> None:
 def main(exp: Experiment, args: argparse.Namespace) -> int:
     conf = bus.config_from_args(args, exp.bus)
     with bus.session(conf, "plant", args.connect_timeout) as s:
-        return PlantService(exp, s, args).run()
+        return PlantService(exp, s, args, json.loads(conf.get_json("mode")) == "client").run()
