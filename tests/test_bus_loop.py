@@ -185,8 +185,15 @@ def test_logger_loses_nothing_on_a_loaded_machine(tmp_path: Path, short_exp):
             h.wait()
     log = read_mcap(out)
     for key in ("plant/y", "plant/u", "plant/applied", "controller/mrac/state"):
-        ks = sorted(m["k"] for m in log[f"adaptlab/mrac/{key}"])
-        assert ks == list(range(4000)), key
+        msgs = log[f"adaptlab/mrac/{key}"]
+        assert sorted({m["k"] for m in msgs}) == list(range(4000)), key
+        # a u_k later than --resend (1 s) on the hogged cores makes the plant send y_k again and
+        # the controller answer it with the same u_k (seen once in CI): a repeat, never a change
+        first: dict[int, dict] = {}
+        repeats = [m for m in msgs if first.setdefault(m["k"], m) is not m]
+        assert all(m == first[m["k"]] for m in repeats), (key, repeats[:3])
+        if key in ("plant/applied", "controller/mrac/state"):  # once a tick, resent y or not
+            assert not repeats, (key, repeats[:3])
     assert sorted(m["k"] for m in log["adaptlab/mrac/reference/r"])[:4000] == list(range(4000))
 
 
