@@ -16,6 +16,7 @@ import pytest
 from conftest import (
     REPO,
     adaptlab,
+    assert_every_tick,
     client_session,
     free_port,
     have_procs_matching,
@@ -185,15 +186,8 @@ def test_logger_loses_nothing_on_a_loaded_machine(tmp_path: Path, short_exp):
             h.wait()
     log = read_mcap(out)
     for key in ("plant/y", "plant/u", "plant/applied", "controller/mrac/state"):
-        msgs = log[f"adaptlab/mrac/{key}"]
-        assert sorted({m["k"] for m in msgs}) == list(range(4000)), key
-        # a u_k later than --resend (1 s) on the hogged cores makes the plant send y_k again and
-        # the controller answer it with the same u_k (seen once in CI): a repeat, never a change
-        first: dict[int, dict] = {}
-        repeats = [m for m in msgs if first.setdefault(m["k"], m) is not m]
-        assert all(m == first[m["k"]] for m in repeats), (key, repeats[:3])
-        if key in ("plant/applied", "controller/mrac/state"):  # once a tick, resent y or not
-            assert not repeats, (key, repeats[:3])
+        # on the hogged cores a u_k once came later than --resend (a CI run): y_k twice
+        assert_every_tick(log[f"adaptlab/mrac/{key}"], 4000, key)
     assert sorted(m["k"] for m in log["adaptlab/mrac/reference/r"])[:4000] == list(range(4000))
 
 

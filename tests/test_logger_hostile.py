@@ -26,6 +26,7 @@ from conftest import (
     EXPERIMENTS,
     _dump,
     adaptlab,
+    assert_every_tick,
     client_session,
     free_port,
     spawn,
@@ -162,10 +163,9 @@ def test_the_loop_is_logged_whole_beside_hostile_payloads(run: Run, tmp_path: Pa
     n = len(sim.u)
     print(f"hostile payloads out at tick {run.k_hostile_done} of {n}")
     assert run.k_hostile_done < n - 1  # they came while the loop ran
-    ys = sorted(m["k"] for m in log[f"{ROOT}/plant/y"] if "owner" in m)
-    assert ys == list(range(n))  # no tick lost, none twice
+    assert_every_tick([m for m in log[f"{ROOT}/plant/y"] if "owner" in m], n, "plant/y")
     for key in ("plant/u", "plant/applied", "controller/mrac/state"):
-        assert sorted(m["k"] for m in log[f"{ROOT}/{key}"]) == list(range(n)), key
+        assert_every_tick(log[f"{ROOT}/{key}"], n, key)
     assert set(range(n)) <= {m["k"] for m in log[f"{ROOT}/reference/r"]}
     u = {m["k"]: m["u"] for m in log[f"{ROOT}/plant/u"]}
     assert np.array_equal([u[k] for k in range(n)], sim.u)  # bit for bit
