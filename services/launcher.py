@@ -404,5 +404,6 @@ def _watch(exp: Experiment, kids: Children, endpoint: str, keys: Keys,
                     return 1
                 time.sleep(0.05)
         finally:
+            sup.drain()
             sup.pub, sup.session = None, None
             alive.undeclare()

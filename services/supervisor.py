@@ -34,6 +34,7 @@ class Supervisor:
         self.parts: list[Path] = []  # the logger's part files, in order
         self.pub: zenoh.Publisher | None = None
         self.session: zenoh.Session | None = None  # pub's: events also wait for its router
+        self.hold_until = 0.0  # events wait until then: a death may come with a router loss
         self.loggers: set[str] = set()  # alive (their tokens): events wait for one to log them
         self.unsent: list[dict[str, Any]] = []
 
@@ -41,15 +42,26 @@ class Supervisor:
         if sample.kind == zenoh.SampleKind.PUT:
             self.loggers.add(str(sample.key_expr))
         else:
+            self.hold_until = time.monotonic() + bus.LOSS_SETTLE_S
             self.loggers.discard(str(sample.key_expr))
 
     def _flush(self) -> None:
         """Events are kept until a logger is on the bus (a logger's own death and restart are
         published once the next one listens)."""
+        if time.monotonic() < self.hold_until:
+            return
         if self.pub is not None and self.loggers and self.session and bus.routed(self.session):
             for ev in self.unsent:
                 self.pub.put(codec.encode(ev))
             self.unsent.clear()
+
+    def drain(self) -> None:
+        """At the run's end, while the logger still runs: the events held for a departure's
+        settle time."""
+        wait = self.hold_until - time.monotonic()
+        if self.unsent and wait > 0:
+            time.sleep(wait)
+        self._flush()
 
     def _event(self, state: str, service: str, k: int, **extra: Any) -> None:
         ev = {"state": state, "service": service, "k": k, **extra}
@@ -66,6 +78,7 @@ class Supervisor:
             if code is None or p.pid in self.handled or name == "plant":
                 continue
             self.handled.add(p.pid)
+            self.hold_until = now + bus.LOSS_SETTLE_S  # the router's death, or with the router's
             if name.startswith("precomp/") and code == 0:
                 continue  # a precompensator that left on schedule ([precomp].leave_t)
             delay = self.sup.delay(name, code, self.restarts[name])

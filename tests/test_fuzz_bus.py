@@ -88,6 +88,7 @@ def test_ten_thousand_hostile_payloads_are_counted_and_change_nothing(tmp_path: 
     }
     sent: Counter[str] = Counter()
     config_errors = config_queries = 0
+    config_other: list[str] = []  # an ok reply, or none at all (svc, payload)
     with client_session(router) as s:
         wait_past_tick(s, ROOT, 10, 60)  # from here on, k = 0 is a stale tick everywhere
         pubs = {key: s.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
@@ -105,8 +106,13 @@ def test_ten_thousand_hostile_payloads_are_counted_and_change_nothing(tmp_path: 
                     msgpack.packb({known: rng.choice(["x", None, math.nan, [1], 2**64 - 1])}),
                     msgpack.packb({"ts": 0.5})])
                 config_queries += 1
-                for reply in s.get(f"{ROOT}/{svc}/config", payload=payload, timeout=10.0):
-                    config_errors += reply.err is not None
+                # a long bound, not a speed: the service answers between 10,000 payloads
+                # (65 of 300 got no error reply within 10 s once, with two suites on 2 CPUs)
+                replies = list(s.get(f"{ROOT}/{svc}/config", payload=payload, timeout=60.0))
+                errs = sum(reply.err is not None for reply in replies)
+                config_errors += errs
+                if not errs:
+                    config_other.append(f"{svc} {payload!r}: {len(replies)} ok replies")
         # the loop was still running when the last payload had been put: all of them were heard
         got: list[int] = []
         sub = s.declare_subscriber(f"{ROOT}/plant/y", lambda smp: got.append(1))
@@ -115,7 +121,7 @@ def test_ten_thousand_hostile_payloads_are_counted_and_change_nothing(tmp_path: 
     stdout, stderr = up.communicate(timeout=600)
     assert up.returncode == 0, stderr
     assert sum(sent.values()) + config_queries == 10_205
-    assert config_errors == config_queries  # every one refused, with a reply saying why
+    assert config_errors == config_queries, config_other[:5]  # every one refused, saying why
 
     log = read_mcap(out)
     sim = simulate(load(exp_path))

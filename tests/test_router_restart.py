@@ -20,6 +20,7 @@ from conftest import (
     start_router,
     terminate_all,
     wait_past_tick,
+    wait_until,
 )
 
 from services.core import bus
@@ -76,38 +77,40 @@ def test_the_loop_survives_a_router_restart(tmp_path: Path) -> None:
         assert "Traceback" not in (tmp_path / f"{name}.log").read_text(), name
 
 
-def test_a_router_loss_is_known_before_its_liveliness_deletes_arrive() -> None:
-    """What the plant and the supervisor rely on to hold the switches they make while the
-    router is gone (bus.routed): the DELETEs of a router loss come in any order, so a controller's
-    may come before the logger's, but by the first of them the session already has no router."""
+def test_a_router_loss_is_complete_within_the_settle_time() -> None:
+    """What the plant and the supervisor rely on to hold what they say while the router is gone
+    (bus.LOSS_SETTLE_S): the DELETEs of a router loss come in any order, and the session may
+    still list its router at the first of them, but within the settle time of the first every
+    token's DELETE has come and the session lists no router."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     conf = bus.make_config(file=str(REPO / "deploy" / "service.json5"), connect=[endpoint])
     router = start_router(endpoint)
     try:
         with bus.session(conf, "watcher", 10.0) as a, bus.session(conf, "tokens", 10.0) as b:
             tokens = [b.liveliness().declare_token(f"test/alive/{i}") for i in range(8)]
-            seen: list[tuple[str, bool]] = []  # (kind, routed) at each sample
+            deletes: list[float] = []  # monotonic time of each DELETE
 
             def on(sample: object) -> None:
-                seen.append((str(sample.kind), bus.routed(a)))  # type: ignore[attr-defined]
+                if "DELETE" in str(sample.kind):  # type: ignore[attr-defined]
+                    deletes.append(time.monotonic())
 
             sub = a.liveliness().declare_subscriber("test/alive/*", on, history=True)
-            t0 = time.monotonic()
-            while len(seen) < len(tokens) and time.monotonic() - t0 < 10:
-                time.sleep(0.01)
-            assert bus.routed(a) and len(seen) == len(tokens), seen
+            wait_until(lambda: bus.routed(a), 10, "the watcher's router")
+            time.sleep(0.5)  # the PUTs of the history are in
             router.kill()
             router.wait(10)
-            while len(seen) < 2 * len(tokens) and time.monotonic() - t0 < 20:
-                time.sleep(0.01)
-            deletes = seen[len(tokens):]
-            assert len(deletes) == len(tokens) and all("DELETE" in k for k, _ in deletes), seen
-            assert not any(routed for _, routed in deletes), deletes
+            t0 = time.monotonic()
+            unrouted = None  # when the watcher first listed no router
+            while (unrouted is None or len(deletes) < len(tokens)) and time.monotonic() - t0 < 20:
+                if unrouted is None and not bus.routed(a):
+                    unrouted = time.monotonic()
+                time.sleep(0.001)
+            assert len(deletes) == len(tokens) and unrouted is not None, (deletes, unrouted)
+            first = min(deletes)
+            assert max(deletes) - first <= bus.LOSS_SETTLE_S, [d - first for d in deletes]
+            assert unrouted - first <= bus.LOSS_SETTLE_S, unrouted - first
             router = start_router(endpoint)
-            t1 = time.monotonic()
-            while not bus.routed(a) and time.monotonic() - t1 < 10:
-                time.sleep(0.05)
-            assert bus.routed(a), "the session did not get its router back"
+            wait_until(lambda: bus.routed(a), 10, "the router back")
             sub.undeclare()
     finally:
         terminate_all([router])

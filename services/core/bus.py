@@ -212,11 +212,16 @@ def express(key: str) -> bool:
     return t is None or t.express
 
 
+# A router loss drops every liveliness token at once. The DELETEs come in any order (a
+# controller's can make the plant switch before the logger's says that nobody listens), and the
+# session may still list its router at the first of them (once in a stress run). All of it came
+# within 1 ms in a probe. What must reach the log (the plant's switches, the supervisor's events)
+# waits this long after a departure, then for a logger and the router (``routed``).
+LOSS_SETTLE_S = 0.5
+
+
 def routed(s: zenoh.Session) -> bool:
-    """Whether a client session has its router now. A put made without it is lost, and the
-    liveliness DELETEs of a router loss come in any order: a controller's can make the plant
-    switch before the logger's says that nobody listens. What must reach the log (switches,
-    the supervisor's events) waits for this as well as for a logger."""
+    """Whether a client session has its router now (a put made without it is lost)."""
     return any(True for _ in s.info.routers_zid())
 
 

@@ -82,6 +82,7 @@ class PlantService:
         self.exp = exp
         self.s = s
         self.via_router = via_router  # client mode: statuses also wait for the router (bus.routed)
+        self.hold_until = 0.0  # statuses wait until then: a departure may be a router loss
         self.args = args
         self.log = setup_logging("plant", args.verbose)
         self.keys = Keys(exp.loop)
@@ -164,6 +165,7 @@ class PlantService:
             self.alive_ctrls.add(name)
             self.joined.set()
             return
+        self.hold_until = time.monotonic() + bus.LOSS_SETTLE_S
         self.alive_ctrls.discard(name)
         self.silenced.discard(name)  # if it comes back it is a new process (or woke up): judged anew
         # Whoever left, not only the owner as this thread sees it: a router restart drops every
@@ -462,7 +464,11 @@ class PlantService:
         self._flush_status()
 
     def _flush_status(self) -> None:
-        # without a logger to wait for: at once; in client mode never into a lost router link
+        """Put the held statuses (each tick's _check_owner calls again): without a logger to wait
+        for at once, else once one is alive; never into a router link that may be gone
+        (bus.LOSS_SETTLE_S)."""
+        if time.monotonic() < self.hold_until:
+            return
         if (self.loggers or not self.args.wait_logger) and (not self.via_router or bus.routed(self.s)):
             for payload in self.unsent:
                 self.pub_status.put(payload)
