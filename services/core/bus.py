@@ -214,7 +214,7 @@ def express(key: str) -> bool:
 
 # A router loss drops every liveliness token at once. The DELETEs come in any order (a
 # controller's can make the plant switch before the logger's says that nobody listens), and the
-# session may still list its router at the first of them (once in a stress run). All of it came
+# session may still list its router at the first of them (2 of 3 stress runs). All of it came
 # within 1 ms in a probe. What must reach the log (the plant's switches, the supervisor's events)
 # waits this long after a departure, then for a logger and the router (``routed``).
 LOSS_SETTLE_S = 0.5
