@@ -192,6 +192,7 @@ class PlantService:
         t0 = time.monotonic()
         while not self.loggers and time.monotonic() - t0 < self.args.startup_timeout:
             self.logger_back.wait(0.1)
+            self._drain_u(k)
         if self.loggers:
             self.log.info("tick %d: a logger is back after %.2f s; going on", k, time.monotonic() - t0)
             self._status("running", k, why="logger back")
@@ -213,7 +214,7 @@ class PlantService:
             self.written = msg["k"]
             self.written_ev.set()
 
-    def _wait_receipt(self, upto: int, timeout: float) -> bool:
+    def _wait_receipt(self, upto: int, timeout: float, at: int) -> bool:
         """Wait until the logger has written plant/applied up to tick ``upto`` (while one is
         alive, for at most ``timeout`` s); whether it has."""
         t0 = time.monotonic()
@@ -221,6 +222,7 @@ class PlantService:
             self.written_ev.clear()
             if self.written < upto:
                 self.written_ev.wait(0.1)
+                self._drain_u(at)
         return self.written >= upto
 
     def _keep_pace(self, k: int) -> None:
@@ -228,7 +230,7 @@ class PlantService:
         if k - self.written <= LOG_WINDOW or not self.loggers:
             return
         self.log_waits += 1
-        if not self._wait_receipt(k - LOG_WINDOW, self.args.startup_timeout) and self.loggers:
+        if not self._wait_receipt(k - LOG_WINDOW, self.args.startup_timeout, k) and self.loggers:
             self.log.warning("tick %d: the logger wrote nothing past tick %d for %.0f s; going on",
                              k, self.written, self.args.startup_timeout)
             self.written = k  # and wait again LOG_WINDOW ticks later
@@ -333,6 +335,19 @@ class PlantService:
             self.rejects.add(self.keys.u, "stale_tick" if msg["k"] < k else "future_tick",
                              f"got {msg['k']}, at {k}")
 
+    def _drain_u(self, k: int) -> None:
+        """While lockstep waits for the logger before tick k: the u that came meanwhile are
+        stale or forged, and counted. Unread, a flood of them fills sub_u's queue, Zenoh's receive
+        task then waits for room in it, and the receipt waited for queues behind them (a fuzz
+        run stalled 60 s, until the router closed the link)."""
+        while (sample := self.sub_u.try_recv()) is not None:
+            if sample.attachment is not None and sample.attachment.to_bytes() == WAKE:
+                continue  # _check_owner at the top of the tick handles it
+            msg = self._decode_u(sample)
+            if msg is not None:
+                self.rejects.add(self.keys.u, "stale_tick" if msg["k"] < k else "future_tick",
+                                 f"got {msg['k']}, at {k}")
+
     def _latest_u(self, k: int) -> float | None:
         """Realtime: the newest u for tick k among those arrived (None if it is late)."""
         got = None
@@ -427,7 +442,7 @@ class PlantService:
                     self._publish_side(k, pacer)
             k = n
             wall = time.monotonic() - t_start
-            if self.sub_written is not None and n and not self._wait_receipt(n - 1, FINAL_RECEIPT_S):
+            if self.sub_written is not None and n and not self._wait_receipt(n - 1, FINAL_RECEIPT_S, n):
                 self.log.warning("done, but the logger has written plant/applied only up to tick %d "
                                  "of %d", self.written, n - 1)
             stats = {**self._publish_side(k, pacer), "wall_s": wall, "rate_hz": n / max(wall, 1e-9),
