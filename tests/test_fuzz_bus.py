@@ -106,8 +106,8 @@ def test_ten_thousand_hostile_payloads_are_counted_and_change_nothing(tmp_path: 
                     msgpack.packb({known: rng.choice(["x", None, math.nan, [1], 2**64 - 1])}),
                     msgpack.packb({"ts": 0.5})])
                 config_queries += 1
-                # a long bound, not a speed: the service answers between 10,000 payloads
-                # (65 of 300 got no error reply within 10 s once, with two suites on 2 CPUs)
+                # a bound, not a speed. Once a plant stalled behind its unread u queue (fixed:
+                # PlantService._drain_u) and left 12-65 of these without an answer
                 replies = list(s.get(f"{ROOT}/{svc}/config", payload=payload, timeout=60.0))
                 errs = sum(reply.err is not None for reply in replies)
                 config_errors += errs
