@@ -445,13 +445,17 @@ def scaling_table(sc: dict[str, Any], ticks: int) -> str:
 @dataclass(frozen=True)
 class Variant:
     """A loop run beside the plain one: its label, extra `up` arguments, extra environment,
-    whether it has its logger; ``sink``: without the logger and with ``role_sink`` on the bus
-    instead (a peer too when ``--peer`` is among the `up` arguments)."""
+    whether it has its logger; ``sink``: ``role_sink`` on the bus instead of the logger (a peer
+    too when ``--peer`` is among the `up` arguments)."""
     label: str
     extra: tuple[str, ...] = ()
     env: dict[str, str] = field(default_factory=dict)
     sink: bool = False
-    logger: bool = True
+    with_logger: bool = True
+
+    @property
+    def logger(self) -> bool:
+        return self.with_logger and not self.sink
 
     @property
     def peer(self) -> bool:
@@ -465,12 +469,11 @@ def variants(args: argparse.Namespace) -> list[Variant]:
     if args.express_ab:
         out.append(Variant("every publisher express", env={bus.EXPRESS_ALL_ENV: "1"}))
     if args.sink_ab:
-        out.append(Variant("no logger; a null subscriber to every key instead", sink=True,
-                           logger=False))
+        out.append(Variant("no logger; a null subscriber to every key instead", sink=True))
     if args.sink_ab and args.peer:  # the peer loop with the logger is --peer's own row
-        out.append(Variant("peer mode, no logger", ("--peer",), logger=False))
+        out.append(Variant("peer mode, no logger", ("--peer",), with_logger=False))
         out.append(Variant("peer mode, no logger; a null peer subscriber to every key instead",
-                           ("--peer",), sink=True, logger=False))
+                           ("--peer",), sink=True))
     out += [Variant(f"`up {v}`", tuple(v.split())) for v in args.variant]
     return out
 

@@ -141,10 +141,15 @@ def make_config(*, file: str | None = None, mode: str | None = None,
     return conf
 
 
+def mode_of(conf: zenoh.Config) -> str:
+    """The session mode a config opens: client, peer or router."""
+    return json.loads(conf.get_json("mode"))
+
+
 def _check_secure(conf: zenoh.Config) -> None:
     """Client mode and tls/ endpoints only: a peer meshes with other peers directly, past the
     router's access control, and a tcp/ link would carry no identity."""
-    mode = json.loads(conf.get_json("mode"))
+    mode = mode_of(conf)
     if mode != "client":
         raise SecureModeError(f"secure mode is client-only (a {mode} talks to peers directly, past "
                               "the router's access control); drop -m/--mode or [bus] mode")

@@ -10,7 +10,6 @@ tick is applied (zero-order hold of the last good ``u`` when it is late, counted
 from __future__ import annotations
 
 import argparse
-import json
 import threading
 import time
 from collections import defaultdict
@@ -332,8 +331,12 @@ class PlantService:
                 continue
             if msg["k"] == k:
                 return msg["u"]
-            self.rejects.add(self.keys.u, "stale_tick" if msg["k"] < k else "future_tick",
-                             f"got {msg['k']}, at {k}")
+            self._off_tick(msg, k)
+
+    def _off_tick(self, msg: dict[str, Any], k: int) -> None:
+        """Count a u of another tick than k (a resend's late answer, or forged)."""
+        self.rejects.add(self.keys.u, "stale_tick" if msg["k"] < k else "future_tick",
+                         f"got {msg['k']}, at {k}")
 
     def _drain_u(self, k: int) -> None:
         """While lockstep waits for the logger before tick k: the u that came meanwhile are
@@ -345,8 +348,7 @@ class PlantService:
                 continue  # _check_owner at the top of the tick handles it
             msg = self._decode_u(sample)
             if msg is not None:
-                self.rejects.add(self.keys.u, "stale_tick" if msg["k"] < k else "future_tick",
-                                 f"got {msg['k']}, at {k}")
+                self._off_tick(msg, k)
 
     def _latest_u(self, k: int) -> float | None:
         """Realtime: the newest u for tick k among those arrived (None if it is late)."""
@@ -361,8 +363,7 @@ class PlantService:
             if msg["k"] == k:
                 got = msg["u"]
             else:
-                self.rejects.add(self.keys.u, "stale_tick" if msg["k"] < k else "future_tick",
-                                 f"got {msg['k']}, at {k}")
+                self._off_tick(msg, k)
         return got
 
     # ---- the loop ----
@@ -517,4 +518,4 @@ def add_args(p: argparse.ArgumentParser) -> None:
 def main(exp: Experiment, args: argparse.Namespace) -> int:
     conf = bus.config_from_args(args, exp.bus)
     with bus.session(conf, "plant", args.connect_timeout) as s:
-        return PlantService(exp, s, args, json.loads(conf.get_json("mode")) == "client").run()
+        return PlantService(exp, s, args, bus.mode_of(conf) == "client").run()
