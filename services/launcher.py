@@ -16,6 +16,7 @@ import socket
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import IO
 
@@ -24,16 +25,27 @@ import zenoh
 from services import secure
 from services.core import bus, codec
 from services.core.acl import identities_of
-from services.core.certs import CA, OPERATOR, ROUTER, identity, lab_certs, write_certs
-from services.core.experiment import EXTRA_SERVICES, Experiment, ExperimentError
+from services.core.certs import CA, OPERATOR, ROUTER, SUPERVISOR, identity, lab_certs, write_certs
+from services.core.experiment import (
+    EXTRA_SERVICES,
+    ROUTERS,
+    Experiment,
+    ExperimentError,
+    digest,
+    dumps,
+    load,
+    resolved,
+)
 from services.core.keys import Keys
 from services.core.runtime import Stop, alive_names, install_stop_handlers
 from services.core.supervision import SuperviseError, with_flags
 from services.logger.service import output_path
-from services.supervisor import Supervisor, join_parts
+from services.supervisor import VITAL, Supervisor, join_parts
 
 DEPLOY = bus.REPO_DEPLOY
 STOP_TIMEOUT_S = 10.0
+RESOLVED = "experiment.toml"  # in <out>.logs/: the experiment every service of the run reads
+REFERENCE_STATE = "reference.state"  # in <out>.logs/: where a restarted reference goes on from
 
 
 AUX = ("logger", "reference", "foxglove")  # off the critical path: buffered, paced ahead
@@ -57,6 +69,10 @@ def add_args(p: argparse.ArgumentParser) -> None:
                         "(same as --peer)")
     g.add_argument("-c", "--config", dest="zconfig", metavar="FILE",
                    help="the services' Zenoh json5 config (default deploy/service.json5)")
+    p.add_argument("--routers", type=int, default=1, metavar="N",
+                   help="1 (default) or 2: two meshed embedded routers, every service given both "
+                        "endpoints; one killed, the services move to the other and the supervisor "
+                        "restarts it (docs/reliability.md, two routers)")
     p.add_argument("--port", type=int, default=None,
                    help="port of the embedded router on 127.0.0.1 (0 = pick a free one; "
                         "default: the experiment's [bus].listen, else 7447)")
@@ -208,7 +224,8 @@ def _progress(done: int, total: int, t0: float, last: list[float]) -> None:
     last[1] = frac
 
 
-def main(exp: Experiment, args: argparse.Namespace) -> int:
+def _check_args(args: argparse.Namespace) -> None:
+    """Refuse flags that cannot go together, before anything starts (one line each)."""
     if args.zmode in ("lockstep", "realtime"):
         raise ExperimentError(f"up: -m/--mode is Zenoh's session mode (client or peer), as in "
                               f"every Zenoh tool; the loop's timing is --timing {args.zmode}")
@@ -226,92 +243,145 @@ def main(exp: Experiment, args: argparse.Namespace) -> int:
     if args.secure and args.router and not args.certs:
         raise ExperimentError("up --secure --router ENDPOINT: pass --certs DIR, the certificates "
                               "that router trusts (fresh ones would come from another CA)")
+    if args.routers not in (1, 2):
+        raise ExperimentError(f"up --routers: expected 1 or 2, got {args.routers}")
+    if args.routers == 2 and (args.router or args.listen):
+        raise ExperimentError("up --routers 2 starts both routers itself; for routers of your own "
+                              "give the services both endpoints (docs/deploy.md, two routers)")
     if args.foxglove is not None:
         from services.foxglove.bridge import port_problem
         if why := port_problem("127.0.0.1", args.foxglove):
             raise ExperimentError(f"up --foxglove: {why}")
     check_rt_priority(args.rt_priority)
+
+
+def write_resolved(exp: Experiment, args: argparse.Namespace, out: Path, logdir: Path) -> Path:
+    """The experiment after every flag of `up` that changes it (--set, --timing, --out), once, in
+    one file that every service of the run reads: they cannot disagree (services/core/bus.py
+    checks it at the plant)."""
+    doc = resolved(exp, args.run_mode, str(out))
+    logdir.mkdir(parents=True, exist_ok=True)
+    path = logdir / RESOLVED
+    flags = [*(f"--set {s}" for s in args.set or []),
+             *([f"--timing {args.run_mode}"] if args.run_mode else []), f"--out {out}"]
+    path.write_text(f"# {exp.path} as `adaptlab up` runs it ({' '.join(flags)}); every service of "
+                    f"the run reads this file.\n# experiment {digest(doc, doc['loop']['timing'])}\n"
+                    + dumps(doc))
+    return path
+
+
+def main(exp: Experiment, args: argparse.Namespace) -> int:
+    _check_args(args)
     install_stop_handlers()
     out = output_path(exp, args.out)
     logdir = out.with_suffix(".logs")
     kids = Children(logdir, args.verbose, args.aux_nice, args.rt_priority)
-    exp_args = [str(exp.path)] + [a for s in (args.set or []) for a in ("--set", s)]
-    svc_file = args.zconfig or (str(DEPLOY / "service.json5") if (DEPLOY / "service.json5").exists()
-                                else None)
-    svc_conf = ["-c", svc_file] if svc_file else []
-    keys = Keys(exp.loop)
+    run_file = write_resolved(exp, args, out, logdir)
+    exp = replace(load(run_file), path=exp.path)  # what the services read, named as the user did
     try:
         sup = Supervisor(with_flags(exp.supervision, args.restart, [*exp.services, *EXTRA_SERVICES],
-                                    args.max_restarts, args.backoff), kids, out)
+                                    args.max_restarts, args.backoff), kids, out,
+                         vital=VITAL if args.routers == 1 else ("reference",))
     except SuperviseError as exc:
         raise ExperimentError(f"up: {exc}") from None
     certs = _certs(exp, args, logdir) if args.secure else None
     rc = 1
     try:
-        if args.router:
-            endpoint = args.router
-        else:
-            port = args.port if args.port is not None else _exp_port(exp)
-            scheme = "tls" if certs else "tcp"
-            endpoint = args.listen or f"{scheme}/127.0.0.1:{port or free_port()}"
-            rconf = ["-c", str(DEPLOY / "router.json5")] if (DEPLOY / "router.json5").exists() else []
-            if certs:
-                rconf = ["-c", str(secure.write_router_config(logdir / secure.ROUTER_CONFIG, exp,
-                                                              certs, [endpoint]))]
-            r = kids.start("router", ["router", *rconf, "-l", endpoint], stdout=subprocess.PIPE)
-            line = r.stdout.readline().decode() if r.stdout else ""
-            if not line.startswith("READY"):
-                r.wait(5)
-                print(f"adaptlab: the router did not start on {endpoint}:\n{kids.tail('router')}",
-                      file=sys.stderr)
-                return 1
-        common = [*svc_conf, "-e", endpoint] + (["-m", "peer"] if args.peer else [])
-
-        def bus_args(service: str) -> list[str]:  # secure: each service with its own identity
-            return common + (secure.tls_flags(certs, identity(service)) if certs else [])
-
-        me = secure.tls_of(certs, OPERATOR) if certs else None  # the launcher's own sessions
-        if not args.no_logger:
-            kids.start("logger", ["logger", *exp_args, *bus_args("logger"), "--out", str(out)])
-        if args.foxglove is not None:
-            kids.start("foxglove", ["foxglove", exp.loop, *bus_args(OPERATOR),
-                                    "--port", str(args.foxglove), "--wait", "120"])
-        realtime = (args.run_mode or exp.mode) == "realtime"
-        rf_wait = ["--rf-wait", str(exp.ts / 4)] if realtime else []
-        for c in exp.controllers:
-            svc = f"controller/{c.name}"
-            kids.start(svc, ["controller", *exp_args, *bus_args(svc), "--name", c.name, *rf_wait])
-        kids.start("reference", ["reference", *exp_args, *bus_args("reference")])
-        pre = exp.precomp_on
-        if pre is not None:
-            svc = f"precomp/{pre.name}"
-            kids.start(svc, ["precomp", *exp_args, *bus_args(svc)])
-            # before the plant's tick 0, so the controller uses rf from the first tick (simulate)
-            if not _wait_token(kids, endpoint, keys, svc, me):
-                return kids.dead().get(svc) or 1  # 2: bad [precomp] for the bus
-        plant_args = ["plant", *exp_args, *bus_args("plant")]
-        if args.run_mode:
-            plant_args += ["--timing", args.run_mode]
-        if not args.no_logger:
-            plant_args.append("--wait-logger")
-        plant_args += ["--timer", args.timer, "--spin-us", str(args.spin_us)]
-        kids.start("plant", plant_args)
-        print(f"adaptlab: loop {exp.loop!r}, {exp.ticks} ticks of {exp.ts} s, "
-              f"{args.run_mode or exp.mode} mode, router {endpoint}, logs in {logdir}/",
-              file=sys.stderr)
-        rc = _watch(exp, kids, endpoint, keys, args, me, sup)
+        endpoints = _start_routers(exp, args, kids, logdir, certs)
+        if endpoints is None:
+            return 1
+        rc = _run(exp, args, kids, sup, endpoints, certs, [str(run_file)], logdir)
     except (Stop, KeyboardInterrupt):
         print("\nadaptlab: interrupted; stopping the services", file=sys.stderr)
         rc = 130
     finally:
-        signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not orphan children
-        kids.stop(["plant"])
-        kids.stop([n for n in kids.procs if n.startswith(("controller/", "precomp/"))] + ["reference"])
-        time.sleep(0.2)  # let the last in-flight messages reach the logger before it drains
-        kids.stop(["logger", "foxglove"])
-        kids.stop(["router"])
-        kids.close()
-        signal.signal(signal.SIGINT, signal.default_int_handler)
+        _stop_all(kids)
+    return _finish(exp, args, sup, out, rc)
+
+
+def _start_routers(exp: Experiment, args: argparse.Namespace, kids: Children, logdir: Path,
+                   certs: Path | None) -> list[str] | None:
+    """The endpoints the services connect to: a running router's, or the embedded ones (the
+    second meshed with the first), once each says READY; None if one did not start."""
+    if args.router:
+        return [args.router]
+    port = args.port if args.port is not None else _exp_port(exp)
+    scheme = "tls" if certs else "tcp"
+    first = args.listen or f"{scheme}/127.0.0.1:{port or free_port()}"
+    endpoints = [first] + [f"{scheme}/127.0.0.1:{free_port()}" for _ in range(args.routers - 1)]
+    plain = ["-c", str(DEPLOY / "router.json5")] if (DEPLOY / "router.json5").exists() else []
+    for i, ep in enumerate(endpoints):
+        name, mesh = ROUTERS[i], endpoints[:i]  # each dials the ones before it, and again after a loss
+        if certs:
+            conf = secure.write_router_config(logdir / f"{name}.json5", exp, certs, [ep], mesh)
+            argv = ["router", "-c", str(conf)]
+        else:
+            argv = ["router", *plain, "-l", ep, *(a for m in mesh for a in ("-e", m))]
+        r = kids.start(name, argv, stdout=subprocess.PIPE)
+        line = r.stdout.readline().decode() if r.stdout else ""
+        if not line.startswith("READY"):
+            r.wait(5)
+            print(f"adaptlab: the router did not start on {ep}:\n{kids.tail(name)}", file=sys.stderr)
+            return None
+    return endpoints
+
+
+def _run(exp: Experiment, args: argparse.Namespace, kids: Children, sup: Supervisor,
+         endpoints: list[str], certs: Path | None, exp_args: list[str], logdir: Path) -> int:
+    """Start the services (the plant last: it starts the loop once the others are on the bus),
+    then watch the run."""
+    svc_file = args.zconfig or (str(DEPLOY / "service.json5") if (DEPLOY / "service.json5").exists()
+                                else None)
+    common = (["-c", svc_file] if svc_file else []) + [a for ep in endpoints for a in ("-e", ep)] \
+        + (["-m", "peer"] if args.peer else [])
+
+    def bus_args(service: str) -> list[str]:  # secure: each service with its own identity
+        return common + (secure.tls_flags(certs, identity(service)) if certs else [])
+
+    me = secure.tls_of(certs, SUPERVISOR) if certs else None  # the launcher's own sessions
+    keys = Keys(exp.loop)
+    if not args.no_logger:
+        kids.start("logger", ["logger", *exp_args, *bus_args("logger"), "--out", str(sup.out)])
+    if args.foxglove is not None:
+        kids.start("foxglove", ["foxglove", exp.loop, *bus_args(OPERATOR),
+                                "--port", str(args.foxglove), "--wait", "120"])
+    for c in exp.controllers:
+        svc = f"controller/{c.name}"
+        kids.start(svc, ["controller", *exp_args, *bus_args(svc), "--name", c.name])
+    state = logdir / REFERENCE_STATE  # what a restarted reference goes on from
+    state.unlink(missing_ok=True)
+    kids.start("reference", ["reference", *exp_args, *bus_args("reference"), "--state", str(state)])
+    pre = exp.precomp_on
+    if pre is not None:
+        svc = f"precomp/{pre.name}"
+        kids.start(svc, ["precomp", *exp_args, *bus_args(svc)])
+        # before the plant's tick 0, so the controller uses rf from the first tick (simulate)
+        if not _wait_token(kids, endpoints, keys, svc, me):
+            return kids.dead().get(svc) or 1  # 2: bad [precomp] for the bus
+    plant_args = ["plant", *exp_args, *bus_args("plant"), *(() if args.no_logger else ("--wait-logger",)),
+                  "--timer", args.timer, "--spin-us", str(args.spin_us)]
+    kids.start("plant", plant_args)
+    print(f"adaptlab: loop {exp.loop!r}, {exp.ticks} ticks of {exp.ts} s, {exp.mode} mode, "
+          f"experiment {exp.digest()}, router{'s' if len(endpoints) > 1 else ''} "
+          f"{' '.join(endpoints)}, logs in {logdir}/", file=sys.stderr)
+    return _watch(exp, kids, endpoints, keys, args, me, sup)
+
+
+def _stop_all(kids: Children) -> None:
+    """In order: the plant, controllers and reference, the logger last so it drains, then the
+    routers; a second Ctrl-C meanwhile must not orphan children."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    kids.stop(["plant"])
+    kids.stop([n for n in kids.procs if n.startswith(("controller/", "precomp/"))] + ["reference"])
+    time.sleep(0.2)  # let the last in-flight messages reach the logger before it drains
+    kids.stop(["logger", "foxglove"])
+    kids.stop(list(ROUTERS))
+    kids.close()
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
+def _finish(exp: Experiment, args: argparse.Namespace, sup: Supervisor, out: Path, rc: int) -> int:
+    """Join the logger's parts, say what the supervisor did, print the summary (and plot)."""
     if sup.parts and not args.no_logger:
         print(join_parts(out, sup.parts), file=sys.stderr)
     if report := sup.report():
@@ -344,8 +414,9 @@ def _certs(exp: Experiment, args: argparse.Namespace, logdir: Path) -> Path:
     return d
 
 
-def _wait_token(kids: Children, endpoint: str, keys: Keys, service: str, tls: bus.Tls | None) -> bool:
-    with bus.session(bus.make_config(connect=[endpoint], tls=tls), "launcher", 10.0) as s:
+def _wait_token(kids: Children, endpoints: list[str], keys: Keys, service: str,
+                tls: bus.Tls | None) -> bool:
+    with bus.session(bus.make_config(connect=endpoints, tls=tls), "launcher", 10.0) as s:
         deadline = time.monotonic() + 60.0
         while service not in alive_names(s, keys.alive(), f"{keys.root}/alive/"):
             if service in kids.dead() or time.monotonic() > deadline:
@@ -362,10 +433,10 @@ def _exp_port(exp: Experiment) -> int | None:
     return None
 
 
-def _watch(exp: Experiment, kids: Children, endpoint: str, keys: Keys,
+def _watch(exp: Experiment, kids: Children, endpoints: list[str], keys: Keys,
            args: argparse.Namespace, tls: bus.Tls | None, sup: Supervisor) -> int:
     """Follow the run's status until the plant is done; a dead service is the supervisor's."""
-    conf = bus.make_config(connect=[endpoint], tls=tls)
+    conf = bus.make_config(connect=endpoints, tls=tls)
     t0 = time.monotonic()
     last = [0.0, 0.0]
     k = 0
@@ -373,7 +444,9 @@ def _watch(exp: Experiment, kids: Children, endpoint: str, keys: Keys,
         sub = s.declare_subscriber(keys.status)
         sup.pub = s.declare_publisher(keys.supervisor, encoding=zenoh.Encoding(codec.ENCODING))
         sup.session = s
-        alive = s.liveliness().declare_subscriber(keys.alive("logger"), sup.on_logger, history=True)
+        # every token: the logger's (events wait for one), and when a service left (its death's tick)
+        alive = s.liveliness().declare_subscriber(keys.alive(), sup.on_alive, history=True)
+        clock = s.declare_subscriber(keys.clock, sup.on_clock)  # the plant's tick, every 10
         try:
             while True:
                 while (sample := sub.try_recv()) is not None:
@@ -407,3 +480,4 @@ def _watch(exp: Experiment, kids: Children, endpoint: str, keys: Keys,
             sup.drain()
             sup.pub, sup.session = None, None
             alive.undeclare()
+            clock.undeclare()

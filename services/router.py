@@ -1,6 +1,8 @@
 """``adaptlab router``: an embedded Zenoh router (a Python session in router mode).
 
 Services connect to it as clients. A stock ``zenohd`` with deploy/router.json5 works the same.
+``-e ENDPOINT`` meshes it with another router (``up --routers 2``, deploy/router2.json5): it dials
+that one and dials again whenever the link is lost, so either may be restarted.
 """
 
 from __future__ import annotations
@@ -18,6 +20,8 @@ from services.core.runtime import Stop, install_stop_handlers, setup_logging
 def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("-l", "--listen", action="append", default=[], metavar="ENDPOINT",
                    help=f"endpoint to listen on, repeatable (default {bus.DEFAULT_ENDPOINT})")
+    p.add_argument("-e", "--connect", action="append", default=[], metavar="ENDPOINT",
+                   help="another router to mesh with, repeatable (dialled again after a loss)")
     p.add_argument("-c", "--config", dest="zconfig", metavar="FILE",
                    help="Zenoh json5 config (e.g. deploy/router.json5); -l overrides its endpoints")
     p.add_argument("-v", "--verbose", action="store_true")
@@ -27,7 +31,9 @@ def main(args: argparse.Namespace) -> int:
     log = setup_logging("router", args.verbose)
     install_stop_handlers()
     listen = args.listen or (None if args.zconfig else [bus.DEFAULT_ENDPOINT])
-    conf = bus.make_config(file=args.zconfig, mode="router", listen=listen, connect=None)
+    conf = bus.make_config(file=args.zconfig, mode="router", listen=listen, connect=args.connect or None)
+    if args.connect:
+        bus.mesh_retry(conf)
     eps = json.loads(conf.get_json("listen/endpoints"))
     eps = eps.get("router", []) if isinstance(eps, dict) else eps
     if json.loads(conf.get_json("access_control/enabled")) and not all(e.startswith("tls/") for e in eps):

@@ -9,22 +9,28 @@ from __future__ import annotations
 
 import sys
 import time
-from collections import Counter
+from collections import Counter, deque
 from pathlib import Path
 from typing import Any
 
 import zenoh
 
 from services.core import bus, codec
-from services.core.supervision import Supervision
+from services.core.supervision import Supervision, tick_at
 
-# without these the loop cannot go on: not restarting them ends the run
+# without these the loop cannot go on: not restarting them ends the run (with two routers,
+# either one alone is not vital)
 VITAL = ("reference", "router")
+CLOCKS_KEPT = 4  # the plant's newest clock messages, to date a death
 
 
 class Supervisor:
-    def __init__(self, sup: Supervision, kids: Any, out: Path) -> None:
+    def __init__(self, sup: Supervision, kids: Any, out: Path,
+                 vital: tuple[str, ...] = VITAL) -> None:
         self.sup = sup
+        self.vital = vital
+        self.clocks: deque[tuple[int, float]] = deque(maxlen=CLOCKS_KEPT)
+        self.left: dict[str, float] = {}  # service -> when its token went (its death, if it died)
         self.kids = kids
         self.out = out
         self.restarts: Counter[str] = Counter()
@@ -38,12 +44,34 @@ class Supervisor:
         self.loggers: set[str] = set()  # alive (their tokens): events wait for one to log them
         self.unsent: list[dict[str, Any]] = []
 
-    def on_logger(self, sample: zenoh.Sample) -> None:
+    def on_alive(self, sample: zenoh.Sample) -> None:
+        """Every service's token (Zenoh's thread): when one left, and which loggers are alive."""
+        key = str(sample.key_expr)
+        name = key.split("/alive/", 1)[-1]
         if sample.kind == zenoh.SampleKind.PUT:
-            self.loggers.add(str(sample.key_expr))
-        else:
+            self.left.pop(name, None)
+            if name == "logger":
+                self.loggers.add(key)
+            return
+        self.left[name] = time.monotonic()
+        if name == "logger":
             self.hold_until = time.monotonic() + bus.LOSS_SETTLE_S
-            self.loggers.discard(str(sample.key_expr))
+            self.loggers.discard(key)
+
+    def on_clock(self, sample: zenoh.Sample) -> None:
+        """The plant's clock (Zenoh's thread), every 10 ticks: what dates a death."""
+        try:
+            k = codec.decode(sample.payload.to_bytes(), codec.CLOCK_FIELDS)["k"]
+        except codec.Reject:
+            return
+        self.clocks.append((k, time.monotonic()))
+
+    def death_tick(self, name: str, now: float, fallback: int) -> int:
+        """The plant's tick when ``name`` died: when its token went (a SIGKILL's is seen in
+        milliseconds), else now (its exit noticed by the poll), by the plant's clock."""
+        t = self.left.pop(name, now)
+        k = tick_at(list(self.clocks), t if now - t < 1.0 else now)
+        return fallback if k is None else k
 
     def _flush(self) -> None:
         """Events are kept until a logger is on the bus (a logger's own death and restart are
@@ -81,28 +109,30 @@ class Supervisor:
             self.hold_until = now + bus.LOSS_SETTLE_S  # the router's death, or with the router's
             if name.startswith("precomp/") and code == 0:
                 continue  # a precompensator that left on schedule ([precomp].leave_t)
+            at = self.death_tick(name, now, k)
             delay = self.sup.delay(name, code, self.restarts[name])
             if name == "logger":  # its token may not be gone yet: this event waits for the next
                 self.loggers.clear()
-            self._event("died", name, k, code=code)
+            self._event("died", name, at, code=code)
             if delay is None:
                 why = ("it exited cleanly" if code == 0 else
                        f"its policy is {self.sup.policy(name)}" if self.sup.policy(name) == "never"
                        else f"it was restarted {self.restarts[name]} times already (max_restarts)")
-                self._event("not_restarted", name, k, why=why)
+                self._event("not_restarted", name, at, why=why)
                 msg = f"adaptlab: {name} exited with code {code}; not restarted: {why}"
-                if name in VITAL:
+                if name in self.vital:
                     return f"{msg}; the loop cannot go on without it:\n{self.kids.tail(name)}"
                 print(f"{msg}; the run goes on without it", file=sys.stderr)
                 continue
-            print(f"adaptlab: {name} exited with code {code} at tick {k}; restarting it in "
+            print(f"adaptlab: {name} exited with code {code} at tick {at}; restarting it in "
                   f"{delay:g} s ({self.restarts[name] + 1} of {self.sup.max_restarts})",
                   file=sys.stderr)
             self.pending[name] = (now + delay, delay)
         for name, (due, delay) in list(self.pending.items()):
             if now >= due:
                 del self.pending[name]
-                self._restart(name, k, delay)
+                at = tick_at(list(self.clocks), now)
+                self._restart(name, k if at is None else at, delay)
         self._flush()
         return None
 

@@ -76,6 +76,7 @@ class ControllerService:
         self.sub_peers = s.declare_subscriber(f"{k.root}/controller/*/state", self.peers.on_sample,
                                               allowed_origin=zenoh.Locality.REMOTE)
         self.exact_handover = exp.mode == "lockstep"
+        self.exp_token = bus.announce(s, exp, f"controller/{spec.name}")
         self.token = declare_alive(s, k.alive(f"controller/{spec.name}"))
 
     def _validate(self, changes: dict[str, Any]) -> dict[str, Any]:

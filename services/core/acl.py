@@ -8,7 +8,9 @@ Default deny; subjects are certificate common names (mTLS, services/core/certs.p
   ``alive/controller/<name>``; the others likewise their own keys and token;
 - each service answers queries on its own ``<service>/config`` only, and only the operator may
   query config keys (the exceptions: a precompensator reads the reference's window, a
-  controller the r it missed, ``reference/history``).
+  controller the r it missed, ``reference/history``);
+- the operator puts nothing; ``up``'s supervisor (its own certificate) only ``run/supervisor``;
+- a second router of the lab (``up --routers 2``, the router certificate) may hand on anything.
 Two rules of Zenoh's access control shape this (docs/deploy.md): a subscription passes only if a
 rule's key list contains its key expression, and the router forwards samples and declarations
 only where an egress rule allows them, so the delivery rules are egress for everyone.
@@ -18,16 +20,18 @@ from __future__ import annotations
 
 from typing import Any
 
-from services.core.certs import OPERATOR, identity
+from services.core.certs import OPERATOR, ROUTER, SUPERVISOR, identity
 from services.core.experiment import Experiment
 from services.core.keys import Keys
 
 INGRESS, EGRESS = "ingress", "egress"
+MESSAGES = ["put", "delete", "declare_subscriber", "declare_queryable", "query", "reply",
+            "liveliness_token", "declare_liveliness_subscriber", "liveliness_query"]
 
 
 def identities_of(exp: Experiment) -> list[str]:
     """The certificate names a deployment of the experiment needs (the router's aside)."""
-    return [identity(s) for s in exp.services] + [OPERATOR]
+    return [identity(s) for s in exp.services] + [OPERATOR, SUPERVISOR]
 
 
 def _puts(service: str) -> list[str]:
@@ -60,16 +64,23 @@ def acl_for(exp: Experiment) -> dict[str, Any]:
               [EGRESS], under),
         _rule("operate", ["query"], [INGRESS], [f"{root}/**/config"]),
         _rule("supervise", ["put"], [INGRESS], [f"{root}/run/supervisor"]),  # `up`'s own events
+        # a second router of the lab (`up --routers 2`) hands on whatever its clients may send
+        _rule("mesh", MESSAGES, [INGRESS, EGRESS], under),
     ]
     subjects: list[dict[str, Any]] = [{"id": "everyone"},
-                                      {"id": OPERATOR, "cert_common_names": [OPERATOR]}]
+                                      {"id": OPERATOR, "cert_common_names": [OPERATOR]},
+                                      {"id": SUPERVISOR, "cert_common_names": [SUPERVISOR]},
+                                      {"id": ROUTER, "cert_common_names": [ROUTER]}]
     policies = [{"id": "everyone", "rules": ["read", "deliver"], "subjects": ["everyone"]},
-                {"id": OPERATOR, "rules": ["operate", "supervise"], "subjects": [OPERATOR]}]
+                {"id": OPERATOR, "rules": ["operate"], "subjects": [OPERATOR]},
+                {"id": SUPERVISOR, "rules": ["supervise"], "subjects": [SUPERVISOR]},
+                {"id": ROUTER, "rules": ["mesh"], "subjects": [ROUTER]}]
     for svc in exp.services:
         ident = identity(svc)
         own = [f"own-{ident}"]
         rules.append(_rule(own[0], ["put", "delete"], [INGRESS], [f"{root}/{k}" for k in _puts(svc)]))
-        rules.append(_rule(f"token-{ident}", ["liveliness_token"], [INGRESS], [f"{root}/alive/{svc}"]))
+        rules.append(_rule(f"token-{ident}", ["liveliness_token"], [INGRESS],  # and its experiment
+                           [f"{root}/alive/{svc}", f"{root}/experiment/{svc}/*"]))
         serves = [f"{root}/{svc}/config"] + ([f"{root}/reference/history"] if svc == "reference" else [])
         rules.append(_rule(f"serve-{ident}", ["declare_queryable", "reply"], [INGRESS], serves))
         own += [f"token-{ident}", f"serve-{ident}"]

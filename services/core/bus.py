@@ -22,6 +22,7 @@ from typing import Any
 import zenoh
 
 from services.core.codec import ENCODING
+from services.core.experiment import Experiment, ExperimentError, disagreeing
 from services.core.topics import topic_of
 
 log = logging.getLogger("adaptlab.bus")
@@ -235,3 +236,56 @@ def publisher(s: zenoh.Session, key: str) -> zenoh.Publisher:
     ``express`` says."""
     return s.declare_publisher(key, encoding=zenoh.Encoding(ENCODING), express=express(key),
                                congestion_control=zenoh.CongestionControl.BLOCK)
+
+
+# ---- the experiment every service runs (services/core/experiment.py: digest, disagreeing) ----
+ANNOUNCE_WAIT_S = 5.0  # a service declares its experiment before its alive token: at once, really
+
+
+def _experiment_keys(exp: Experiment) -> str:
+    return f"adaptlab/{exp.loop}/experiment"
+
+
+def announce(s: zenoh.Session, exp: Experiment, service: str,
+             timing: str | None = None) -> zenoh.LivelinessToken:
+    """Say which experiment this service runs (a liveliness token ``experiment/<service>/<hash>``,
+    declared before its alive token, so whoever sees it alive can check it), and log the hash."""
+    d = exp.digest(timing)
+    log.info("experiment %s: %s, loop %r, %s, ts %g s, %d ticks", d, exp.path, exp.loop,
+             timing or exp.mode, exp.ts, exp.ticks)
+    return s.liveliness().declare_token(f"{_experiment_keys(exp)}/{service}/{d}")
+
+
+def announced(s: zenoh.Session, exp: Experiment) -> dict[str, set[str]]:
+    """Service -> the experiment hashes it announced (more than one: two processes of one name)."""
+    prefix = _experiment_keys(exp) + "/"
+    out: dict[str, set[str]] = {}
+    for reply in s.liveliness().get(prefix + "**", timeout=1.0):
+        if reply.ok is not None:
+            svc, _, d = str(reply.ok.key_expr).removeprefix(prefix).rpartition("/")
+            out.setdefault(svc, set()).add(d)
+    return out
+
+
+def check_experiment(s: zenoh.Session, exp: Experiment, needed: set[str], own: str) -> None:
+    """Refuse (ExperimentError, one line) a loop whose needed services run another experiment."""
+    deadline = time.monotonic() + ANNOUNCE_WAIT_S
+    while True:
+        got = announced(s, exp)
+        why = disagreeing(own, got, needed)
+        if why is None:
+            return
+        if time.monotonic() > deadline or all(svc in got for svc in needed):
+            raise ExperimentError(why)
+        time.sleep(0.05)
+
+
+MESH_RETRY = {"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 2}
+
+
+def mesh_retry(conf: zenoh.Config) -> None:
+    """A router that dials another (a mesh): open at once even if that one is down, and dial it
+    again every 0.1-0.5 s for as long as it is gone (a restarted peer router rejoins)."""
+    conf.insert_json5("connect/timeout_ms", "0")
+    conf.insert_json5("connect/exit_on_failure", "false")
+    conf.insert_json5("connect/retry", json.dumps(MESH_RETRY))

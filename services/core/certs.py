@@ -1,8 +1,9 @@
 """A lab certificate authority and one certificate per identity, as PEM bytes (no files, no shell).
 
 Identities are the services' names with ``/`` as ``-`` (``plant``, ``controller-mrac``,
-``precomp-pre``), plus ``operator`` (``adaptlab get/set``, the launcher) and ``router`` (the
-only server certificate: its SAN lists the addresses clients dial, which TLS checks on connect).
+``precomp-pre``), plus ``operator`` (``adaptlab get/set``, foxglove), ``supervisor`` (``up``'s
+watch: its events on ``run/supervisor``) and ``router`` (the only
+server certificate: its SAN lists the addresses clients dial, which TLS checks on connect).
 The router's access control (services/core/acl.py) matches the certificates' common names.
 """
 
@@ -22,6 +23,7 @@ from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 CA = "ca"
 ROUTER = "router"
 OPERATOR = "operator"
+SUPERVISOR = "supervisor"  # `up`: watches the run and puts run/supervisor (the operator puts nothing)
 DAYS = 365
 
 

@@ -9,6 +9,8 @@ this module is its checker.
 from __future__ import annotations
 
 import difflib
+import hashlib
+import json
 import math
 import re
 import tomllib
@@ -38,7 +40,8 @@ def did_you_mean(word: str, known: Any) -> str:
 
 TABLES = ("loop", "bus", "plant", "reference", "controller", "controllers", "logger", "precomp",
           "supervise")
-EXTRA_SERVICES = ("router", "foxglove")  # what `up` may also start
+ROUTERS = ("router", "router2")  # `up --routers N` starts the first N
+EXTRA_SERVICES = (*ROUTERS, "foxglove")  # what `up` may also start
 LOOP_KEYS = ("name", "ts", "duration", "timing", "owner", "max_missed", "reclaim", "reclaim_after")
 MISSED_S = 0.5  # realtime: an owner silent this long (at least 5 deadlines) is replaced
 # a returning owner shadows the loop this long before it reclaims the actuator: its model and
@@ -132,6 +135,11 @@ class Experiment:
     @property
     def controller(self) -> ControllerSpec:
         return next(c for c in self.controllers if c.name == self.owner)
+
+    def digest(self, timing: str | None = None) -> str:
+        """The experiment as run, in 16 hex digits: every service of one loop must have the same
+        (``up`` hands them one resolved file; a service's own ``--timing`` counts too)."""
+        return digest(self.raw, timing or self.mode)
 
     def event_tick(self, ev: Event) -> int:
         return int(round(ev.t / self.ts))
@@ -233,14 +241,33 @@ def _check_values(ck: _Checker, params: dict, where: str) -> None:
 
 
 def parse(doc: dict[str, Any], path: Path) -> Experiment:
-    from services.algorithms.references.signals import validate_components
-    from services.algorithms.registry import PLANTS, controller_algorithms, controller_ariths
-
     ck = _Checker(path)
     ck.only(doc, TABLES, "top level")
+    loop, bus = _loop(ck, doc), _bus(ck, doc)  # checked in the file's order: the first error wins
+    plant, ref = _plant(ck, doc), _reference(ck, doc)
+    ctrls = _controllers(ck, doc)
+    names = [c.name for c in ctrls]
+    owner = ck.name(doc.get("loop", {}), "owner", "[loop]", names[0])
+    if owner not in names:
+        raise ck.fail("[loop].owner", f"one of the controller names {names}", owner)
+    exp = Experiment(
+        path=path, **loop, bus=bus, **plant, **ref,
+        controllers=tuple(ctrls), owner=owner, logger_out=_logger(ck, doc), raw=doc,
+        precomp=_precomp(ck, doc),
+    )
+    try:
+        exp.supervision  # noqa: B018 (checked at load: a typo must not wait for a death)
+    except supervision.SuperviseError as exc:
+        raise ExperimentError(f"{path}: {exc}") from None
+    _build_check(exp, ck)
+    return exp
+
+
+def _loop(ck: _Checker, doc: dict[str, Any]) -> dict[str, Any]:
+    """``[loop]`` as Experiment fields (the owner is checked with the controllers)."""
     loop = ck.table(doc, "loop", "[loop]")
     if "mode" in loop:  # the old spelling: every Zenoh tool means client/peer by "mode"
-        raise ExperimentError(f"{path}: [loop].mode is now [loop].timing ({' | '.join(MODES)}); "
+        raise ExperimentError(f"{ck.path}: [loop].mode is now [loop].timing ({' | '.join(MODES)}); "
                               f"Zenoh's session mode (client | peer) goes in [bus].mode")
     ck.only(loop, LOOP_KEYS, "[loop]")
     name = ck.name(loop, "name", "[loop]")
@@ -254,13 +281,16 @@ def parse(doc: dict[str, Any], path: Path) -> Experiment:
                                    or not 0 <= max_missed <= 1_000_000):
         raise ck.fail("[loop].max_missed", "an integer from 0 (never) to 1000000 (deadlines)",
                       max_missed)
-
     reclaim = loop.get("reclaim", False)
     if not isinstance(reclaim, bool):
         raise ck.fail("[loop].reclaim", "true (the owner takes the actuator back when it returns) "
                       "or false (the standby that took over keeps it)", reclaim)
     reclaim_after = ck.number(loop, "reclaim_after", "[loop]", RECLAIM_AFTER_S, nonneg=True)
+    return {"loop": name, "ts": ts, "duration": duration, "mode": mode, "max_missed_set": max_missed,
+            "reclaim": reclaim, "reclaim_after": reclaim_after}
 
+
+def _bus(ck: _Checker, doc: dict[str, Any]) -> dict[str, Any]:
     bus = ck.table(doc, "bus", "[bus]", required=False)
     ck.only(bus, ("connect", "listen", "mode"), "[bus]")
     for key in ("connect", "listen"):
@@ -269,6 +299,11 @@ def parse(doc: dict[str, Any], path: Path) -> Experiment:
             raise ck.fail(f"[bus].{key}", 'an array of Zenoh endpoints like "tcp/127.0.0.1:7447"', eps)
     if "mode" in bus:
         ck.string(bus, "mode", "[bus]", choices=("client", "peer"))
+    return dict(bus)
+
+
+def _plant(ck: _Checker, doc: dict[str, Any]) -> dict[str, Any]:
+    from services.algorithms.registry import PLANTS
 
     plant = dict(ck.table(doc, "plant", "[plant]"))
     model = ck.string(plant, "model", "[plant]", "first_order", tuple(sorted(PLANTS)))
@@ -277,8 +312,14 @@ def parse(doc: dict[str, Any], path: Path) -> Experiment:
     try:
         actuator = Actuator(**{k: plant[k] for k in ACTUATOR_KEYS if k in plant})
     except ValueError as exc:
-        raise ExperimentError(f"{path}: [plant].{exc}") from None
+        raise ExperimentError(f"{ck.path}: [plant].{exc}") from None
     _check_values(ck, pparams, "[plant]")
+    return {"plant_model": model, "plant_params": pparams, "plant_events": plant_events,
+            "actuator": actuator}
+
+
+def _reference(ck: _Checker, doc: dict[str, Any]) -> dict[str, Any]:
+    from services.algorithms.references.signals import validate_components
 
     ref = ck.table(doc, "reference", "[reference]")
     ck.only(ref, ("signal", "events"), "[reference]")
@@ -288,14 +329,19 @@ def parse(doc: dict[str, Any], path: Path) -> Experiment:
     try:
         validate_components(comps)
     except ValueError as exc:
-        raise ExperimentError(f"{path}: [reference].signal{exc}") from None
+        raise ExperimentError(f"{ck.path}: [reference].signal{exc}") from None
     ref_events = ck.events(ref, "[reference]")
     for i, ev in enumerate(ref_events):
         sig = ev.set.get("signal")
         try:
             validate_components(sig if isinstance(sig, list) else None)
         except ValueError as exc:
-            raise ExperimentError(f"{path}: [reference].events[{i}].set.signal{exc}") from None
+            raise ExperimentError(f"{ck.path}: [reference].events[{i}].set.signal{exc}") from None
+    return {"reference": tuple(comps), "reference_events": ref_events}
+
+
+def _controllers(ck: _Checker, doc: dict[str, Any]) -> list[ControllerSpec]:
+    from services.algorithms.registry import controller_algorithms, controller_ariths
 
     if "controllers" in doc:
         raw_ctrls = doc["controllers"]
@@ -319,32 +365,20 @@ def parse(doc: dict[str, Any], path: Path) -> Experiment:
     names = [c.name for c in ctrls]
     if len(set(names)) != len(names):
         raise ck.fail("controllers", "distinct names", names)
-    owner = ck.name(doc.get("loop", {}), "owner", "[loop]", names[0])
-    if owner not in names:
-        raise ck.fail("[loop].owner", f"one of the controller names {names}", owner)
+    return ctrls
 
+
+def _logger(ck: _Checker, doc: dict[str, Any]) -> str | None:
+    """``[logger]``: its ``out`` (the logger reads ``max_keys`` from raw, checked here)."""
     log = ck.table(doc, "logger", "[logger]", required=False)
     ck.only(log, ("out", "max_keys"), "[logger]")
-    mk = log.get("max_keys")  # the logger reads it from raw (services/logger/service.py)
+    mk = log.get("max_keys")
     if mk is not None and (not isinstance(mk, int) or isinstance(mk, bool) or not 1 <= mk <= 65535):
         raise ck.fail("[logger].max_keys", "an integer from 1 to 65535 (distinct keys logged)", mk)
     out = log.get("out")
     if out is not None and not isinstance(out, str):
         raise ck.fail("[logger].out", "a file path string", out)
-
-    exp = Experiment(
-        path=path, loop=name, ts=ts, duration=duration, mode=mode, bus=dict(bus),
-        plant_model=model, plant_params=pparams, plant_events=plant_events, actuator=actuator,
-        reference=tuple(comps), reference_events=ref_events, controllers=tuple(ctrls),
-        owner=owner, logger_out=out, raw=doc, precomp=_precomp(ck, doc),
-        max_missed_set=max_missed, reclaim=reclaim, reclaim_after=reclaim_after,
-    )
-    try:
-        exp.supervision  # noqa: B018 (checked at load: a typo must not wait for a death)
-    except supervision.SuperviseError as exc:
-        raise ExperimentError(f"{path}: {exc}") from None
-    _build_check(exp, ck)
-    return exp
+    return out
 
 
 PRECOMP_NUMBERS = ("gamma", "b0", "bmin", "bmax")
@@ -548,3 +582,82 @@ def publishers(exp: Experiment) -> dict[str, Entry]:
     if exp.plant_model in PLANTS:
         out[keys.truth] = PLANTS[exp.plant_model]
     return out
+
+
+# ---- one resolved experiment for every service of a loop (``up`` writes it next to the log) ----
+DIGEST_CHARS = 16
+BARE_KEY = re.compile(r"^[A-Za-z0-9_\-]+$")
+
+
+def digest(doc: dict[str, Any], timing: str) -> str:
+    """The document's hash, with [loop].timing made explicit (absent means lockstep)."""
+    d = {**doc, "loop": {**doc.get("loop", {}), "timing": timing}}
+    text = json.dumps(d, sort_keys=True, separators=(",", ":"), allow_nan=True)
+    return hashlib.sha256(text.encode()).hexdigest()[:DIGEST_CHARS]
+
+
+def resolved(exp: Experiment, timing: str | None = None, out: str | None = None) -> dict[str, Any]:
+    """The experiment's document after ``up``'s flags: its --set are in ``raw`` already; --timing
+    and --out become [loop].timing and [logger].out."""
+    doc = {**exp.raw, "loop": {**exp.raw.get("loop", {}), "timing": timing or exp.mode}}
+    if out is not None:
+        doc["logger"] = {**doc.get("logger", {}), "out": out}
+    return doc
+
+
+def disagreeing(own: str, announced: dict[str, set[str]], needed: set[str]) -> str | None:
+    """Why a loop must not start: a needed service announced no experiment, or another one than
+    ``own`` (the plant's); None when every one runs the same."""
+    bad = []
+    for svc in sorted(needed):
+        got = announced.get(svc, set())
+        if got != {own}:
+            bad.append(f"{svc} runs {', '.join(sorted(got)) or 'no announced experiment'}")
+    if not bad:
+        return None
+    return (f"refused: the plant runs experiment {own}, but {'; '.join(bad)} (start every service "
+            "from the same file and --set, or with `adaptlab up`)")
+
+
+def _toml_key(k: str) -> str:
+    return k if BARE_KEY.match(k) else json.dumps(k)
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int | float):
+        return repr(v) if isinstance(v, int) or math.isfinite(v) else (
+            "nan" if math.isnan(v) else ("inf" if v > 0 else "-inf"))
+    if isinstance(v, str):
+        return json.dumps(v)  # JSON's escapes are TOML's basic-string escapes
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{_toml_key(k)} = {_toml_value(x)}" for k, x in v.items()) + " }"
+    raise ExperimentError(f"cannot write {v!r} into an experiment file")
+
+
+def _is_tables(v: Any) -> bool:
+    return isinstance(v, list) and bool(v) and all(isinstance(x, dict) for x in v)
+
+
+def dumps(doc: dict[str, Any]) -> str:
+    """An experiment document as TOML that ``tomllib`` reads back equal (what ``up`` writes)."""
+    lines: list[str] = []
+
+    def table(prefix: str, d: dict[str, Any]) -> None:
+        subs = {k: v for k, v in d.items() if isinstance(v, dict) or _is_tables(v)}
+        lines.extend(f"{_toml_key(k)} = {_toml_value(v)}" for k, v in d.items() if k not in subs)
+        for k, v in subs.items():
+            name = f"{prefix}.{_toml_key(k)}" if prefix else _toml_key(k)
+            if isinstance(v, dict):
+                lines.append(f"\n[{name}]")
+                table(name, v)
+            else:
+                for item in v:  # nested tables of an array element go inline
+                    lines.append(f"\n[[{name}]]")
+                    lines.extend(f"{_toml_key(a)} = {_toml_value(b)}" for a, b in item.items())
+
+    table("", doc)
+    return "\n".join(lines).lstrip("\n") + "\n"

@@ -101,3 +101,29 @@ def with_flags(sup: Supervision, flags: list[str], services: list[str],
     if backoff is not None:
         table["backoff"] = backoff
     return parse(table, services, "--restart")
+
+
+def tick_at(clocks: list[tuple[int, float]], t: float) -> int | None:
+    """The plant's tick at time ``t`` from its clock messages ``(k, arrival time)``, oldest first:
+    between two of them by their pace, after the newest by the pace of the last two (at most one
+    clock period on: beyond it the next clock would have come, unless the plant waits); None
+    with no clock yet. A death's tick this way is the plant's at the death, not up to the 0.5 s
+    of the progress status behind it."""
+    if not clocks:
+        return None
+    before = [c for c in clocks if c[1] <= t]
+    after = [c for c in clocks if c[1] > t]
+    if not before:
+        return clocks[0][0]
+    k0, t0 = before[-1]
+    if after:
+        k1, t1 = after[0]
+    elif len(before) >= 2:
+        (kp, tp), (k1, t1) = before[-2], before[-1]
+        if k1 <= kp or t1 <= tp:
+            return k0
+        period = k1 - kp
+        return k0 + min(period, int((t - t0) * period / (t1 - tp)))
+    else:
+        return k0
+    return k0 + int((t - t0) / (t1 - t0) * (k1 - k0)) if t1 > t0 else k0

@@ -167,6 +167,7 @@ class LoggerService:
         # that the link's lease expired and seconds of messages were lost in the reconnect.
         # Each queued Sample pins its receive batch, so main() keeps batches small.
         self.sub = s.declare_subscriber(self.keys.all, zenoh.handlers.FifoChannel(QUEUE))
+        self.exp_token = bus.announce(s, exp, "logger")
         self.token = declare_alive(s, self.keys.alive("logger"))
 
     def _take(self, sample: zenoh.Sample) -> None:

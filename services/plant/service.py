@@ -132,6 +132,7 @@ class PlantService:
         self.log_waits = 0
         self.sub_written = (s.declare_subscriber(k.written, self._on_written) if args.wait_logger
                             else None)
+        self.exp_token = bus.announce(s, exp, "plant", args.run_mode)
         self.token = declare_alive(s, k.alive("plant"))
         self.late = 0
         self.silence = arbiter.Silence()
@@ -374,6 +375,7 @@ class PlantService:
             {"logger"} if self.args.wait_logger else set())
         wait_alive(self.s, keys.alive(), f"{keys.root}/alive/", needed, self.log,
                    self.args.startup_timeout)
+        bus.check_experiment(self.s, exp, needed, exp.digest(self.args.run_mode))
         # seen by the query above; our subscribers' copies may lag it (the owner is checked
         # against alive_ctrls every tick)
         ctrls = {c.name for c in exp.controllers}

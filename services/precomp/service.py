@@ -66,6 +66,7 @@ class PrecompService:
         self.rf_from: int | None = None  # the first tick >= first_served a controller used rf
         self.warmup = 0  # ticks seen but not served while joining (their r was published before us)
         self.leave_k = None if spec.leave_t is None else round(spec.leave_t / exp.ts)
+        self.exp_token = bus.announce(s, exp, f"precomp/{spec.name}")
         self.joined_live = "plant" in alive_names(s, k.alive(), f"{k.root}/alive/")
         if self.joined_live:
             self.sub_states = s.declare_subscriber(f"{k.root}/controller/*/state", self._on_state)

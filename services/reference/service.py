@@ -7,26 +7,76 @@ be replaced while running: a config put ``{"signal": [...]}`` takes effect from 
 not yet published. A query on ``reference/history`` with ``{"from": K, "to": J}`` answers
 ``{"from": K, "r": [r_K, ...]}`` for the ticks of [K, J) already published (at most
 ``HISTORY_MAX``): what a controller restarted mid-run missed, the same numbers as on the bus.
+With ``--state FILE`` (``up`` gives one in the run's logs) a restarted reference goes on where the
+dead one stopped: from the first tick it had not published, with the signals replaced at run time.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import threading
 import time
+from pathlib import Path
 from typing import Any
 
 import zenoh
 
 from services.algorithms.references.signals import DEFAULT_WINDOW, validate_components
 from services.core import bus, codec, messages
-from services.core.experiment import Experiment
+from services.core.experiment import Experiment, ExperimentError
 from services.core.keys import Keys
 from services.core.runtime import ConfigEndpoint, Stop, declare_alive, setup_logging
 
 MAX_EVERY = 1000  # a clock claiming more would make us publish far ahead for nothing
 HISTORY_MAX = 4096  # r values in one history reply
 REJECTS_S = 2.0  # rejects/reference at most this often while new ones come (and at the end)
+
+
+class State:
+    """``--state FILE``: the first tick not yet published (its first line, rewritten in place
+    after each burst) and each signal replaced at run time (a JSON line each, appended). Plain
+    syscalls, no buffer: what was written survives a SIGKILL. Without it a restarted reference
+    reverted a replaced signal and published again the ~30 r the dead one had sent ahead."""
+
+    WIDTH = 24
+
+    def __init__(self, path: str | None) -> None:
+        self.path = Path(path) if path else None
+        self.fd: int | None = None
+        self.told = -1
+
+    def load(self) -> tuple[int, list[tuple[int, list[Any]]]]:
+        """(first tick not published, [(from tick, signal), ...]) of a previous process."""
+        if self.path is None or not self.path.exists():
+            return 0, []
+        first, *rest = self.path.read_text().splitlines() or ["0"]
+        try:
+            done = [json.loads(line) for line in rest if line.strip()]
+            return int(first), [(int(d["from"]), d["signal"]) for d in done]
+        except (ValueError, KeyError, TypeError) as exc:
+            raise ValueError(f"--state {self.path}: not a reference state file ({exc}); remove it "
+                             "to start from tick 0 with the experiment's signal") from None
+
+    def open(self, next_k: int) -> None:
+        if self.path is not None:
+            self.fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            self.published(next_k)
+
+    def published(self, next_k: int) -> None:
+        if self.fd is not None and next_k != self.told:
+            os.pwrite(self.fd, str(next_k).ljust(self.WIDTH - 1).encode() + b"\n", 0)
+            self.told = next_k
+
+    def replaced(self, k: int, signal: list[Any]) -> None:
+        if self.fd is not None:
+            os.lseek(self.fd, 0, os.SEEK_END)
+            os.write(self.fd, (json.dumps({"from": k, "signal": signal}) + "\n").encode())
+
+    def close(self) -> None:
+        if self.fd is not None:
+            os.close(self.fd)
 
 
 class ReferenceService:
@@ -37,7 +87,15 @@ class ReferenceService:
         self.window = args.window
         self.ref = exp.reference_signal()
         self.rejects = codec.Rejects(self.log)
-        self.next_k = 0
+        self.state = State(args.state)
+        self.next_k, replaced = self.state.load()
+        for k0, signal in replaced:  # a previous process's run-time changes, in order
+            self.ref.replace_from(k0, signal)
+        if self.next_k or replaced:
+            self.log.info("going on from %s: r_%d next, %d signal(s) replaced at run time",
+                          args.state, self.next_k, len(replaced))
+        self.state.open(self.next_k)
+        self.clocked = False  # a clock came: from then on we know where the loop is
         self._told = (0, -REJECTS_S)  # (rejects.total, monotonic time) of the last rejects/reference
         self.pub_r = bus.publisher(s, k.r)
         self.pub_rejects = bus.publisher(s, k.rejects("reference"))
@@ -45,6 +103,7 @@ class ReferenceService:
         self.config = ConfigEndpoint(s, k.config("reference"), self._params, self._validate, self.log)
         self.lock = threading.Lock()  # the signal's schedule: replaced here, read by history
         self.history = s.declare_queryable(k.r_history, self._on_history)
+        self.exp_token = bus.announce(s, exp, "reference")
         self.token = declare_alive(s, k.alive("reference"))
 
     def _params(self) -> dict[str, Any]:
@@ -100,19 +159,24 @@ class ReferenceService:
                 if not 1 <= clock["every"] <= MAX_EVERY:
                     self.rejects.add(self.keys.clock, "bad_every", str(clock["every"]))
                     continue
-                if self.next_k == 0 and 0 < clock["k"] <= self.exp.ticks:
+                if not self.clocked and 0 < clock["k"] <= self.exp.ticks:
                     # restarted in a running loop: what came before was published by the one
-                    # that died (a controller that lacks some asks our history for it)
-                    self.next_k = clock["k"]
-                    self.log.info("joined a running loop at tick %d", clock["k"])
+                    # that died (a controller that lacks some asks our history for it), up to
+                    # the tick its --state says
+                    self.next_k = max(self.next_k, clock["k"])
+                    self.log.info("joined a running loop at tick %d; r_%d next", clock["k"],
+                                  self.next_k)
+                self.clocked = True
                 for ch in self.config.take():
                     with self.lock:
                         self.ref.replace_from(self.next_k, ch["signal"])
+                    self.state.replaced(self.next_k, ch["signal"])
                     self.log.info("signal replaced from tick %d", self.next_k)
                 while self.next_k <= min(clock["k"] + self.window + clock["every"], last):
                     j = self.next_k
                     self.pub_r.put(codec.encode(messages.r_msg(j, j * self.exp.ts, self.ref.at(j))))
                     self.next_k += 1
+                self.state.published(self.next_k)
             self.log.info("published r_0..r_%d", self.next_k - 1)
             # stay on the bus until stopped, so late config queries get answers
             while True:
@@ -122,15 +186,23 @@ class ReferenceService:
             return 0
         finally:
             self._publish_rejects(final=True)
+            self.state.close()
             self.token.undeclare()
 
 
 def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--window", type=int, default=DEFAULT_WINDOW, metavar="N",
                    help=f"publish up to N ticks ahead of the plant (default {DEFAULT_WINDOW})")
+    p.add_argument("--state", metavar="FILE",
+                   help="keep the first tick not yet published and the signals replaced at run "
+                        "time in FILE, and go on from it when started again (`up` passes one)")
 
 
 def main(exp: Experiment, args: argparse.Namespace) -> int:
+    try:
+        State(args.state).load()
+    except ValueError as exc:
+        raise ExperimentError(str(exc)) from None
     conf = bus.config_from_args(args, exp.bus)
     with bus.session(conf, "reference", args.connect_timeout) as s:
         return ReferenceService(exp, s, args).run()
