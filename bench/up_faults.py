@@ -1,0 +1,159 @@
+"""Benchmark (not a test): faults injected into a whole loop run by `adaptlab up` itself, the way a
+user runs it (issue 23): the owner SIGKILLed under `up --timing realtime` (the controllers learn
+the timing from the resolved experiment, or wait the lockstep 5 s for the dead owner's state),
+and one of two meshed routers SIGKILLed under `up --routers 2` (every service moves to the other;
+the supervisor restarts the killed one). Prints one markdown row per run.
+
+    .venv/bin/python bench/up_faults.py owner [--runs N]
+    .venv/bin/python bench/up_faults.py router1|router2 [--runs N] [--secure]
+
+From the run's MCAP, after the fault (the plant's tick when the signal went out): *held* = the
+longest run of ticks with one and the same applied u; *bump* = the largest |Δu| per tick over the
+50 ticks after the fault, beside *calm*, the largest over the 200 before; *unlogged* = ticks
+missing from the log's plant/y; *died at* = the supervisor's tick for the death, beside the
+plant's own switch tick ("left the bus"), for the owner.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+from pathlib import Path
+from typing import Any
+
+import msgpack
+import numpy as np
+import zenoh
+from _doc import REPO
+
+from services.logger.mcap_io import read_mcap
+
+ROOT = "adaptlab/mrac_swap"
+AT = 300  # the fault once the loop is past this tick
+HELD_MAX = 50  # the bump is the largest |Δu| per tick in this many ticks from the fault
+AFTER = 500  # ticks the run goes on after the fault (and after the restart, for a router)
+
+
+def _pids(*texts: str) -> list[int]:
+    out = []
+    for pid in os.listdir("/proc"):
+        try:
+            cmd = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+        except OSError:
+            continue
+        if all(t in cmd for t in texts):
+            out.append(int(pid))
+    return out
+
+
+def _client(endpoints: list[str]) -> zenoh.Session:
+    conf = zenoh.Config.from_file(str(REPO / "deploy" / "service.json5"))
+    conf.insert_json5("connect/endpoints", repr(endpoints).replace("'", '"'))
+    return zenoh.open(conf)
+
+
+def one(tmp: Path, kind: str, secure: bool) -> list[dict[str, Any]]:
+    out = tmp / f"{kind}.mcap"
+    cmd = [sys.executable, "-m", "services", "up", "experiments/mrac_swap.toml", "--timing",
+           "realtime", "--set", "loop.duration=600", "--set", "plant.events=[]", "--port", "0",
+           "--out", str(out)] + (["--routers", "2"] if kind.startswith("router") else []) + (
+           ["--secure"] if secure else [])
+    up = subprocess.Popen(cmd, cwd=REPO, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                          stderr=subprocess.PIPE, text=True)
+    endpoints: list[str] = []
+    lines: list[str] = []
+    for line in up.stderr:  # type: ignore[union-attr]
+        lines.append(line)
+        if m := re.search(r"routers? (.*), logs in", line):
+            endpoints = m.group(1).split()
+            break
+    threading.Thread(target=lambda: lines.extend(up.stderr), daemon=True).start()  # type: ignore[arg-type]
+    assert endpoints, "".join(lines)
+    seen = [-1]
+    past = threading.Event()
+    events: list[dict[str, Any]] = []
+    restarted = threading.Event()
+    target = [AT]
+    if secure:  # the bench's own session would need a certificate: watch the logs instead
+        raise SystemExit("--secure: not measured by this script (see tests/test_two_routers.py)")
+    with _client(endpoints) as s:
+        def on_y(smp: zenoh.Sample) -> None:
+            seen[0] = max(seen[0], msgpack.unpackb(smp.payload.to_bytes())["k"])
+            if seen[0] > target[0]:
+                past.set()
+
+        def on_sup(smp: zenoh.Sample) -> None:
+            ev = msgpack.unpackb(smp.payload.to_bytes())
+            events.append(ev)
+            if ev.get("state") == "restart":
+                restarted.set()
+
+        subs = [s.declare_subscriber(f"{ROOT}/plant/y", on_y),
+                s.declare_subscriber(f"{ROOT}/run/supervisor", on_sup)]
+        assert past.wait(180), "the loop did not start"
+        logs = str(out.with_suffix(".logs"))
+        k_sigs = []
+        for fault in kind.split("+"):  # router1+router2: the second once the first is back
+            k_sigs.append(seen[0])
+            if fault == "owner":
+                (pid,) = _pids("controller", "--name slow", logs)
+            else:
+                ep = endpoints[0 if fault == "router1" else 1]
+                (pid,) = _pids("services router", f"-l {ep}")
+            restarted.clear()
+            os.kill(pid, signal.SIGKILL)
+            assert restarted.wait(60), events
+            past.clear()
+            target[0] = seen[0] + AFTER
+            assert past.wait(120), "the loop did not go on"
+        for sub in subs:
+            sub.undeclare()
+    up.send_signal(signal.SIGINT)
+    up.wait(120)
+    log = read_mcap(out)
+    applied = {m["k"]: m["u"] for m in log[f"{ROOT}/plant/applied"]}
+    ks = sorted(applied)
+    u = np.array([applied[k] for k in ks])
+    ys = {m["k"] for m in log[f"{ROOT}/plant/y"]}
+    switches = [(m["k"], m.get("why")) for m in log[f"{ROOT}/run/status"] if m.get("state") == "switch"]
+    died = [e["k"] for e in events if e.get("state") == "died"]
+    rows = []
+    for fault, k_sig in zip(kind.split("+"), k_sigs, strict=True):
+        i0 = ks.index(next(k for k in ks if k >= k_sig))
+        held, run = 1, 1
+        for x, y in zip(u[i0:i0 + 300], u[i0 + 1:i0 + 301], strict=False):
+            run = run + 1 if x == y else 1
+            held = max(held, run)
+        rows.append({"kind": fault, "k_sig": k_sig, "held": held,
+                     "bump": float(np.abs(np.diff(u[i0:i0 + HELD_MAX])).max()),
+                     "calm": float(np.abs(np.diff(u[i0 - 200:i0])).max()),
+                     "unlogged": sum(1 for k in range(k_sig, k_sig + AFTER) if k not in ys),
+                     "died_at": died, "switches": [w for w in switches if k_sig <= w[0] < k_sig + AFTER]})
+    return rows
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("kind", choices=("owner", "router1", "router2", "router1+router2"))
+    ap.add_argument("--runs", type=int, default=1)
+    ap.add_argument("--secure", action="store_true")
+    args = ap.parse_args()
+    print("| fault | tick | held | bump V | calm V/tick | unlogged | died at | switches |")
+    print("|---|---:|---:|---:|---:|---:|---|---|")
+    for _ in range(args.runs):
+        with tempfile.TemporaryDirectory(prefix="adaptlab-up-faults-") as d:
+            for r in one(Path(d), args.kind, args.secure):
+                print(f"| {r['kind']} | {r['k_sig']} | {r['held']} | {r['bump']:.4f} | "
+                      f"{r['calm']:.4f} | {r['unlogged']} | {r['died_at']} | {r['switches']} |",
+                      flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
