@@ -197,3 +197,39 @@ def test_a_late_joiner_takes_r_of_any_tick_of_the_run_and_refuses_forged_ones() 
         buf.on_sample(_Sample({"k": k, "t": 0.0, "r": 9.0}))
     assert buf.get(7242, 0.0) == 1.0  # the tick needed next is still there
     assert rejects.counts[("adaptlab/l/reference/r", "overflow")] > 0
+
+
+def test_a_death_is_dated_by_the_plant_clock_not_the_lagging_status() -> None:
+    """The supervisor's "died at tick N" (issue 23): the plant's tick when the token went, from
+    its clock messages (every 10 ticks), not the progress status up to 0.5 s behind."""
+    from services.core.supervision import tick_at
+
+    clocks = [(480, 10.0), (490, 10.1), (500, 10.2)]  # 100 Hz
+    assert tick_at([], 5.0) is None
+    assert tick_at(clocks, 10.15) == 495  # between two clocks: by their pace
+    assert tick_at(clocks, 10.27) == 507  # after the newest: the pace of the last two...
+    assert tick_at(clocks, 13.0) == 510  # ...for one clock period at most (the plant may wait)
+    assert tick_at(clocks, 9.0) == 480  # before the first known: the first
+    assert tick_at([(500, 10.2)], 10.5) == 500
+    assert tick_at([(500, 10.2), (500, 10.3)], 10.5) == 500  # a repeated clock: no pace
+
+
+def test_a_restarted_reference_goes_on_from_its_state_file(tmp_path) -> None:
+    """What a restarted reference reads (services/reference/service.py, --state): the first tick
+    the dead one had not published and its run-time signals, in order; garbage is one line."""
+    from services.reference.service import State
+
+    path = tmp_path / "ref.state"
+    st = State(str(path))
+    assert st.load() == (0, [])
+    st.open(0)
+    st.published(40)
+    st.replaced(35, [{"kind": "constant", "value": 2.0}])
+    st.published(1234)  # rewritten in place, longer than before
+    st.replaced(900, [{"kind": "constant", "value": -1.0}])
+    st.close()
+    assert State(str(path)).load() == (1234, [(35, [{"kind": "constant", "value": 2.0}]),
+                                             (900, [{"kind": "constant", "value": -1.0}])])
+    path.write_text("junk\n")
+    with pytest.raises(ValueError, match="not a reference state file"):
+        State(str(path)).load()

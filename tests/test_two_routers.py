@@ -1,0 +1,83 @@
+"""No single router (issue 23): `up --routers 2` starts two meshed routers and gives every service
+both endpoints. Each router is SIGKILLed in turn while a realtime loop runs, the second once the
+supervisor has restarted the first: the services move to the live one, the loop goes on, and the
+second kill shows that the restarted router rejoined (everything then runs through it). How many
+ticks that holds and loses: bench/up_faults.py, docs/reliability.md."""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+import threading
+from pathlib import Path
+
+import pytest
+from conftest import adaptlab, client_session, pids_matching, spawn, wait_for_message
+
+from services.core import bus
+from services.logger.mcap_io import read_mcap
+from services.secure import tls_of
+
+pytestmark = pytest.mark.bus
+ROOT = "adaptlab/mrac_swap"
+AFTER = 200  # ticks the loop must go on after each restart
+
+
+def _open(endpoints: list[str], certs: Path | None):
+    if certs is None:
+        return client_session(endpoints[0]) if len(endpoints) == 1 else bus.open_session(
+            bus.make_config(connect=endpoints), "test", 60)
+    return bus.open_session(bus.make_config(connect=endpoints, tls=tls_of(certs, "operator")),
+                            "test", 60)
+
+
+@pytest.mark.parametrize("secure", [False, True], ids=["plain", "secure"])
+def test_either_of_two_routers_may_die(tmp_path: Path, short_exp, secure: bool) -> None:
+    exp_path = short_exp("mrac_swap.toml", loop={"duration": 600.0, "timing": "realtime"},
+                         plant={"events": []})
+    out = tmp_path / "run.mcap"
+    certs = tmp_path / "certs" if secure else None
+    extra = []
+    if certs is not None:
+        adaptlab("certs", str(certs), "--experiment", str(exp_path))
+        extra = ["--secure", "--certs", str(certs)]
+    up = spawn("up", str(exp_path), "--routers", "2", "--port", "0", "--out", str(out), *extra,
+               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    said: list[str] = []
+    for line in up.stderr:  # the line that names the routers
+        said.append(line)
+        if m := re.search(r"routers (\S+) (\S+), logs in", line):
+            break
+    threading.Thread(target=lambda: said.extend(up.stderr), daemon=True).start()
+    assert m, "".join(said)
+    endpoints = [m.group(1), m.group(2)]
+    logs = out.with_suffix(".logs")
+    try:
+        with _open(endpoints, certs) as s:
+            k = wait_for_message(s, f"{ROOT}/plant/y", lambda y: y["k"] > 100, 120)["k"]
+            for name, ep in zip(("router", "router2"), endpoints, strict=True):
+                which = str(logs / f"{name}.json5") if secure else f"-l {ep}"
+                (pid,) = pids_matching("services router", which)
+                os.kill(pid, signal.SIGKILL)
+                wait_for_message(s, f"{ROOT}/run/supervisor",
+                                 lambda e, n=name: e.get("state") == "restart" and e["service"] == n,
+                                 120, f"{name} was not restarted")
+                k = wait_for_message(s, f"{ROOT}/plant/y", lambda y, k=k: y["k"] > k + AFTER, 120,
+                                     f"the loop stopped after {name} died")["k"]
+    finally:
+        up.send_signal(signal.SIGINT)
+        rc = up.wait(120)
+    assert rc == 130, "".join(said)
+    log = read_mcap(out)
+    events = [(e["state"], e["service"]) for e in log[f"{ROOT}/run/supervisor"]]
+    assert events == [("died", "router"), ("restart", "router"), ("died", "router2"),
+                      ("restart", "router2")], events
+    # after the second kill, through the restarted first router, the owner drives again (up to
+    # the tick before the y we saw last: the stop may come between that y and its applied)
+    applied = sorted(log[f"{ROOT}/plant/applied"], key=lambda a: a["k"])
+    assert applied[-1]["k"] >= k - 1 and all(a["source"] == "slow" for a in applied[-50:]), applied[-50:]
+    ys = {y["k"] for y in log[f"{ROOT}/plant/y"]}
+    assert set(range(k - 50, k)) <= ys  # logged again, through the restarted router
+    assert "Traceback" not in "".join(f.read_text() for f in logs.glob("*.log"))
