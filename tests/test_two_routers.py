@@ -81,3 +81,43 @@ def test_either_of_two_routers_may_die(tmp_path: Path, short_exp, secure: bool) 
     ys = {y["k"] for y in log[f"{ROOT}/plant/y"]}
     assert set(range(k - 50, k)) <= ys  # logged again, through the restarted router
     assert "Traceback" not in "".join(f.read_text() for f in logs.glob("*.log"))
+
+
+def test_the_deploy_configs_of_two_routers_mesh(tmp_path: Path) -> None:
+    """deploy/router2.json5 meshes with deploy/router.json5, and deploy/service-two-routers.json5
+    lists both (on free ports here): a client of each router hears the other's, also after the
+    first router is killed and started again (the second dials it again)."""
+    import zenoh
+    from conftest import REPO, free_port, terminate_all, wait_until
+
+    p1, p2 = free_port(), free_port()
+    files = {}
+    for name in ("router.json5", "router2.json5", "service-two-routers.json5"):
+        text = (REPO / "deploy" / name).read_text()
+        files[name] = tmp_path / name
+        files[name].write_text(text.replace(":7447", f":{p1}").replace(":7448", f":{p2}"))
+
+    def start(name: str) -> subprocess.Popen:
+        r = spawn("router", "-c", str(files[name]), stdout=subprocess.PIPE, text=True)
+        assert r.stdout is not None and r.stdout.readline().startswith("READY")
+        return r
+
+    r1, r2 = start("router.json5"), start("router2.json5")
+    svc = zenoh.Config.from_file(str(files["service-two-routers.json5"]))
+    assert f":{p1}" in svc.get_json("connect/endpoints") and f":{p2}" in svc.get_json("connect/endpoints")
+    try:
+        with client_session(f"tcp/127.0.0.1:{p1}") as a, client_session(f"tcp/127.0.0.1:{p2}") as b:
+            def heard() -> None:  # a puts until b has one (readiness is the message itself)
+                got: list[bytes] = []
+                sub = b.declare_subscriber("test/mesh", lambda smp: got.append(smp.payload.to_bytes()))
+                wait_until(lambda: (a.put("test/mesh", b"x"), bool(got))[1], 30, "a put through the mesh")
+                sub.undeclare()
+
+            heard()
+            r1.kill()
+            r1.wait(10)
+            r1 = start("router.json5")
+            wait_until(lambda: bus.routed(a), 30, "the client back on router 1")
+            heard()  # router 2 dialled the restarted router 1 again
+    finally:
+        terminate_all([r1, r2])
