@@ -123,7 +123,8 @@ def test_ctrl_c_stops_everything_cleanly(tmp_path: Path, short_exp):
     _, err = p.communicate(timeout=30)
     assert p.returncode == 130, err
     assert "interrupted" in err
-    assert have_procs_matching(str(exp_path)) == []  # no orphans, no zombie router
+    # no orphans (every service reads the run's file in int.logs/), no zombie router
+    assert have_procs_matching(str(exp_path)) == [] == have_procs_matching(str(tmp_path / "int.logs"))
     log = read_mcap(out)  # the logger closed its file properly
     assert len(log["adaptlab/mrac/plant/y"]) > 10
 
@@ -218,7 +219,7 @@ def test_aux_nice_and_rt_priority_reach_only_their_services(tmp_path: Path, shor
         wait_until(lambda: plant_log.exists() and "running" in plant_log.read_text(), 60, "plant running")
         with client_session(f"tcp/127.0.0.1:{port}") as s:
             wait_past_tick(s, "adaptlab/mrac", 10, 60)  # every service is up
-            got = {w: sched(*pids_matching(str(exp_path), f"services {w}"))
+            got = {w: sched(*pids_matching(str(tmp_path / "n.logs"), f"services {w}"))
                    for w in ("logger", "reference", "plant", "controller")}
             (router,) = pids_matching("services router", f"127.0.0.1:{port}")
             got["router"] = sched(router)

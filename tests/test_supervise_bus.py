@@ -61,7 +61,7 @@ def _up_and_kill(tmp_path: Path, exp_path: Path, who: list[str], past: int, *fla
         _wait_running(out)
         with client_session(f"tcp/127.0.0.1:{port}") as s:
             wait_past_tick(s, ROOT, past, 120)
-        (pid,) = pids_matching(str(exp_path), *who)
+        (pid,) = pids_matching(str(out.with_suffix(".logs")), *who)  # the run's own file
         os.kill(pid, signal.SIGKILL)
         stdout, stderr = up.communicate(timeout=300)
     finally:
@@ -84,7 +84,7 @@ def test_a_killed_owner_is_restarted_and_reclaims_the_actuator(tmp_path: Path) -
         _wait_running(out)
         with client_session(f"tcp/127.0.0.1:{port}") as s:
             wait_past_tick(s, ROOT, 1500, 120)
-            (pid,) = pids_matching(str(exp_path), "services controller", "--name slow")
+            (pid,) = pids_matching(str(out.with_suffix(".logs")), "services controller", "--name slow")
             os.kill(pid, signal.SIGKILL)
             back = wait_for_message(s, f"{ROOT}/run/status", lambda m: m.get("state") == "switch"
                                     and m.get("why") == "slow reclaims", 300)
@@ -167,7 +167,7 @@ def test_with_no_controller_left_lockstep_runs_open_loop_and_logs_every_tick(tmp
         _wait_running(out)
         with client_session(f"tcp/127.0.0.1:{port}") as s:
             wait_past_tick(s, root, 1000, 120)
-        (pid,) = pids_matching(str(exp_path), "services controller")
+        (pid,) = pids_matching(str(out.with_suffix(".logs")), "services controller")
         os.kill(pid, signal.SIGKILL)
         _, stderr = up.communicate(timeout=600)
     finally:
@@ -187,3 +187,39 @@ def test_with_no_controller_left_lockstep_runs_open_loop_and_logs_every_tick(tmp
                                   if m["k"] >= sw["k"])
     (done,) = [m for m in log[f"{root}/run/status"] if m.get("state") == "done"]
     print(f"open loop: {done['rate_hz']:.0f} ticks/s, waited for the logger {done['log_waits']} times")
+
+
+def test_a_restarted_reference_keeps_the_replaced_signal_and_repeats_no_r(tmp_path: Path, short_exp) -> None:
+    """The reference's signal replaced at run time, then the reference SIGKILLed and restarted
+    by `up` (issue 23): it goes on with the replaced signal, from the first tick the dead one had
+    not published (its --state file in the run's logs), so no r is sent twice (it used to revert to
+    the experiment's signal and send about 40 r again)."""
+    from conftest import set_live
+
+    exp_path = short_exp(loop={"duration": 600.0})  # mrac_demo, lockstep, no fixed end here
+    root, out, port = "adaptlab/mrac", tmp_path / "ref.mcap", free_port()
+    up = spawn("up", str(exp_path), "--port", str(port), "--out", str(out), "--backoff", "0.2",
+               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    new = [{"kind": "constant", "value": 0.625}]  # a value the square reference never takes
+    try:
+        _wait_running(out)
+        with client_session(f"tcp/127.0.0.1:{port}") as s:
+            wait_past_tick(s, root, 200, 120)
+            set_live(s, "mrac", "reference", signal=new)
+            wait_for_message(s, f"{root}/reference/r", lambda m: m["r"] == 0.625, 60, "no new r")
+            (pid,) = pids_matching(str(out.with_suffix(".logs")), "services reference")
+            os.kill(pid, signal.SIGKILL)
+            wait_for_message(s, f"{root}/run/supervisor", lambda e: e.get("state") == "restart"
+                             and e["service"] == "reference", 120, "the reference was not restarted")
+            k = wait_for_message(s, f"{root}/plant/y", lambda m: True, 60)["k"]
+            wait_past_tick(s, root, k + 300, 120)  # on r of the restarted reference only
+    finally:
+        up.send_signal(signal.SIGINT)
+        _, stderr = up.communicate(timeout=120)
+    assert up.returncode == 130, stderr
+    rs = read_mcap(out)[f"{root}/reference/r"]
+    ks = [m["k"] for m in rs]
+    assert len(ks) == len(set(ks)), sorted(k for k in set(ks) if ks.count(k) > 1)[:50]
+    first = min(m["k"] for m in rs if m["r"] == 0.625)
+    assert max(ks) > k + 300 and all(m["r"] == 0.625 for m in rs if m["k"] >= first)
+    assert "going on from" in (out.with_suffix(".logs") / "reference.log").read_text()

@@ -216,20 +216,21 @@ def test_a_death_is_dated_by_the_plant_clock_not_the_lagging_status() -> None:
 
 def test_a_restarted_reference_goes_on_from_its_state_file(tmp_path) -> None:
     """What a restarted reference reads (services/reference/service.py, --state): the first tick
-    the dead one had not published and its run-time signals, in order; garbage is one line."""
+    the dead one had not published, the end of its burst, and its run-time signals in order;
+    garbage is one line."""
     from services.reference.service import State
 
     path = tmp_path / "ref.state"
     st = State(str(path))
-    assert st.load() == (0, [])
-    st.open(0)
-    st.published(40)
+    assert st.load() == (0, -1, [])
+    st.open(0, -1)
+    st.save(41, 60)
     st.replaced(35, [{"kind": "constant", "value": 2.0}])
-    st.published(1234)  # rewritten in place, longer than before
+    st.save(1234, 1250)  # rewritten in place, longer than before
     st.replaced(900, [{"kind": "constant", "value": -1.0}])
     st.close()
-    assert State(str(path)).load() == (1234, [(35, [{"kind": "constant", "value": 2.0}]),
-                                             (900, [{"kind": "constant", "value": -1.0}])])
+    assert State(str(path)).load() == (1234, 1250, [(35, [{"kind": "constant", "value": 2.0}]),
+                                                   (900, [{"kind": "constant", "value": -1.0}])])
     path.write_text("junk\n")
     with pytest.raises(ValueError, match="not a reference state file"):
         State(str(path)).load()

@@ -35,39 +35,41 @@ REJECTS_S = 2.0  # rejects/reference at most this often while new ones come (and
 
 
 class State:
-    """``--state FILE``: the first tick not yet published (its first line, rewritten in place
-    after each burst) and each signal replaced at run time (a JSON line each, appended). Plain
-    syscalls, no buffer: what was written survives a SIGKILL. Without it a restarted reference
-    reverted a replaced signal and published again the ~30 r the dead one had sent ahead."""
+    """``--state FILE``: its first line holds the first tick not yet published and the last tick
+    of the burst under way (rewritten in place before each r is put), the next lines each signal
+    replaced at run time (JSON, appended). Plain syscalls, no buffer: what was written survives a
+    SIGKILL. A restarted reference never puts an r twice; one put between the write and the death is
+    lost, and a controller asks the history for it. Without it a restarted reference reverted a
+    replaced signal and published again the ~30 r the dead one had sent ahead."""
 
-    WIDTH = 24
+    WIDTH = 48
 
     def __init__(self, path: str | None) -> None:
         self.path = Path(path) if path else None
         self.fd: int | None = None
-        self.told = -1
 
-    def load(self) -> tuple[int, list[tuple[int, list[Any]]]]:
-        """(first tick not published, [(from tick, signal), ...]) of a previous process."""
+    def load(self) -> tuple[int, int, list[tuple[int, list[Any]]]]:
+        """(first tick not published, last of its burst, [(from tick, signal), ...]) of a
+        previous process; (0, -1, []) without one."""
         if self.path is None or not self.path.exists():
-            return 0, []
-        first, *rest = self.path.read_text().splitlines() or ["0"]
+            return 0, -1, []
+        first, *rest = self.path.read_text().splitlines() or ["0 -1"]
         try:
+            next_k, upto = (int(x) for x in first.split())
             done = [json.loads(line) for line in rest if line.strip()]
-            return int(first), [(int(d["from"]), d["signal"]) for d in done]
+            return next_k, upto, [(int(d["from"]), d["signal"]) for d in done]
         except (ValueError, KeyError, TypeError) as exc:
             raise ValueError(f"--state {self.path}: not a reference state file ({exc}); remove it "
                              "to start from tick 0 with the experiment's signal") from None
 
-    def open(self, next_k: int) -> None:
+    def open(self, next_k: int, upto: int) -> None:
         if self.path is not None:
             self.fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
-            self.published(next_k)
+            self.save(next_k, upto)
 
-    def published(self, next_k: int) -> None:
-        if self.fd is not None and next_k != self.told:
-            os.pwrite(self.fd, str(next_k).ljust(self.WIDTH - 1).encode() + b"\n", 0)
-            self.told = next_k
+    def save(self, next_k: int, upto: int) -> None:
+        if self.fd is not None:
+            os.pwrite(self.fd, f"{next_k} {upto}".ljust(self.WIDTH - 1).encode() + b"\n", 0)
 
     def replaced(self, k: int, signal: list[Any]) -> None:
         if self.fd is not None:
@@ -88,13 +90,13 @@ class ReferenceService:
         self.ref = exp.reference_signal()
         self.rejects = codec.Rejects(self.log)
         self.state = State(args.state)
-        self.next_k, replaced = self.state.load()
+        self.next_k, self.upto, replaced = self.state.load()
         for k0, signal in replaced:  # a previous process's run-time changes, in order
             self.ref.replace_from(k0, signal)
         if self.next_k or replaced:
             self.log.info("going on from %s: r_%d next, %d signal(s) replaced at run time",
                           args.state, self.next_k, len(replaced))
-        self.state.open(self.next_k)
+        self.state.open(self.next_k, self.upto)
         self.clocked = False  # a clock came: from then on we know where the loop is
         self._told = (0, -REJECTS_S)  # (rejects.total, monotonic time) of the last rejects/reference
         self.pub_r = bus.publisher(s, k.r)
@@ -145,9 +147,22 @@ class ReferenceService:
         self.pub_rejects.put(codec.encode({"k": self.next_k, "t": self.next_k * self.exp.ts,
                                            **self.rejects.as_dict()}))
 
+    def _publish_upto(self, upto: int) -> None:
+        self.upto = upto
+        while self.next_k <= upto:
+            j = self.next_k
+            self.state.save(j + 1, upto)  # before the put: a death between loses r_j, never repeats it
+            self.pub_r.put(codec.encode(messages.r_msg(j, j * self.exp.ts, self.ref.at(j))))
+            self.next_k += 1
+
     def run(self) -> int:
         last = self.exp.ticks + self.window
         try:
+            if self.next_k and self.exp.mode == "lockstep":
+                # a lockstep plant may wait for an r past the dead one's last (it stood at tick
+                # 241 with r up to 240), and sends no clock until it has it: one window now.
+                # (Realtime goes on, and its next clock comes within CLOCK_EVERY ticks.)
+                self._publish_upto(min(max(self.upto, self.next_k + self.window), last))
             while self.next_k <= last:
                 self._publish_rejects()
                 sample = self.sub_clock.recv()
@@ -172,11 +187,7 @@ class ReferenceService:
                         self.ref.replace_from(self.next_k, ch["signal"])
                     self.state.replaced(self.next_k, ch["signal"])
                     self.log.info("signal replaced from tick %d", self.next_k)
-                while self.next_k <= min(clock["k"] + self.window + clock["every"], last):
-                    j = self.next_k
-                    self.pub_r.put(codec.encode(messages.r_msg(j, j * self.exp.ts, self.ref.at(j))))
-                    self.next_k += 1
-                self.state.published(self.next_k)
+                self._publish_upto(min(clock["k"] + self.window + clock["every"], last))
             self.log.info("published r_0..r_%d", self.next_k - 1)
             # stay on the bus until stopped, so late config queries get answers
             while True:
