@@ -5,7 +5,8 @@ and one of two meshed routers SIGKILLed under `up --routers 2` (every service mo
 the supervisor restarts the killed one). Prints one markdown row per run.
 
     .venv/bin/python bench/up_faults.py owner [--runs N]
-    .venv/bin/python bench/up_faults.py router1|router2 [--runs N] [--secure]
+    .venv/bin/python bench/up_faults.py router1|router2|router1+router2 [--runs N]
+    .venv/bin/python bench/up_faults.py single [--runs N]   # the one router of `up`, for comparison
 
 From the run's MCAP, after the fault (the plant's tick when the signal went out): *held* = the
 longest run of ticks with one and the same applied u; *bump* = the largest |Δu| per tick over the
@@ -58,12 +59,11 @@ def _client(endpoints: list[str]) -> zenoh.Session:
     return zenoh.open(conf)
 
 
-def one(tmp: Path, kind: str, secure: bool) -> list[dict[str, Any]]:
+def one(tmp: Path, kind: str) -> list[dict[str, Any]]:
     out = tmp / f"{kind}.mcap"
     cmd = [sys.executable, "-m", "services", "up", "experiments/mrac_swap.toml", "--timing",
            "realtime", "--set", "loop.duration=600", "--set", "plant.events=[]", "--port", "0",
-           "--out", str(out)] + (["--routers", "2"] if kind.startswith("router") else []) + (
-           ["--secure"] if secure else [])
+           "--out", str(out)] + (["--routers", "2"] if "router" in kind else [])
     up = subprocess.Popen(cmd, cwd=REPO, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                           stderr=subprocess.PIPE, text=True)
     endpoints: list[str] = []
@@ -80,8 +80,6 @@ def one(tmp: Path, kind: str, secure: bool) -> list[dict[str, Any]]:
     events: list[dict[str, Any]] = []
     restarted = threading.Event()
     target = [AT]
-    if secure:  # the bench's own session would need a certificate: watch the logs instead
-        raise SystemExit("--secure: not measured by this script (see tests/test_two_routers.py)")
     with _client(endpoints) as s:
         def on_y(smp: zenoh.Sample) -> None:
             seen[0] = max(seen[0], msgpack.unpackb(smp.payload.to_bytes())["k"])
@@ -101,10 +99,12 @@ def one(tmp: Path, kind: str, secure: bool) -> list[dict[str, Any]]:
         k_sigs = []
         for fault in kind.split("+"):  # router1+router2: the second once the first is back
             k_sigs.append(seen[0])
-            if fault == "owner":
+            if fault in ("owner", "single"):
+                fault = "slow" if fault == "owner" else "router"
+            if fault == "slow":
                 (pid,) = _pids("controller", "--name slow", logs)
             else:
-                ep = endpoints[0 if fault == "router1" else 1]
+                ep = endpoints[0 if fault in ("router", "router1") else 1]
                 (pid,) = _pids("services router", f"-l {ep}")
             restarted.clear()
             os.kill(pid, signal.SIGKILL)
@@ -140,15 +140,14 @@ def one(tmp: Path, kind: str, secure: bool) -> list[dict[str, Any]]:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("kind", choices=("owner", "router1", "router2", "router1+router2"))
+    ap.add_argument("kind", choices=("owner", "single", "router1", "router2", "router1+router2"))
     ap.add_argument("--runs", type=int, default=1)
-    ap.add_argument("--secure", action="store_true")
     args = ap.parse_args()
     print("| fault | tick | held | bump V | calm V/tick | unlogged | died at | switches |")
     print("|---|---:|---:|---:|---:|---:|---|---|")
     for _ in range(args.runs):
         with tempfile.TemporaryDirectory(prefix="adaptlab-up-faults-") as d:
-            for r in one(Path(d), args.kind, args.secure):
+            for r in one(Path(d), args.kind):
                 print(f"| {r['kind']} | {r['k_sig']} | {r['held']} | {r['bump']:.4f} | "
                       f"{r['calm']:.4f} | {r['unlogged']} | {r['died_at']} | {r['switches']} |",
                       flush=True)

@@ -105,6 +105,10 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--verbose", "-v", action="store_true", help="show the services' logs live")
     p.add_argument("--timeout", type=float, default=None, metavar="S",
                    help="abort if the run takes longer than S seconds of wall time")
+    _supervise_args(p)
+
+
+def _supervise_args(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("supervision (the experiment's [supervise], docs/reliability.md)")
     g.add_argument("--restart", action="append", default=[], metavar="[SERVICE=]POLICY",
                    help="never | on-failure: for every service (POLICY) or one (e.g. "

@@ -121,3 +121,12 @@ def test_the_deploy_configs_of_two_routers_mesh(tmp_path: Path) -> None:
             heard()  # router 2 dialled the restarted router 1 again
     finally:
         terminate_all([r1, r2])
+
+
+@pytest.mark.parametrize(("flags", "needle"), [
+    (["--routers", "3"], "up --routers: expected 1 or 2, got 3"),
+    (["--routers", "2", "--router", "tcp/127.0.0.1:9"], "up --routers 2 starts both routers itself"),
+])
+def test_two_routers_bad_flags_are_one_line(flags: list[str], needle: str) -> None:
+    r = adaptlab("up", "experiments/mrac_demo.toml", *flags, check=False, timeout=60)
+    assert r.returncode == 2 and needle in r.stderr and "Traceback" not in r.stderr, r.stderr
