@@ -5,14 +5,14 @@ and one of two meshed routers SIGKILLed under `up --routers 2` (every service mo
 the supervisor restarts the killed one). Prints one markdown row per run.
 
     .venv/bin/python bench/up_faults.py owner [--runs N]
-    .venv/bin/python bench/up_faults.py router1|router2|router1+router2 [--runs N]
+    .venv/bin/python bench/up_faults.py router1|router2|router1+router2 [--runs N] [--secure]
     .venv/bin/python bench/up_faults.py single [--runs N]   # the one router of `up`, for comparison
 
 From the run's MCAP, after the fault (the plant's tick when the signal went out): *held* = the
-longest run of ticks with one and the same applied u; *bump* = the largest |Δu| per tick over the
-50 ticks after the fault, beside *calm*, the largest over the 200 before; *unlogged* = ticks
-missing from the log's plant/y; *died at* = the supervisor's tick for the death, beside the
-plant's own switch tick ("left the bus"), for the owner.
+longest run of ticks with one and the same applied u (unlogged ticks inside it counted);
+*bump* = the largest |Δu| per tick over the 50 ticks after the fault, beside *calm*, the largest
+over the 200 before; *unlogged* = ticks missing from the log's plant/y; *died at* = the
+supervisor's tick for each death, beside the plant's own switch ticks.
 """
 
 from __future__ import annotations
@@ -33,7 +33,9 @@ import numpy as np
 import zenoh
 from _doc import REPO
 
+from services.core import bus
 from services.logger.mcap_io import read_mcap
+from services.secure import tls_of
 
 ROOT = "adaptlab/mrac_swap"
 AT = 300  # the fault once the loop is past this tick
@@ -53,17 +55,22 @@ def _pids(*texts: str) -> list[int]:
     return out
 
 
-def _client(endpoints: list[str]) -> zenoh.Session:
-    conf = zenoh.Config.from_file(str(REPO / "deploy" / "service.json5"))
-    conf.insert_json5("connect/endpoints", repr(endpoints).replace("'", '"'))
-    return zenoh.open(conf)
+def _client(endpoints: list[str], certs: Path | None) -> zenoh.Session:
+    tls = tls_of(certs, "operator") if certs else None
+    return zenoh.open(bus.make_config(file=str(REPO / "deploy" / "service.json5"),
+                                      connect=endpoints, tls=tls))
 
 
-def one(tmp: Path, kind: str) -> list[dict[str, Any]]:
+def one(tmp: Path, kind: str, secure: bool) -> list[dict[str, Any]]:
     out = tmp / f"{kind}.mcap"
+    certs = tmp / "certs" if secure else None
+    if certs is not None:
+        subprocess.run([sys.executable, "-m", "services", "certs", str(certs), "--experiment",
+                        "experiments/mrac_swap.toml"], cwd=REPO, check=True, capture_output=True)
     cmd = [sys.executable, "-m", "services", "up", "experiments/mrac_swap.toml", "--timing",
            "realtime", "--set", "loop.duration=600", "--set", "plant.events=[]", "--port", "0",
-           "--out", str(out)] + (["--routers", "2"] if "router" in kind else [])
+           "--out", str(out)] + (["--routers", "2"] if "router" in kind else []) + (
+           ["--secure", "--certs", str(certs)] if certs else [])
     up = subprocess.Popen(cmd, cwd=REPO, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                           stderr=subprocess.PIPE, text=True)
     endpoints: list[str] = []
@@ -80,7 +87,7 @@ def one(tmp: Path, kind: str) -> list[dict[str, Any]]:
     events: list[dict[str, Any]] = []
     restarted = threading.Event()
     target = [AT]
-    with _client(endpoints) as s:
+    with _client(endpoints, certs) as s:
         def on_y(smp: zenoh.Sample) -> None:
             seen[0] = max(seen[0], msgpack.unpackb(smp.payload.to_bytes())["k"])
             if seen[0] > target[0]:
@@ -105,7 +112,8 @@ def one(tmp: Path, kind: str) -> list[dict[str, Any]]:
                 (pid,) = _pids("controller", "--name slow", logs)
             else:
                 ep = endpoints[0 if fault in ("router", "router1") else 1]
-                (pid,) = _pids("services router", f"-l {ep}")
+                name = "router" if ep == endpoints[0] else "router2"
+                (pid,) = _pids("services router", f"{logs}/{name}.json5" if secure else f"-l {ep}")
             restarted.clear()
             os.kill(pid, signal.SIGKILL)
             assert restarted.wait(60), events
@@ -126,10 +134,11 @@ def one(tmp: Path, kind: str) -> list[dict[str, Any]]:
     rows = []
     for fault, k_sig in zip(kind.split("+"), k_sigs, strict=True):
         i0 = ks.index(next(k for k in ks if k >= k_sig))
-        held, run = 1, 1
-        for x, y in zip(u[i0:i0 + 300], u[i0 + 1:i0 + 301], strict=False):
-            run = run + 1 if x == y else 1
-            held = max(held, run)
+        held, start = 1, ks[i0]  # in ticks, unlogged ones inside a stretch included
+        for i in range(i0 + 1, min(i0 + 300, len(ks))):
+            if u[i] != u[i - 1]:
+                start = ks[i]
+            held = max(held, ks[i] - start + 1)
         rows.append({"kind": fault, "k_sig": k_sig, "held": held,
                      "bump": float(np.abs(np.diff(u[i0:i0 + HELD_MAX])).max()),
                      "calm": float(np.abs(np.diff(u[i0 - 200:i0])).max()),
@@ -142,12 +151,13 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("kind", choices=("owner", "single", "router1", "router2", "router1+router2"))
     ap.add_argument("--runs", type=int, default=1)
+    ap.add_argument("--secure", action="store_true", help="up --secure (certificates of `adaptlab certs`)")
     args = ap.parse_args()
     print("| fault | tick | held | bump V | calm V/tick | unlogged | died at | switches |")
     print("|---|---:|---:|---:|---:|---:|---|---|")
     for _ in range(args.runs):
         with tempfile.TemporaryDirectory(prefix="adaptlab-up-faults-") as d:
-            for r in one(Path(d), args.kind):
+            for r in one(Path(d), args.kind, args.secure):
                 print(f"| {r['kind']} | {r['k_sig']} | {r['held']} | {r['bump']:.4f} | "
                       f"{r['calm']:.4f} | {r['unlogged']} | {r['died_at']} | {r['switches']} |",
                       flush=True)
