@@ -9,7 +9,8 @@ the supervisor restarts the killed one). Prints one markdown row per run.
     .venv/bin/python bench/up_faults.py single [--runs N]   # the one router of `up`, for comparison
 
 From the run's MCAP, after the fault (the plant's tick when the signal went out): *held* = the
-longest run of ticks with one and the same applied u (unlogged ticks inside it counted);
+longest run of ticks whose applied u was not a controller's own u of that tick (held or safe u;
+unlogged ticks count as such, the loop was not seen to close);
 *bump* = the largest |Δu| per tick over the 50 ticks after the fault, beside *calm*, the largest
 over the 200 before; *unlogged* = ticks missing from the log's plant/y; *died at* = the
 supervisor's tick for each death, beside the plant's own switch ticks.
@@ -126,6 +127,8 @@ def one(tmp: Path, kind: str, secure: bool) -> list[dict[str, Any]]:
     up.wait(120)
     log = read_mcap(out)
     applied = {m["k"]: m["u"] for m in log[f"{ROOT}/plant/applied"]}
+    src = {m["k"]: m["source"] for m in log[f"{ROOT}/plant/applied"]}
+    us = {(m["controller"], m["k"]): m["u"] for m in log[f"{ROOT}/plant/u"]}
     ks = sorted(applied)
     u = np.array([applied[k] for k in ks])
     ys = {m["k"] for m in log[f"{ROOT}/plant/y"]}
@@ -134,11 +137,10 @@ def one(tmp: Path, kind: str, secure: bool) -> list[dict[str, Any]]:
     rows = []
     for fault, k_sig in zip(kind.split("+"), k_sigs, strict=True):
         i0 = ks.index(next(k for k in ks if k >= k_sig))
-        held, start = 1, ks[i0]  # in ticks, unlogged ones inside a stretch included
-        for i in range(i0 + 1, min(i0 + 300, len(ks))):
-            if u[i] != u[i - 1]:
-                start = ks[i]
-            held = max(held, ks[i] - start + 1)
+        held = run = 0  # ticks in a row whose applied u is no controller's own u of the tick
+        for k in range(k_sig, k_sig + AFTER):
+            run = 0 if k in src and us.get((src[k], k)) == applied[k] else run + 1
+            held = max(held, run)
         rows.append({"kind": fault, "k_sig": k_sig, "held": held,
                      "bump": float(np.abs(np.diff(u[i0:i0 + HELD_MAX])).max()),
                      "calm": float(np.abs(np.diff(u[i0 - 200:i0])).max()),
@@ -156,7 +158,8 @@ def main() -> int:
     print("| fault | tick | held | bump V | calm V/tick | unlogged | died at | switches |")
     print("|---|---:|---:|---:|---:|---:|---|---|")
     for _ in range(args.runs):
-        with tempfile.TemporaryDirectory(prefix="adaptlab-up-faults-") as d:
+        with tempfile.TemporaryDirectory(prefix="adaptlab-up-faults-",
+                                         dir=os.environ.get("UP_FAULTS_DIR")) as d:
             for r in one(Path(d), args.kind, args.secure):
                 print(f"| {r['kind']} | {r['k_sig']} | {r['held']} | {r['bump']:.4f} | "
                       f"{r['calm']:.4f} | {r['unlogged']} | {r['died_at']} | {r['switches']} |",
