@@ -13,7 +13,7 @@ from typing import Any
 
 from services.core import bus
 from services.core.acl import acl_for, identities_of
-from services.core.certs import CA, OPERATOR, ROUTER, identity, lab_certs, write_certs
+from services.core.certs import CA, OPERATOR, ROUTER, SUPERVISOR, identity, lab_certs, write_certs
 from services.core.experiment import Experiment
 
 ROUTER_CONFIG = "router.json5"
@@ -85,7 +85,7 @@ def main(args: argparse.Namespace, exp: Experiment | None) -> int:
     else:
         names = [s for s in args.services.split(",") if s]
         names += [f"controller/{c}" for c in args.controllers.split(",") if c]
-        idents = [identity(s) for s in names] + [OPERATOR]
+        idents = [identity(s) for s in names] + [OPERATOR, SUPERVISOR]
     out = Path(args.directory)
     for path in write_certs(out, lab_certs(idents, hosts)):
         print(path)
