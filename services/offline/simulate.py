@@ -18,10 +18,10 @@ from typing import Any
 
 import numpy as np
 
-from services.algorithms.precomp.transitions import Ramp, ramp_ticks, setpoint
+from services.algorithms.precomp.transitions import Ramp, ramp_ticks
 from services.algorithms.registry import build_controller, build_plant, build_precomp
-from services.core import messages
-from services.core.arbiter import ACTUATOR_KEYS, Actuator, shadow_step, take_over
+from services.core import loop, messages
+from services.core.arbiter import Actuator
 from services.core.experiment import Experiment, publishers
 from services.core.keys import Keys
 
@@ -45,111 +45,137 @@ def _beyond(y: float, u: float, bound: float) -> bool:
 def simulate(exp: Experiment, log: Callable[[str, dict[str, Any]], None] | None = None,
              progress: Callable[[int, int], None] | None = None,
              controller: Any = None, precomp: Any = None, bound: float | None = None) -> SimResult:
-    """``controller`` replaces the experiment's owner controller (``adaptlab compare``).
+    """``controller`` replaces the experiment's owner controller (``adaptlab compare``);
+    ``precomp`` its precompensator (the hc11 twin).
 
     ``bound``: a run whose y or u leaves [-bound, bound] or stops being finite stops there
     (``diverged_at``; the arrays end at that tick), so a diverging sweep run costs little.
 
     Every controller of the experiment steps on every tick, as on the bus: the owner's ``u`` is
     applied, the others run in standby (shadow); a plant event ``set = {owner = "b"}`` hands the
-    actuator over at that tick, with a new epoch.
+    actuator over at that tick, with a new epoch (services/core/loop.py decides all of it).
     """
     if log is None and controller is None and (fast := _batch(exp, bound)) is not None:
         return fast
-    keys = Keys(exp.loop)
-    owner, epoch = exp.owner, 0
-    plant = build_plant(exp.plant_model, exp.ts, exp.plant_params)
-    ctrls = {c.name: build_controller(c.algorithm, exp.ts, c.params, c.arith)
-             for c in exp.controllers}
-    if controller is not None:
-        ctrls[owner] = controller
-    ref = exp.reference_signal()
-    events: dict[int, list[dict[str, Any]]] = defaultdict(list)
-    for ev in exp.plant_events:
-        events[exp.event_tick(ev)].append(ev.set)
+    run = _Run(exp, log, controller, precomp)
     n = exp.ticks
-    ys, us, rs = np.empty(n), np.empty(n), np.empty(n)
-    outs: dict[str, list] = defaultdict(list)
-    truths: dict[str, list] = defaultdict(list)
-    ps = plant.initial_state()
-    cstates = {name: c.initial_state() for name, c in ctrls.items()}
-    pspec = exp.precomp_on
-    # ``precomp`` replaces the experiment's precompensator (``adaptlab compare``, the hc11 twin)
-    pre = (precomp or build_precomp(pspec.arith, pspec.params, exp.ts)) if pspec is not None else None
-    qs = pre.initial_state() if pre is not None else None  # from rest: rf_{-1..-m} = 0, b̂ = b0
-    rk = ref.series(n + (pre.m if pre is not None else 0)).tolist()  # r_k, the same bits as at(k)
-    leave_k = n if pspec is None or pspec.leave_t is None else round(pspec.leave_t / exp.ts)
-    ramp, ramp_n = Ramp(), ramp_ticks(pspec.ramp, exp.ts) if pspec is not None else 0
-    qfields: tuple[str, ...] = ()
-    prev_owner, prev_outs = owner, {}
-    last_truth = None
-    actuator = exp.actuator
-    saturated, stop = 0, None
     for k in range(n):
-        t = k * exp.ts
-        for ch in events.pop(k, []):
-            ch = dict(ch)
-            new_owner = ch.pop("owner", None)
-            if new_owner is not None and new_owner != owner:
-                owner, epoch = new_owner, epoch + 1
-            actuator = actuator.with_changes({k: ch.pop(k) for k in ACTUATOR_KEYS if k in ch})
-            if ch:
-                plant = plant.with_params(**ch)
-        y = plant.output(ps, k)
-        r = rk[k]
-        truth = plant.truth(ps)
-        sp, rf_used = r, 0
-        if pre is not None and k < leave_k:
-            rf_used = 1
-            qs, qout = pre.step(qs, rk[k + pre.m], y)
-            ramp, sp = setpoint(ramp, r, qout["rf"], ramp_n)
-            if log is not None:
-                log(keys.rf(pspec.name), messages.rf_msg(k, t, sp))
-                log(keys.precomp_state(pspec.name), messages.state_msg(k, t, qout))
-            qfields = tuple(qout)
-            for f, v in qout.items():
-                outs[f"precomp.{f}"].append(v)
-        elif pre is not None:  # it left: the set-point ramps back to r, as in the controller
-            ramp, sp = setpoint(ramp, r, None, ramp_n)
-            for f in qfields:
-                outs[f"precomp.{f}"].append(math.nan)
-        if owner != prev_owner and prev_outs:  # handover: take the last owner's adapted state
-            cstates[owner] = take_over(ctrls[owner], cstates[owner], prev_outs.get(prev_owner))
-        step_outs = {}
-        for name, c in ctrls.items():
-            cstates[name], step_outs[name] = shadow_step(c, cstates[name], sp, y, name == owner)
-        prev_owner, prev_outs = owner, step_outs
-        out = step_outs[owner]
-        u_cmd = out["u"]
-        u, clipped = actuator.apply(u_cmd)  # the drive's limits, as the plant service applies them
-        saturated += bool(clipped)
-        if log is not None:
-            log(keys.y, messages.y_msg(k, t, y, owner, epoch))
-            if truth != last_truth:  # as the plant service: on change only
-                log(keys.truth, messages.truth_msg(k, t, truth))
-                last_truth = truth
-            log(keys.r, messages.r_msg(k, t, r))
-            log(keys.u, messages.u_msg(k, t, u_cmd, owner, epoch))
-            for name, o in step_outs.items():
-                log(keys.state(name), messages.state_msg(k, t, {**o, "active": int(name == owner),
-                                                                 "rf_used": rf_used}))
-            log(keys.applied, messages.applied_msg(k, t, u, owner))
-        ps = plant.step(ps, u, k)
-        ys[k], us[k], rs[k] = y, u, r
-        _record(outs, out, k)  # the owner's outputs: after a swap to another algorithm, other fields
-        _record(truths, truth, k)
+        y, u = run.tick(k)
         if progress is not None and k % 1000 == 0:
             progress(k, n)
         if bound is not None and _beyond(y, u, bound):
-            stop = k
-            break
-    m = n if stop is None else stop + 1
-    for cols in (outs, truths):
-        for col in cols.values():
-            col.extend([math.nan] * (m - len(col)))
-    return SimResult(np.arange(m) * exp.ts, ys[:m], us[:m], rs[:m],
-                     {f: np.asarray(v) for f, v in outs.items()},
-                     {f: np.asarray(v) for f, v in truths.items()}, saturated, stop)
+            return run.result(k + 1, k)
+    return run.result(n, None)
+
+
+class _Run:
+    """The one-process executor of the loop kernel: what the plant, controller and
+    precompensator services do from bus messages, done here from variables."""
+
+    def __init__(self, exp: Experiment, log: Callable[[str, dict[str, Any]], None] | None,
+                 controller: Any, precomp: Any) -> None:
+        self.exp, self.log, self.keys = exp, log, Keys(exp.loop)
+        self.plant = build_plant(exp.plant_model, exp.ts, exp.plant_params)
+        self.ctrls = {c.name: build_controller(c.algorithm, exp.ts, c.params, c.arith)
+                      for c in exp.controllers}
+        if controller is not None:
+            self.ctrls[exp.owner] = controller
+        self.seats = {name: loop.seat(c, name) for name, c in self.ctrls.items()}
+        self.alive = frozenset(self.ctrls)  # one process: every controller is always there
+        self.drive, self.policy = loop.start(exp.owner, exp.actuator), loop.Policy()
+        self.events: dict[int, list[dict[str, Any]]] = defaultdict(list)
+        for ev in exp.plant_events:
+            self.events[exp.event_tick(ev)].append(ev.set)
+        n = exp.ticks
+        self.ys, self.us, self.rs = np.empty(n), np.empty(n), np.empty(n)
+        self.outs: dict[str, list] = defaultdict(list)
+        self.truths: dict[str, list] = defaultdict(list)
+        self.ps = self.plant.initial_state()
+        self.pspec = pspec = exp.precomp_on
+        self.pre = (precomp or build_precomp(pspec.arith, pspec.params, exp.ts)) if pspec else None
+        self.qs = self.pre.initial_state() if self.pre is not None else None  # from rest: b̂ = b0
+        self.rk = exp.reference_signal().series(n + (self.pre.m if self.pre else 0)).tolist()
+        self.leave_k = None if pspec is None or pspec.leave_t is None else round(pspec.leave_t / exp.ts)
+        self.ramp, self.ramp_n = Ramp(), ramp_ticks(pspec.ramp, exp.ts) if pspec is not None else 0
+        self.qfields: tuple[str, ...] = ()
+        self.prev_outs: dict[str, dict[str, Any]] = {}
+        self.last_truth: dict[str, float] | None = None
+        self.saturated = 0
+
+    def tick(self, k: int) -> tuple[float, float]:
+        t = k * self.exp.ts
+        self.drive, changes, _ = loop.apply_changes(self.drive, k, self.events.pop(k, []),
+                                                    self.alive, self.policy)
+        for ch in changes:
+            self.plant = self.plant.with_params(**ch)
+        y, r, truth = self.plant.output(self.ps, k), self.rk[k], self.plant.truth(self.ps)
+        sp, rf_used = self._setpoint(k, t, r, y)
+        owner, epoch = self.drive.owner, self.drive.epoch
+        step_outs = {name: self._controller(name, k, t, sp, y, owner) for name in self.ctrls}
+        self.prev_outs = step_outs
+        out = step_outs[owner]
+        self.drive, u, clipped = loop.actuate(self.drive, out["u"])
+        self.saturated += bool(clipped)
+        if self.log is not None:
+            self._log(k, t, y, r, truth, out["u"], u, owner, epoch, step_outs, rf_used)
+        self.ps = self.plant.step(self.ps, u, k)
+        self.ys[k], self.us[k], self.rs[k] = y, u, r
+        _record(self.outs, out, k)  # the owner's outputs: after a swap to another algorithm, other fields
+        _record(self.truths, truth, k)
+        return y, u
+
+    def _controller(self, name: str, k: int, t: float, sp: float, y: float,
+                    owner: str) -> dict[str, Any]:
+        c = self.ctrls[name]
+        s, _ = loop.on_y(self.seats[name], k, owner)  # one process: every y is a new tick
+        src = loop.adopts_from(s, owner)
+        if src is not None:
+            s = loop.adopt(c, s, self.prev_outs.get(src))
+        self.seats[name], out = loop.step(c, s, k, t, sp, y, owner)
+        return out
+
+    def _setpoint(self, k: int, t: float, r: float, y: float) -> tuple[float, int]:
+        pre = self.pre
+        if pre is None:
+            return r, 0
+        if not loop.serves(k, self.leave_k):  # it left: the set-point ramps back to r
+            self.ramp, sp, rf_used = loop.setpoint(self.ramp, r, None, self.ramp_n)
+            for f in self.qfields:
+                self.outs[f"precomp.{f}"].append(math.nan)
+            return sp, rf_used
+        self.qs, qout = loop.precomp_step(pre, self.qs, self.rk[k + pre.m], y, holding=False)
+        self.ramp, sp, rf_used = loop.setpoint(self.ramp, r, qout["rf"], self.ramp_n)
+        if self.log is not None:
+            self.log(self.keys.rf(self.pspec.name), messages.rf_msg(k, t, sp))
+            self.log(self.keys.precomp_state(self.pspec.name), messages.state_msg(k, t, qout))
+        self.qfields = tuple(qout)
+        for f, v in qout.items():
+            self.outs[f"precomp.{f}"].append(v)
+        return sp, rf_used
+
+    def _log(self, k: int, t: float, y: float, r: float, truth: dict[str, float], u_cmd: float,
+             u: float, owner: str, epoch: int, step_outs: dict[str, dict[str, Any]],
+             rf_used: int) -> None:
+        """The payloads the services publish for tick k, in their order."""
+        assert self.log is not None
+        keys, log = self.keys, self.log
+        log(keys.y, messages.y_msg(k, t, y, owner, epoch))
+        if truth != self.last_truth:  # as the plant service: on change only
+            log(keys.truth, messages.truth_msg(k, t, truth))
+            self.last_truth = truth
+        log(keys.r, messages.r_msg(k, t, r))
+        log(keys.u, messages.u_msg(k, t, u_cmd, owner, epoch))
+        for name, o in step_outs.items():
+            log(keys.state(name), messages.state_msg(k, t, loop.state_fields(o, name == owner, rf_used)))
+        log(keys.applied, messages.applied_msg(k, t, u, owner))
+
+    def result(self, m: int, stop: int | None) -> SimResult:
+        for cols in (self.outs, self.truths):
+            for col in cols.values():
+                col.extend([math.nan] * (m - len(col)))
+        return SimResult(np.arange(m) * self.exp.ts, self.ys[:m], self.us[:m], self.rs[:m],
+                         {f: np.asarray(v) for f, v in self.outs.items()},
+                         {f: np.asarray(v) for f, v in self.truths.items()}, self.saturated, stop)
 
 
 def _record(cols: dict[str, list], row: dict[str, Any], k: int) -> None:
