@@ -19,11 +19,10 @@ from typing import Any
 
 import zenoh
 
-from services.algorithms.precomp.transitions import RAMP_S, Ramp, ramp_ticks, setpoint
+from services.algorithms.precomp.transitions import RAMP_S, Ramp, ramp_ticks
 from services.algorithms.registry import build_controller
 from services.controller.inbox import ReferenceBuffer, SetpointBuffer, StateBuffer
-from services.core import bus, codec, messages
-from services.core.arbiter import shadow_step, take_over
+from services.core import bus, codec, loop, messages
 from services.core.experiment import ControllerSpec, Experiment
 from services.core.keys import Keys, run_tick_limit
 from services.core.runtime import ConfigEndpoint, Stop, declare_alive, setup_logging
@@ -82,97 +81,99 @@ class ControllerService:
         return self.ctrl.with_params(**changes).params()
 
     def _setpoint(self, k: int, r: float) -> tuple[float, int]:
-        """rf_k if a live precompensator sends it in time; else r_k plus the ramping offset. And
-        whether it was rf_k."""
+        """The tick's set-point (loop.setpoint): rf_k if a live precompensator sends it in time,
+        else r_k plus the ramping offset; and whether it was rf_k."""
+        if not (self.rfs.alive or self.ramp.left):  # two attribute reads without a precomp
+            return r, 0
         alive = bool(self.rfs.alive)
         rf = self.rfs.get(k, self.rf_wait) if alive else None
         if rf is None and alive and self.rfs.alive:
             self.rejects.add(self.keys.rf(), "no_rf", f"rf_{k} not within {self.rf_wait} s")
-        self.ramp, sp = setpoint(self.ramp, r, rf, self.ramp_n)
-        return sp, int(rf is not None)
+        self.ramp, sp, rf_used = loop.setpoint(self.ramp, r, rf, self.ramp_n)
+        return sp, rf_used
+
+    def _next_y(self, last_k: int) -> dict[str, Any] | None:
+        """The next y from the plant, decoded; None (counted) if garbled or forged."""
+        sample = self.sub_y.recv()
+        try:
+            msg = codec.decode(sample.payload.to_bytes(), codec.Y_FIELDS, codec.Y_OWNER)
+        except codec.Reject as r:
+            self.rejects.add(self.keys.y, r.reason, str(r))
+            return None
+        if last_k >= 0 and msg["k"] > last_k + MAX_AHEAD:  # forged: it would stall the loop
+            self.rejects.add(self.keys.y, "future_tick", f"got {msg['k']} after {last_k}")
+            return None
+        return msg
+
+    def _take_over(self, seat: loop.Seat, previous: str, k: int) -> loop.Seat:
+        """Handed the actuator at tick k: adopt ``previous``'s state of tick k-1. Lockstep waits
+        for exactly that one (the run = simulate); realtime takes the newest it has."""
+        prev = (self.peers.get(previous, k - 1, HANDOVER_WAIT_LOCKSTEP_S)
+                if self.exact_handover else self.peers.newest(previous, k - 1))
+        if prev is None:
+            self.log.warning("tick %d: no state of %s up to tick %d to take over; starting from "
+                             "my own", k, previous, k - 1)
+        self.log.info("tick %d: driving the actuator (after %s, its state of tick %s)", k,
+                      previous, prev["k"] if prev else "-")
+        return loop.adopt(self.ctrl, seat, prev)
+
+    def _reference(self, k: int) -> float | None:
+        """r_k: from the inbox, else (missed: we joined late, or it was lost) from the
+        reference's history; None (counted) if it never comes."""
+        r = self.refs.get(k, R_WAIT_S)
+        if r is None and self.refs.lost(k) and self._backfill(k):
+            r = self.refs.get(k, 0.0)
+        if r is None:
+            joining = self.refs.first is not None and k < self.refs.first
+            self.rejects.add(self.keys.y, "before_join" if joining else "no_reference",
+                             f"r_{k} {'was published before we joined' if joining else 'never came'}")
+        return r
+
+    def _tick(self, seat: loop.Seat, msg: dict[str, Any]) -> tuple[loop.Seat, bool]:
+        """One y_k through the kernel (loop.on_y, adopts_from, step); whether it stepped."""
+        k, owner, epoch, name = msg["k"], msg.get("owner"), msg.get("epoch", 0), self.spec.name
+        seat, action = loop.on_y(seat, k, owner)
+        if action == "resend":  # the plant asks again: same answer, no second step
+            self.pub_u.put(codec.encode(messages.u_msg(k, *seat.last_u, name, epoch)))
+        if action == "stale":
+            self.rejects.add(self.keys.y, "stale_tick", f"got {k} after {seat.last_k}")
+        if action != "step":
+            return seat, False
+        previous = loop.adopts_from(seat, owner)
+        if previous is not None:
+            seat = self._take_over(seat, previous, k)
+        r = self._reference(k)
+        if r is None:
+            return seat, False
+        sp, rf_used = self._setpoint(k, r)
+        for ch in self.config.take():
+            self.ctrl = self.ctrl.with_params(**ch)
+            self.log.info("tick %d: parameters changed: %s", k, ch)
+        seat, out = loop.step(self.ctrl, seat, k, msg["t"], sp, msg["y"], owner)
+        # state first: a standby taking over at k+1 needs this tick's θ even if we die
+        self.pub_state.put(codec.encode(messages.state_msg(
+            k, msg["t"], loop.state_fields(out, bool(seat.was_active), rf_used))))
+        if seat.was_active:
+            self.pub_u.put(codec.encode(messages.u_msg(k, msg["t"], out["u"], name, epoch)))
+        return seat, True
 
     def run(self) -> int:
-        state = self.ctrl.initial_state()
-        before = state  # the state before last_k's step: a handover at a repeated tick redoes it
-        last_k = -1
-        last_u = (0.0, 0.0)  # (t, u) of last_k, to answer a repeated y_k
-        was_active = None
-        prev_owner: str | None = None  # the owner named by the previous tick's y
-        owner_before: str | None = None  # prev_owner as it was before last_k's step
-        name = self.spec.name
-        key_y = self.keys.y
+        seat = loop.seat(self.ctrl, self.spec.name)
         steps = 0
         self.log.info("%s (%s, %s) ready", self.spec.name, self.spec.algorithm, self.spec.arith)
         try:
             while True:
-                sample = self.sub_y.recv()
-                try:
-                    msg = codec.decode(sample.payload.to_bytes(), codec.Y_FIELDS, codec.Y_OWNER)
-                except codec.Reject as r:
-                    self.rejects.add(key_y, r.reason, str(r))
+                msg = self._next_y(seat.last_k)
+                if msg is None:
                     continue
-                k = msg["k"]
-                if last_k >= 0 and k > last_k + MAX_AHEAD:  # forged: it would stall the loop
-                    self.rejects.add(key_y, "future_tick", f"got {k} after {last_k}")
-                    continue
-                # Standby (shadow) when the plant names another owner: step on the live loop,
-                # publish the state, keep u to ourselves. A plant without owner field: we drive.
-                owner = msg.get("owner")
-                active = owner is None or owner == name
-                epoch = msg.get("epoch", 0)
-                if k == last_k:  # the plant asks again: same answer, no second step
-                    if active and was_active:
-                        self.pub_u.put(codec.encode(messages.u_msg(k, *last_u, name, epoch)))
-                        continue
-                    if not active:
-                        continue
-                    state = before  # handed the actuator at this tick (the owner died): redo it
-                    prev_owner = owner_before
-                if active and prev_owner not in (None, "", name):  # "": nobody drove
-                    prev = (self.peers.get(prev_owner, k - 1, HANDOVER_WAIT_LOCKSTEP_S)
-                            if self.exact_handover else self.peers.newest(prev_owner, k - 1))
-                    if prev is None:
-                        self.log.warning("tick %d: no state of %s up to tick %d to take over; "
-                                         "starting from my own", k, prev_owner, k - 1)
-                    state = take_over(self.ctrl, state, prev)
-                    self.log.info("tick %d: driving the actuator (after %s, its state of tick %s)",
-                                  k, prev_owner, prev["k"] if prev else "-")
-                if k < last_k:
-                    self.rejects.add(key_y, "stale_tick", f"got {k} after {last_k}")
-                    continue
-
-                r = self.refs.get(k, R_WAIT_S)
-                if r is None and self.refs.lost(k) and self._backfill(k):
-                    r = self.refs.get(k, 0.0)
-                if r is None:
-                    joining = self.refs.first is not None and k < self.refs.first
-                    self.rejects.add(key_y, "before_join" if joining else "no_reference",
-                                     f"r_{k} {'was published before we joined' if joining else 'never came'}")
-                    continue
-                rf_used = 0
-                if self.rfs.alive or self.ramp.left:  # two attribute reads without a precomp
-                    r, rf_used = self._setpoint(k, r)
-                for ch in self.config.take():
-                    self.ctrl = self.ctrl.with_params(**ch)
-                    self.log.info("tick %d: parameters changed: %s", k, ch)
-                before, owner_before = state, prev_owner
-                state, out = shadow_step(self.ctrl, state, r, msg["y"], active)
-                t = msg["t"]
-                last_u = (t, out["u"])
-                # state first: a standby taking over at k+1 needs this tick's θ even if we die
-                self.pub_state.put(codec.encode(messages.state_msg(
-                    k, t, {**out, "active": int(active), "rf_used": rf_used})))
-                if active:
-                    self.pub_u.put(codec.encode(messages.u_msg(k, t, out["u"], name, epoch)))
-                was_active, prev_owner = active, owner
-                last_k = k
-                steps += 1
-                if steps % 1000 == 0 and self.rejects.total:
-                    self._publish_rejects(k)
+                seat, stepped = self._tick(seat, msg)
+                steps += stepped
+                if stepped and steps % 1000 == 0 and self.rejects.total:
+                    self._publish_rejects(seat.last_k)
         except Stop:
-            self._publish_rejects(last_k)
+            self._publish_rejects(seat.last_k)
             self.log.info("stopped after %d steps (last tick %d, %d rejected)",
-                          steps, last_k, self.rejects.total)
+                          steps, seat.last_k, self.rejects.total)
             return 0
         finally:
             if self.history is not None:

@@ -33,7 +33,7 @@ import zenoh
 
 from services.algorithms.registry import build_precomp
 from services.controller.inbox import ReferenceBuffer
-from services.core import bus, codec, messages
+from services.core import bus, codec, loop, messages
 from services.core.experiment import NAME_RE, Experiment, ExperimentError, PrecompSpec
 from services.core.keys import Keys, run_tick_limit
 from services.core.runtime import ConfigEndpoint, Stop, alive_names, declare_alive, setup_logging, wait_alive
@@ -64,6 +64,7 @@ class PrecompService:
         self.handover = False  # holding b̂ = b0 after a live join, until the controller uses rf
         self.first_served: int | None = None
         self.rf_from: int | None = None  # the first tick >= first_served a controller used rf
+        self.bhat = self.pre.b0
         self.warmup = 0  # ticks seen but not served while joining (their r was published before us)
         self.leave_k = None if spec.leave_t is None else round(spec.leave_t / exp.ts)
         self.joined_live = "plant" in alive_names(s, k.alive(), f"{k.root}/alive/")
@@ -119,37 +120,60 @@ class PrecompService:
         self.first_served = k
         return self.pre.initial_state(rf0=r_last)
 
+    def _next_y(self, catch_up: bool) -> dict[str, Any] | None:
+        """The next y, decoded; None (counted) if garbled. ``catch_up``: joining, the y queued
+        while we started up (seconds on a loaded machine, hundreds of lockstep ticks) belong to
+        ticks the loop has passed without us; serving them would announce us far behind the
+        loop and adapt b̂ on ticks whose set-point was never ours. Serve the newest tick."""
+        sample = self.sub_y.recv()
+        while catch_up and (newer := self.sub_y.try_recv()) is not None:
+            sample = newer
+        try:
+            return codec.decode(sample.payload.to_bytes(), codec.Y_FIELDS)
+        except codec.Reject as r:
+            self.rejects.add(self.keys.y, r.reason, str(r))
+            return None
+
+    def _serve(self, state: Any, msg: dict[str, Any]) -> Any:
+        """Tick k: rf_k from r_{k+m} and y_k (loop.precomp_step), published; the new state, or
+        None when r_{k+m} never came (counted)."""
+        k = msg["k"]
+        r_ahead = self.refs.get(k + self.pre.m, R_WAIT_S)
+        if r_ahead is None:
+            self.rejects.add(self.keys.y, "no_reference", f"r_{k + self.pre.m} never came")
+            return None
+        for ch in self.config.take():
+            self.pre = self.pre.with_params(**ch)
+            self.log.info("tick %d: parameters changed: %s", k, ch)
+        if self.handover and loop.adapts(self.handover, k, self.pre.lag, self.rf_from):
+            self.handover = False
+            self.log.info("tick %d: adapting (the controller uses rf since tick %d)", k, self.rf_from)
+        state, out = loop.precomp_step(self.pre, state, r_ahead, msg["y"], self.handover)
+        self.bhat = out["bhat"]
+        if self.token is None:  # joined live: announce only once ticks can be served
+            self.token = declare_alive(self.s, self.keys.alive(f"precomp/{self.spec.name}"))
+        self.pub_rf.put(codec.encode(messages.rf_msg(k, msg["t"], out["rf"])))
+        self.pub_state.put(codec.encode(messages.state_msg(k, msg["t"], out)))
+        return state
+
     def run(self) -> int:
         state: Any = None  # PrecompState, or the hc11 chip's bytes snapshot
-        bhat = self.pre.b0
         last_k = -1
         steps = 0
-        key_y = self.keys.y
-        name = self.spec.name
-        self.log.info("%s ready (gamma %g, b0 %g, [%g, %g], m %d)%s", name, self.pre.gamma,
+        self.log.info("%s ready (gamma %g, b0 %g, [%g, %g], m %d)%s", self.spec.name, self.pre.gamma,
                       self.pre.b0, self.pre.bmin, self.pre.bmax, self.pre.m,
                       "; joining a running loop" if self.joined_live else "")
         try:
             while True:
-                sample = self.sub_y.recv()
-                if self.joined_live and (state is None or self.handover):
-                    # joining: y queued while we started up (seconds on a loaded machine, hundreds
-                    # of lockstep ticks) belongs to ticks the loop has passed without us; serving
-                    # them would announce us far behind the loop and adapt b̂ on ticks whose
-                    # set-point was never ours. Serve the newest tick.
-                    while (newer := self.sub_y.try_recv()) is not None:
-                        sample = newer
-                try:
-                    msg = codec.decode(sample.payload.to_bytes(), codec.Y_FIELDS)
-                except codec.Reject as r:
-                    self.rejects.add(key_y, r.reason, str(r))
+                msg = self._next_y(self.joined_live and (state is None or self.handover))
+                if msg is None:
                     continue
                 k = msg["k"]
                 if k <= last_k:  # the plant asking again (the controller has rf_k) or stale
                     if k < last_k:
-                        self.rejects.add(key_y, "stale_tick", f"got {k} after {last_k}")
+                        self.rejects.add(self.keys.y, "stale_tick", f"got {k} after {last_k}")
                     continue
-                if self.leave_k is not None and k >= self.leave_k:
+                if not loop.serves(k, self.leave_k):
                     self.log.info("tick %d: leaving as scheduled ([precomp].leave_t)", k)
                     break
                 if state is None:
@@ -158,30 +182,10 @@ class PrecompService:
                         continue
                     self.log.info("serving from tick %d (b̂ = %g, after %d warm-up ticks)",
                                   k, self.pre.b0, self.warmup)
-                r_ahead = self.refs.get(k + self.pre.m, R_WAIT_S)
-                if r_ahead is None:
-                    self.rejects.add(key_y, "no_reference", f"r_{k + self.pre.m} never came")
+                served = self._serve(state, msg)
+                if served is None:
                     continue
-                for ch in self.config.take():
-                    self.pre = self.pre.with_params(**ch)
-                    self.log.info("tick %d: parameters changed: %s", k, ch)
-                # adapt once the regressor rf_{k-lag} is an rf the controller used (y_k answers it)
-                if self.handover and self.rf_from is not None and k - self.pre.lag >= self.rf_from:
-                    self.handover = False
-                    self.log.info("tick %d: adapting (the controller uses rf since tick %d)", k,
-                                  self.rf_from)
-                if self.handover:
-                    state, out = self.pre.hold_step(state, r_ahead, msg["y"])
-                else:
-                    state, out = self.pre.step(state, r_ahead, msg["y"])
-                bhat = out["bhat"]
-                if self.token is None:  # joined live: announce only once ticks can be served
-                    self.token = declare_alive(self.s, self.keys.alive(f"precomp/{name}"))
-                t = msg["t"]
-                self.pub_rf.put(codec.encode(messages.rf_msg(k, t, out["rf"])))
-                self.pub_state.put(codec.encode(messages.state_msg(k, t, out)))
-                last_k = k
-                steps += 1
+                state, last_k, steps = served, k, steps + 1
                 if steps % 1000 == 0 and self.rejects.total:
                     self._publish_rejects(k)
         except Stop:
@@ -195,7 +199,7 @@ class PrecompService:
             self._publish_rejects(last_k)
             time.sleep(0.05)  # let the token's withdrawal and the last messages leave
         self.log.info("leaving after %d steps (last tick %d, b̂ = %s, %d rejected)", steps,
-                      last_k, f"{bhat:.6g}" if state is not None else "-", self.rejects.total)
+                      last_k, f"{self.bhat:.6g}" if state is not None else "-", self.rejects.total)
         return 0
 
     def _publish_rejects(self, k: int) -> None:

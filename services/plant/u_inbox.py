@@ -1,0 +1,85 @@
+"""The plant's one way of receiving u: decoded, judged by the loop kernel (owner and epoch),
+and counted when refused or of another tick.
+
+A liveliness callback (Zenoh's thread) must be able to wake the main thread blocked in
+``recv``: it puts a local sample on the u key (``wake``), which never leaves this process. A
+Python queue fed by a callback subscriber would not need it, but costs every u a callback and a
+hand-over between threads (DESIGN.md: a ``recv()`` loop is 25-45 µs faster a message).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Final
+
+import zenoh
+
+from services.core import codec, loop
+
+_WAKE = b"adaptlab-wake"  # attachment of the local sample that wakes a plant waiting for u
+
+
+class Woken:
+    """What ``take`` gives when the liveliness callback woke it (the owner may be gone)."""
+
+
+WOKEN: Final = Woken()
+
+
+class UInbox:
+    def __init__(self, s: zenoh.Session, key: str, rejects: codec.Rejects) -> None:
+        self.s = s
+        self.key = key
+        self.rejects = rejects
+        self.sub = s.declare_subscriber(key)
+        self.heard = False  # realtime: a u of the owner's epoch came (cleared at each deadline)
+
+    def wake(self) -> None:
+        self.s.put(self.key, b"", attachment=_WAKE, allowed_destination=zenoh.Locality.SESSION_LOCAL)
+
+    def take(self, want: int | None, now: int, drive: loop.Drive,
+             block: bool) -> float | Woken | None:
+        """The owner's ``u_want``; ``WOKEN``; or None when nothing is left (``block=False``).
+        ``want=None``: no u is wanted yet (every u is of another tick than ``now``)."""
+        while True:
+            sample = self.sub.recv() if block else self.sub.try_recv()
+            if sample is None:
+                return None
+            if sample.attachment is not None and sample.attachment.to_bytes() == _WAKE:
+                if block:
+                    return WOKEN
+                continue  # the owner check at the top of each tick handles it
+            msg = self._owners(sample, drive)
+            if msg is None:
+                continue
+            self.heard = True  # the owner answers, if late: slow, not frozen
+            if msg["k"] == want:
+                return msg["u"]
+            self.rejects.add(self.key, "stale_tick" if msg["k"] < now else "future_tick",
+                             f"got {msg['k']}, at {now}")
+
+    def latest(self, k: int, drive: loop.Drive) -> float | None:
+        """Realtime: the newest u for tick k among those arrived (None: late)."""
+        got = None
+        while (u := self.take(k, k, drive, block=False)) is not None:
+            got = u  # type: ignore[assignment]
+        return got
+
+    def drain(self, k: int, drive: loop.Drive) -> None:
+        """While lockstep waits before tick k (for the logger), what comes is stale or forged,
+        and counted. Unread, a flood of it fills the queue, Zenoh's receive task then waits for
+        room, and the receipt waited for queues behind it (a fuzz run stalled 60 s)."""
+        while self.take(None, k, drive, block=False) is not None:
+            pass
+
+    def _owners(self, sample: zenoh.Sample, drive: loop.Drive) -> dict[str, Any] | None:
+        try:
+            msg = codec.decode(sample.payload.to_bytes(), codec.U_FIELDS)
+        except codec.Reject as r:
+            self.rejects.add(self.key, r.reason, str(r))
+            return None
+        why = loop.accept(drive, msg["controller"], msg["epoch"])
+        if why is not None:
+            detail = msg["controller"] if why == "not_owner" else f"got {msg['epoch']}, at {drive.epoch}"
+            self.rejects.add(self.key, why, detail)
+            return None
+        return msg
