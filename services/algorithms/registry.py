@@ -31,6 +31,9 @@ class Entry:
     # outputs, a plant's truth ("{k}" in a name: one per design band k = 0..L); imported when
     # asked for (a chip's module needs the kernels); tests/test_topics.py checks them
     declares: str = ""
+    # a C loop that runs a whole experiment of it in one call (``simulate``): "f64" or "c31" on
+    # a controller; on a plant model, that those loops can step it (when its ``lti`` holds)
+    batch: str = ""
 
     @property
     def fields(self) -> tuple[Field, ...]:
@@ -117,7 +120,7 @@ def _mrac_c31_twin(ts: float, p: dict[str, Any]) -> Any:
 # (algorithm, arith) -> Entry
 CONTROLLERS: dict[tuple[str, str], Entry] = {
     ("mrac", "float64"): Entry(_mrac, about="MIT-rule MRAC, plain or normalized (paper eqs. 9-26)",
-                                declares="services.algorithms.controllers.mrac:FIELDS"),
+                                declares="services.algorithms.controllers.mrac:FIELDS", batch="f64"),
     ("p", "float64"): Entry(_p, about="proportional controller (thesis ch. IV's existing loop)",
                           declares="services.algorithms.controllers.pid:P_FIELDS"),
     ("pi", "float64"): Entry(_pi, about="PI with clamping anti-windup",
@@ -130,7 +133,7 @@ CONTROLLERS: dict[tuple[str, str], Entry] = {
                              declares="services.algorithms.controllers.open_loop:FIELDS"),
     ("mrac", "c31"): Entry(_mrac_c31, twin=_mrac_c31_twin,
                            about="the paper's DSP listing on an emulated TMS320C31",
-                           declares="services.algorithms.chips.c31_mrac:FIELDS"),
+                           declares="services.algorithms.chips.c31_mrac:FIELDS", batch="c31"),
 }
 
 
@@ -146,7 +149,7 @@ def _plant(module: str, cls: str) -> Builder:
 PLANTS: dict[str, Entry] = {
     "first_order": Entry(_plant("first_order", "FirstOrderPlant"),
                          about="b/(s+a), optional operating-point nonlinearity (paper eqs. 1, 4-5)",
-                         declares="services.algorithms.plants.first_order:FIELDS"),
+                         declares="services.algorithms.plants.first_order:FIELDS", batch="lti"),
     "fopdt": Entry(_plant("fopdt", "FopdtPlant"), about="K e^{-τs}/(Ts+1), fractional dead time",
                    declares="services.algorithms.plants.fopdt:FIELDS"),
     "pt326": Entry(_plant("pt326", "Pt326Plant"),
@@ -191,7 +194,7 @@ def controller_ariths() -> list[str]:
     return sorted({m for _, m in CONTROLLERS})
 
 
-def _controller_entry(algorithm: str, arith: str) -> Entry:
+def controller_entry(algorithm: str, arith: str) -> Entry:
     if algorithm not in controller_algorithms():
         raise ValueError(f"unknown controller algorithm {algorithm!r}; known: {controller_algorithms()}")
     entry = CONTROLLERS.get((algorithm, arith))
@@ -203,12 +206,12 @@ def _controller_entry(algorithm: str, arith: str) -> Entry:
 
 
 def build_controller(algorithm: str, ts: float, params: dict[str, Any], arith: str = "float64") -> Any:
-    return _controller_entry(algorithm, arith).build(ts, params)
+    return controller_entry(algorithm, arith).build(ts, params)
 
 
 def controller_twin(algorithm: str, arith: str, ts: float, params: dict[str, Any]) -> Any | None:
     """The float64 twin of an emulated controller, or None."""
-    twin = _controller_entry(algorithm, arith).twin
+    twin = controller_entry(algorithm, arith).twin
     return None if twin is None else twin(ts, params)
 
 

@@ -19,7 +19,13 @@ from typing import Any
 import numpy as np
 
 from services.algorithms.precomp.transitions import Ramp, ramp_ticks
-from services.algorithms.registry import build_controller, build_plant, build_precomp
+from services.algorithms.registry import (
+    PLANTS,
+    build_controller,
+    build_plant,
+    build_precomp,
+    controller_entry,
+)
 from services.core import loop, messages
 from services.core.arbiter import Actuator
 from services.core.experiment import Experiment, publishers
@@ -191,26 +197,26 @@ def _record(cols: dict[str, list], row: dict[str, Any], k: int) -> None:
 
 
 def _batch(exp: Experiment, bound: float | None = None) -> SimResult | None:
-    """The C batch loop, for the experiments it covers: one MRAC, float64 or the C31 listing
-    (``_batch_c31``), on the LTI first-order plant, no noise, no events, no precompensator. Same
+    """A C batch loop, for the experiments one covers (registry ``batch``: MRAC in float64 or the
+    C31 listing, on an LTI first-order plant), with no events, limits or precompensator. Same
     bits as the step-by-step loop, and it stops at the same tick when y or u leaves ``bound``."""
     spec = exp.controller
-    pp = exp.plant_params
-    if (len(exp.controllers) != 1 or spec.algorithm != "mrac"
-            or spec.arith not in ("float64", "c31")
-            or exp.plant_model != "first_order" or exp.plant_events or exp.precomp_on is not None
-            or exp.actuator != Actuator()
-            or pp.get("nonlinear") or pp.get("noise_std", 0.0) != 0.0):
+    kind = controller_entry(spec.algorithm, spec.arith).batch
+    if (len(exp.controllers) != 1 or not kind or PLANTS[exp.plant_model].batch != "lti"
+            or exp.plant_events or exp.precomp_on is not None or exp.actuator != Actuator()):
         return None
-    if spec.arith == "c31":
-        return _batch_c31(exp, bound)
+    plant = build_plant(exp.plant_model, exp.ts, exp.plant_params)
+    if not plant.lti:
+        return None
+    return (_batch_c31 if kind == "c31" else _batch_f64)(exp, plant, bound)
+
+
+def _batch_f64(exp: Experiment, plant: Any, bound: float | None) -> SimResult | None:
     from services.kernels.f64 import mrac_loop
 
-    plant = build_plant(exp.plant_model, exp.ts, pp)
+    spec = exp.controller
     ctrl = build_controller(spec.algorithm, exp.ts, spec.params)
-    ref = exp.reference_signal()
-    n = exp.ticks
-    r = ref.series(n)
+    r = exp.reference_signal().series(exp.ticks)
     o = mrac_loop(ctrl, plant.phi, plant.gam, plant.load, plant.y0, r, bound)
     m = len(o["y"])
     stop = m - 1 if bound is not None and m and _beyond(o["y"][-1], o["u"][-1], bound) else None
@@ -220,14 +226,13 @@ def _batch(exp: Experiment, bound: float | None = None) -> SimResult | None:
                      {f: np.full(m, v) for f, v in truth.items()}, 0, stop)
 
 
-def _batch_c31(exp: Experiment, bound: float | None) -> SimResult | None:
+def _batch_c31(exp: Experiment, plant: Any, bound: float | None) -> SimResult | None:
     """The paper's C31 listing (``arith = "c31"``) in the C loop ``c31_mrac_run``: the outputs
     ``C31MracController.step`` publishes, tick by tick, with the same bits; None (the step path
     runs) where that path would raise on a non-finite ADC or reference value."""
     from services.algorithms.chips.c31_mrac import C31MracController
 
     spec = exp.controller
-    plant = build_plant(exp.plant_model, exp.ts, exp.plant_params)
     ctrl = build_controller(spec.algorithm, exp.ts, spec.params, spec.arith)
     if not isinstance(ctrl, C31MracController):
         return None

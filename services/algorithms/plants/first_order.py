@@ -63,6 +63,11 @@ class FirstOrderPlant(Params):
     def gam(self) -> float:
         return zoh_first_order_scipy(self.a, self.b, self.ts)[1]
 
+    @property
+    def lti(self) -> bool:
+        """Linear, noise-free: the C batch loops step it with (phi, gam) (registry ``batch``)."""
+        return not self.nonlinear and self.noise_std == 0.0
+
     def initial_state(self) -> FirstOrderState:
         return FirstOrderState(self.y0)
 
