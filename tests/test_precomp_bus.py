@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 from conftest import EXPERIMENTS, adaptlab, client_session, spawn, wait_past_tick
 
+from services.algorithms.registry import build_precomp
 from services.cli import main as cli_main
 from services.core.experiment import load
 from services.logger.mcap_io import read_mcap
@@ -203,3 +204,31 @@ def test_a_scheduled_leave_equals_simulate_bit_for_bit(tmp_path: Path):
         assert sp[k] == pytest.approx(want, abs=1e-9)
     steps = np.abs(np.diff(sp[leave - 1 : leave + ramp_n]))
     assert steps.max() < abs(offset) / ramp_n + 1e-9  # no step larger than one ramp increment
+
+
+def test_a_scheduled_join_equals_simulate_bit_for_bit(tmp_path: Path):
+    """[precomp].join_t: a live join at a known tick. Before it the controller asks no rf (the
+    raw reference); at it the precompensator starts from the loop's set-point (rf0 = r_{k-1}),
+    holds b̂ = b0 until its regressor is an rf the controller used (lag ticks), then adapts; on
+    the bus as in simulate (services/core/loop.py: precomp_phase, join_state, adapts)."""
+    exp_path = EXPERIMENTS / "precomp_sim.toml"
+    out = tmp_path / "join.mcap"
+    adaptlab("up", str(exp_path), "--port", "0", "--out", str(out), "--set", "precomp.join_t=10.0")
+    log = read_mcap(out)
+    exp = load(exp_path, {"precomp.join_t": 10.0})
+    sim = simulate(exp)
+    n, join = exp.ticks, 200
+    u, y = series(log, "plant/u", "u"), series(log, "plant/y", "y")
+    rf = series(log, "precomp/precomp/rf", "rf")
+    assert sorted(rf) == list(range(join, n))  # served from the join, not before
+    assert np.array_equal(arr(u, range(n)), sim.u)
+    assert np.array_equal(arr(y, range(n)), sim.y)
+    bhat = series(log, "precomp/precomp/state", "bhat")
+    assert np.array_equal(arr(bhat, range(join, n)), sim.outputs["precomp.bhat"][join:])
+    # before the join the set-point is r itself (u = kp (r - y)); b̂ held at b0 for lag ticks
+    r = series(log, "reference/r", "r")
+    sp = arr(u, range(join)) / KP + arr(y, range(join))
+    assert np.allclose(sp, arr(r, range(join)), atol=1e-9)
+    lag = build_precomp("float64", exp.precomp.params).lag  # max(m, 1), thesis eq. 4.7
+    assert [bhat[join + j] for j in range(lag)] == [exp.precomp.params["b0"]] * lag
+    assert bhat[join + lag] != exp.precomp.params["b0"]

@@ -68,6 +68,7 @@ class ControllerService:
             exp.precomp.ramp if exp.precomp is not None else RAMP_S)
         self.ramp_n = ramp_ticks(ramp_s, exp.ts)
         self.ramp = Ramp()  # the set-point's way back from rf to r (transitions.py)
+        self.join_k = loop.tick_of(exp.precomp.join_t, exp.ts) if exp.precomp is not None else None
         self.config = ConfigEndpoint(s, k.config(f"controller/{spec.name}"),
                                      self.ctrl.params, self._validate, self.log)
         # other controllers' states: a handover adopts the previous owner's (handover.py)
@@ -84,6 +85,8 @@ class ControllerService:
         """The tick's set-point (loop.setpoint): rf_k if a live precompensator sends it in time,
         else r_k plus the ramping offset; and whether it was rf_k."""
         if not (self.rfs.alive or self.ramp.left):  # two attribute reads without a precomp
+            return r, 0
+        if loop.precomp_phase(k, self.join_k, None) == "before":  # a scheduled join: not yet
             return r, 0
         alive = bool(self.rfs.alive)
         rf = self.rfs.get(k, self.rf_wait) if alive else None

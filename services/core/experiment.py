@@ -74,6 +74,7 @@ class PrecompSpec:
     arith: str = "float64"  # "hc11": the 68HC11 program (services/algorithms/chips/hc11_precomp.py)
     leave_t: float | None = None  # stop serving at this time: the controller ramps back to r
     ramp: float = RAMP_S  # seconds of the controller's ramp from the last rf back to r
+    join_t: float | None = None  # start serving at this time (a live join, at a known tick)
 
 
 @dataclass(frozen=True)
@@ -365,8 +366,12 @@ def _precomp(ck: _Checker, doc: dict[str, Any]) -> PrecompSpec | None:
         raise ck.fail("[precomp].enabled", "true or false", enabled)
     arith = ck.string(t, "arith", "[precomp]", "float64", tuple(sorted(PRECOMPS)))
     leave_t = ck.number(t, "leave_t", "[precomp]", nonneg=True) if "leave_t" in t else None
+    join_t = ck.number(t, "join_t", "[precomp]", nonneg=True) if "join_t" in t else None
+    if join_t is not None and leave_t is not None and not join_t < leave_t:
+        raise ck.fail("[precomp].join_t", f"a time before leave_t ({leave_t})", join_t)
     ramp = ck.number(t, "ramp", "[precomp]", RAMP_S, nonneg=True)
-    params = {k: v for k, v in t.items() if k not in ("name", "enabled", "arith", "leave_t", "ramp")}
+    params = {k: v for k, v in t.items()
+              if k not in ("name", "enabled", "arith", "leave_t", "join_t", "ramp")}
     m = params.get("m", 0)
     if arith == "float64":
         for key in PRECOMP_NUMBERS:
@@ -374,7 +379,7 @@ def _precomp(ck: _Checker, doc: dict[str, Any]) -> PrecompSpec | None:
                 ck.number(params, key, "[precomp]")
         if isinstance(m, bool) or not isinstance(m, int):
             raise ck.fail("[precomp].m", "a whole number of samples >= 0", m)
-    spec = PrecompSpec(name, enabled, params, arith, leave_t, ramp)
+    spec = PrecompSpec(name, enabled, params, arith, leave_t, ramp, join_t)
     try:
         m = build_precomp(spec.arith, spec.params).m  # hc11: m = 4, the program's SBRCorr
     except TypeError as exc:

@@ -281,9 +281,28 @@ def setpoint(ramp: Ramp, r: float, rf: float | None, ramp_n: int) -> tuple[Ramp,
     return ramp, sp, int(rf is not None)
 
 
-def serves(k: int, leave_k: int | None) -> bool:
-    """Whether a precompensator serves tick k ([precomp].leave_t)."""
-    return leave_k is None or k < leave_k
+def tick_of(t: float | None, ts: float) -> int | None:
+    """The tick of a scheduled time ([precomp].join_t, leave_t), None when not scheduled."""
+    return None if t is None else round(t / ts)
+
+
+def precomp_phase(k: int, join_k: int | None, leave_k: int | None) -> Literal["before", "serve", "after"]:
+    """Where tick k is in a precompensator's schedule: before its scheduled join (the controller
+    asks no rf yet, so a scheduled join is as deterministic as a leave), serving, or after its
+    scheduled leave (the controller ramps back to r)."""
+    if join_k is not None and k < join_k:
+        return "before"
+    return "after" if leave_k is not None and k >= leave_k else "serve"
+
+
+def join_state(pre: Precompensator, arith: str, k: int, r_before: float) -> tuple[Any, bool]:
+    """A precompensator's state at the first tick it serves, and whether it holds b̂ there.
+    From the run's start: from rest. Joining a running loop: from the loop's own set-point
+    (``rf0 = r_{k-1}``), b̂ = b0 held until the controller uses its rf (``adapts``); the 68HC11
+    program makes its own reference and starts from its reset: nothing to hand over."""
+    if k == 0:
+        return pre.initial_state(), False
+    return pre.initial_state(rf0=r_before), arith == "float64"
 
 
 def adapts(holding: bool, k: int, lag: int, rf_from: int | None) -> bool:

@@ -101,7 +101,9 @@ class _Run:
         self.pre = (precomp or build_precomp(pspec.arith, pspec.params, exp.ts)) if pspec else None
         self.qs = self.pre.initial_state() if self.pre is not None else None  # from rest: b̂ = b0
         self.rk = exp.reference_signal().series(n + (self.pre.m if self.pre else 0)).tolist()
-        self.leave_k = None if pspec is None or pspec.leave_t is None else round(pspec.leave_t / exp.ts)
+        self.join_k = loop.tick_of(pspec.join_t, exp.ts) if pspec is not None else None
+        self.leave_k = loop.tick_of(pspec.leave_t, exp.ts) if pspec is not None else None
+        self.holding = False  # b̂ held after a scheduled join, until the controller uses rf
         self.ramp, self.ramp_n = Ramp(), ramp_ticks(pspec.ramp, exp.ts) if pspec is not None else 0
         self.qfields: tuple[str, ...] = ()
         self.prev_outs: dict[str, dict[str, Any]] = {}
@@ -142,21 +144,28 @@ class _Run:
 
     def _setpoint(self, k: int, t: float, r: float, y: float) -> tuple[float, int]:
         pre = self.pre
-        if pre is None:
-            return r, 0
-        if not loop.serves(k, self.leave_k):  # it left: the set-point ramps back to r
+        phase = loop.precomp_phase(k, self.join_k, self.leave_k)
+        if pre is None or phase == "before":
+            return r, 0  # no precompensator (yet): the raw reference
+        if phase == "after":  # it left: the set-point ramps back to r
             self.ramp, sp, rf_used = loop.setpoint(self.ramp, r, None, self.ramp_n)
             for f in self.qfields:
                 self.outs[f"precomp.{f}"].append(math.nan)
             return sp, rf_used
-        self.qs, qout = loop.precomp_step(pre, self.qs, self.rk[k + pre.m], y, holding=False)
+        if k == self.join_k:  # scheduled: the controller uses rf from this very tick
+            self.qs, self.holding = loop.join_state(pre, self.pspec.arith, k, self.rk[k - 1])
+        if self.holding and loop.adapts(self.holding, k, pre.lag, self.join_k):
+            self.holding = False
+        self.qs, qout = loop.precomp_step(pre, self.qs, self.rk[k + pre.m], y, self.holding)
         self.ramp, sp, rf_used = loop.setpoint(self.ramp, r, qout["rf"], self.ramp_n)
         if self.log is not None:
             self.log(self.keys.rf(self.pspec.name), messages.rf_msg(k, t, sp))
             self.log(self.keys.precomp_state(self.pspec.name), messages.state_msg(k, t, qout))
         self.qfields = tuple(qout)
         for f, v in qout.items():
-            self.outs[f"precomp.{f}"].append(v)
+            col = self.outs[f"precomp.{f}"]
+            col.extend([math.nan] * (k - len(col)))  # nan before a join
+            col.append(v)
         return sp, rf_used
 
     def _log(self, k: int, t: float, y: float, r: float, truth: dict[str, float], u_cmd: float,

@@ -66,7 +66,8 @@ class PrecompService:
         self.rf_from: int | None = None  # the first tick >= first_served a controller used rf
         self.bhat = self.pre.b0
         self.warmup = 0  # ticks seen but not served while joining (their r was published before us)
-        self.leave_k = None if spec.leave_t is None else round(spec.leave_t / exp.ts)
+        self.join_k = loop.tick_of(spec.join_t, exp.ts)
+        self.leave_k = loop.tick_of(spec.leave_t, exp.ts)
         self.joined_live = "plant" in alive_names(s, k.alive(), f"{k.root}/alive/")
         if self.joined_live:
             self.sub_states = s.declare_subscriber(f"{k.root}/controller/*/state", self._on_state)
@@ -108,17 +109,17 @@ class PrecompService:
                                   f"service's window ({window} ticks), got {self.pre.m}")
 
     def _start(self, k: int) -> Any:
-        """Initial state for the first tick served, or None if ``k`` cannot be served yet."""
-        if k == 0:
-            return self.pre.initial_state()  # from rest, as simulate
-        r_last = self.refs.get(k - 1, 0.0)
-        if r_last is None:  # joined live and missed it: wait for a tick whose r we have seen
+        """Initial state for the first tick served (loop.join_state), or None if ``k`` cannot be
+        served yet (joined live and missed r_{k-1}: wait for a tick whose r we have seen)."""
+        r_last = self.refs.get(k - 1, 0.0) if k else 0.0
+        if r_last is None:
             self.warmup += 1
             return None
-        if self.spec.arith == "float64":  # the chip ignores r and rf0: nothing to hand over
-            self.handover = True
+        state, self.handover = loop.join_state(self.pre, self.spec.arith, k, r_last)
         self.first_served = k
-        return self.pre.initial_state(rf0=r_last)
+        if self.join_k is not None:  # scheduled: the controller uses rf from that very tick
+            self.rf_from = self.join_k
+        return state
 
     def _next_y(self, catch_up: bool) -> dict[str, Any] | None:
         """The next y, decoded; None (counted) if garbled. ``catch_up``: joining, the y queued
@@ -173,7 +174,11 @@ class PrecompService:
                     if k < last_k:
                         self.rejects.add(self.keys.y, "stale_tick", f"got {k} after {last_k}")
                     continue
-                if not loop.serves(k, self.leave_k):
+                phase = loop.precomp_phase(k, self.join_k, self.leave_k)
+                if phase == "before":  # keep r pruned to the loop's tick until the join
+                    self.refs.get(k - 1, 0.0)
+                    continue
+                if phase == "after":
                     self.log.info("tick %d: leaving as scheduled ([precomp].leave_t)", k)
                     break
                 if state is None:
