@@ -201,12 +201,14 @@ def pingpong(n: int, reps: int, peer: bool = False, batched: bool = False) -> fl
 # ---------------------------------------------------------------- the real loop
 def run_up(sets: list[str], out: Path, *, logger: bool, mode: str = "lockstep",
            peer: bool = False, extra: tuple[str, ...] = (),
-           env: dict[str, str] | None = None, sink: bool = False) -> dict[str, Any]:
+           env: dict[str, str] | None = None, sink: bool = False,
+           cwd: Path = REPO) -> dict[str, Any]:
     """``adaptlab up`` on a router of ours; returns the plant's final status (``wall_s``,
     ``rate_hz``, timing stats), the ``done`` message on the loop's ``run/status`` (docs/topics.md)
     as this process received it from the bus, plus ``cpu_us_per_tick``: CPU time (user + system,
     /proc) of each process of the loop between 20 % and 80 % of the run, per tick (``sink``: with
-    ``role_sink`` on the router too, as role ``sink``)."""
+    ``role_sink`` on the router too, as role ``sink``; ``cwd``: run the `services` package of
+    another tree, e.g. the code before a change)."""
     exp = load(EXP, parse_assignments(sets, "--set"))
     with contextlib.ExitStack() as stack:
         endpoint = stack.enter_context(router())
@@ -223,7 +225,7 @@ def run_up(sets: list[str], out: Path, *, logger: bool, mode: str = "lockstep",
         if peer:
             argv.append("--peer")
         argv += extra
-        p = subprocess.Popen(argv, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+        p = subprocess.Popen(argv, cwd=cwd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                              text=True, env={**os.environ, **(env or {})})
         err: list[str] = []
         reader = threading.Thread(target=lambda: err.extend(p.stderr or []), daemon=True)
@@ -452,6 +454,7 @@ class Variant:
     env: dict[str, str] = field(default_factory=dict)
     sink: bool = False
     with_logger: bool = True
+    cwd: Path = REPO  # the tree whose `services` runs
 
     @property
     def logger(self) -> bool:
@@ -475,6 +478,9 @@ def variants(args: argparse.Namespace) -> list[Variant]:
         out.append(Variant("peer mode, no logger; a null peer subscriber to every key instead",
                            ("--peer",), sink=True))
     out += [Variant(f"`up {v}`", tuple(v.split())) for v in args.variant]
+    if args.tree_ab:
+        tree = Path(args.tree_ab).resolve()
+        out.append(Variant(f"the tree at {tree}", env={"PYTHONPATH": str(tree)}, cwd=tree))
     return out
 
 
@@ -641,6 +647,10 @@ def main() -> int:
     p.add_argument("--variant", action="append", default=[], metavar="'UP FLAGS'",
                    help="also run each loop with these `up` flags, side by side (repeatable; "
                         "e.g. '--rt-priority 20 --spin-us 50')")
+    p.add_argument("--tree-ab", metavar="DIR",
+                   help="also run each loop from another checkout (e.g. `git worktree add DIR "
+                        "COMMIT`, with services/kernels/_ckernels*.so copied in), side by side: "
+                        "the code before a change against the code after it")
     p.add_argument("--md", metavar="FILE", help="also write the markdown table to FILE")
     p.add_argument("--json", metavar="FILE", help="also write the raw numbers as JSON")
     # child roles of the ping-pong (internal)
@@ -681,7 +691,7 @@ def main() -> int:
                 f"(logger's view {st['logger_rate_hz']:.0f})")
             for i, v in enumerate(variants(args)):
                 st = run_up(sets, Path(tmp) / f"var{i}-{r}.mcap", logger=v.logger, extra=v.extra,
-                            env=v.env, sink=v.sink)
+                            env=v.env, sink=v.sink, cwd=v.cwd)
                 res["loop_variants"][v.label].append(st["rate_hz"])
                 res["cpu_variants"][v.label].append(st.get("cpu_us_per_tick", {}))
                 log(f"round {r + 1}/{args.rounds}: loop, {v.label}: {st['rate_hz']:.0f} cycles/s")
@@ -704,7 +714,7 @@ def main() -> int:
             # each run's log is checked for lost ticks: the variants without a logger are left out
             for v in [Variant("as is"), *(v for v in variants(args) if v.logger)]:
                 st = run_up([f"loop.ts={1 / hz!r}", f"loop.duration={n / hz!r}"], out,
-                            logger=True, mode="realtime", extra=v.extra, env=v.env)
+                            logger=True, mode="realtime", extra=v.extra, env=v.env, cwd=v.cwd)
                 res["realtime"].append({**st, "ticks": n, "hz": hz, "variant": v.label,
                                         "lost": lost_ticks(out, n)})
                 log(f"realtime {hz:g} Hz, {v.label}: {st}")

@@ -18,7 +18,7 @@ from services.algorithms.controllers.afrc import AfrcController
 from services.algorithms.controllers.lagrange import LagrangeController
 from services.algorithms.plants.fopdt import FopdtPlant
 from services.algorithms.registry import build_controller
-from services.core.arbiter import shadow_step, take_over
+from services.core import loop
 from services.core.experiment import load
 from services.offline.simulate import simulate
 
@@ -190,21 +190,22 @@ def test_standby_freezes_the_estimates_and_adopt_resumes_them_bumplessly() -> No
     fixed = LagrangeController(ts=TS, u_min=0.0, u_max=10.0, **NOMINAL)
     ad = afrc(u_min=0.0, u_max=10.0)
     p = FopdtPlant(ts=TS, K=1.3, T=2.0, tau=1.0, y0=3.0, u0=3.0 / 1.3)
-    ps, sf, sa = p.initial_state(), fixed.initial_state(), ad.initial_state()
+    ps = p.initial_state()
+    ctrls = {"fixed": fixed, "afrc": ad}
+    seats = {name: loop.seat(c, name) for name, c in ctrls.items()}
     k_away, k_back = 240, 340
     w = ad.identifier.window
-    owner, outs, prev = "afrc", [], {}
+    outs, prev = [], {}
     for k in range(k_back + w + 5):
         y, r = p.output(ps, k), thermal_r(k)
-        new = "fixed" if k_away <= k < k_back else "afrc"
-        if new != owner:  # the arbiter's handover: adopt the previous owner's outputs
-            if new == "afrc":
-                sa = take_over(ad, sa, prev["fixed"])
-            else:
-                sf = take_over(fixed, sf, prev["afrc"])
-            owner = new
-        sf, of = shadow_step(fixed, sf, r, y, owner == "fixed")
-        sa, oa = shadow_step(ad, sa, r, y, owner == "afrc")
+        owner = "fixed" if k_away <= k < k_back else "afrc"
+        step = {}
+        for name, c in ctrls.items():  # the loop kernel's handover: adopt the previous owner's outputs
+            src = loop.adopts_from(seats[name], owner)
+            if src is not None:
+                seats[name] = loop.adopt(c, seats[name], prev[src])
+            seats[name], step[name] = loop.step(c, seats[name], k, k * TS, r, y, owner)
+        of, oa = step["fixed"], step["afrc"]
         u = of["u"] if owner == "fixed" else oa["u"]
         outs.append((oa, u))
         prev = {"fixed": of, "afrc": oa}

@@ -19,7 +19,7 @@ from services.algorithms.controllers.lagrange import LagrangeController, Lagrang
 from services.algorithms.controllers.pid import PController
 from services.algorithms.design.lagrange import design_from_params, filter_bank_output
 from services.algorithms.plants.fopdt import FopdtPlant
-from services.core.arbiter import shadow_step, take_over
+from services.core import loop
 
 SETTINGS = settings(deadline=None, max_examples=60)
 
@@ -98,17 +98,18 @@ def run_swap(ctl: LagrangeController, n_before: int, n_after: int) -> dict[str, 
     lagrange controller takes over, as simulate and the controller service do it."""
     plant = FopdtPlant(ts=TS, K=1.0, T=2.0, tau=1.0)
     p = PController(ts=TS, kp=0.3)
-    ps, pst, lst = plant.initial_state(), p.initial_state(), ctl.initial_state()
+    ps, pseat, lseat = plant.initial_state(), loop.seat(p, "p"), loop.seat(ctl, "lagrange")
     rec: dict[str, list[float]] = {"e": [], "u": [], "u_own": [], "offset": [], "p_u": []}
     p_prev = None
     for k in range(n_before + n_after):
         y = plant.output(ps, k)
         r = 1.0 if k < 30 else 0.6
         lagrange_owns = k >= n_before
-        if k == n_before:
-            lst = take_over(ctl, lst, p_prev)
-        pst, pout = shadow_step(p, pst, r, y, not lagrange_owns)
-        lst, lout = shadow_step(ctl, lst, r, y, lagrange_owns)
+        owner = "lagrange" if lagrange_owns else "p"
+        if loop.adopts_from(lseat, owner) == "p":
+            lseat = loop.adopt(ctl, lseat, p_prev)
+        pseat, pout = loop.step(p, pseat, k, k * TS, r, y, owner)
+        lseat, lout = loop.step(ctl, lseat, k, k * TS, r, y, owner)
         p_prev = pout
         u = lout["u"] if lagrange_owns else pout["u"]
         ps = plant.step(ps, u, k)

@@ -1,12 +1,10 @@
-"""The actuator arbiter: who drives, whose u is applied, what happens when nobody does. Pure.
+"""The loop kernel's one helper (services/core/loop.py): the actuator's limits and the small
+pure decisions it sequences. Nothing else calls these but the kernel and the experiment loader.
 
 The plant owns the actuator (as a hardware interface does): it applies the ``u`` of the current
-owner and epoch only. A controller that does not own it still steps on every tick (shadow),
-with its algorithm's ``standby_step`` (MRAC: adaptation frozen); at the tick it takes over it
-``adopt``s the previous owner's outputs of the tick before, so u does not jump. When the owner
-leaves, the fallback policy decides: the first standby controller, hold the last u, or a safe
-value; when controllers come back, ``returning_owner`` gives the actuator back. The plant
-service, the controller service and ``simulate`` all decide through these functions
+owner and epoch only (``reject_u``). When the owner leaves, the fallback policy decides: the
+first standby controller, hold the last u, or a safe value (``fallback_owner``, ``idle_u``,
+``applied_u``); when controllers come back, ``returning_owner`` gives the actuator back
 (docs/architecture.md, docs/topics.md "owner/epoch").
 """
 
@@ -15,8 +13,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from typing import Any
-
-from services.algorithms.shapes import Controller
 
 FALLBACKS = ("standby", "hold", "safe")
 ACTUATOR_KEYS = ("u_min", "u_max")
@@ -49,16 +45,6 @@ class Actuator:
 
     def with_changes(self, changes: dict[str, Any]) -> Actuator:
         return Actuator(**{k: changes.get(k, getattr(self, k)) for k in ACTUATOR_KEYS})
-
-
-def shadow_step(ctrl: Controller, state: Any, r: float, y: float, active: bool) -> tuple[Any, dict]:
-    """One controller's step on a tick: a normal step when it drives, else its standby step."""
-    return ctrl.step(state, r, y) if active else ctrl.standby_step(state, r, y)
-
-
-def take_over(ctrl: Controller, state: Any, previous_owner_out: dict[str, Any] | None) -> Any:
-    """The state a new owner starts from: adopted from the previous owner's last outputs."""
-    return state if previous_owner_out is None else ctrl.adopt(state, previous_owner_out)
 
 
 def fallback_owner(policy: str, alive: set[str], leaving: str | None) -> str | None:
