@@ -304,16 +304,8 @@ def closed_loop(plant: DiscreteTF, controller_num: np.ndarray) -> tuple[np.ndarr
     return char, np.roots(char)
 
 
-def design_lagrange(plant: DiscreteTF, desired: DiscreteTF, omega: Sequence[float], ts: float,
-                    mu: float = 1.0, convention: str = "first-principles",
-                    gain_floor: float = DEFAULT_GAIN_FLOOR) -> LagrangeDesign:
-    """Design the Lagrange interpolation controller (thesis section 2.3.4.1, module docstring).
-
-    ``gain_floor``: refuse a design frequency where ``|G_p| < gain_floor`` (``C + jD = G_o/G_p``
-    would be huge: the thesis's lower bound σ on the plant response that limits the control
-    signal) or where ``|1 - G_d| < gain_floor`` (``G_o`` infinite: an FIR has no integrator).
-    Raises ValueError naming the offending value and the rule.
-    """
+def _checked_args(ts: float, mu: float, convention: str, gain_floor: float
+                  ) -> tuple[float, float, float]:
     ts = _finite(ts, "ts")
     if not ts > 0.0:
         raise ValueError(f"ts = {ts!r}: the sample time must be > 0")
@@ -325,14 +317,11 @@ def design_lagrange(plant: DiscreteTF, desired: DiscreteTF, omega: Sequence[floa
     gain_floor = _finite(gain_floor, "gain_floor")
     if not gain_floor > 0.0:
         raise ValueError(f"gain_floor = {gain_floor!r}: must be > 0")
-    w = check_omega(omega, ts)
-    th = np.asarray(w) * ts
-    L = th.size - 1
-    N = 2 * L + 1
+    return ts, mu, gain_floor
 
-    gp = plant.response(th)
-    gd = desired.response(th)
-    for k in range(L + 1):
+
+def _check_gains(gp: np.ndarray, gd: np.ndarray, w: Sequence[float], gain_floor: float) -> None:
+    for k in range(len(gp)):
         if abs(gp[k]) < gain_floor:
             raise ValueError(f"|G_p| = {abs(gp[k]):.3g} at omega[{k}] = {w[k]!r} rad/s is below "
                              f"gain_floor = {gain_floor:g}: C + jD = G_o/G_p (thesis eq. 2.19) needs "
@@ -342,6 +331,53 @@ def design_lagrange(plant: DiscreteTF, desired: DiscreteTF, omega: Sequence[floa
                              f"below gain_floor = {gain_floor:g}: G_o = G_d/(1 - G_d) (thesis eq. "
                              f"2.15) is infinite there; an FIR interpolation controller has no "
                              f"integrator, so ask for G_d != 1 at the design frequencies")
+
+
+def _realize(c: np.ndarray, dk: np.ndarray, firs: tuple[np.ndarray, ...], n: int) -> np.ndarray:
+    """The N-tap FIR sum_k (c_k + d_k z^-1) H_k(z): the interpolant's realization."""
+    g = np.zeros(n)
+    for k in range(len(firs)):
+        term = np.convolve([c[k], dk[k]], firs[k])
+        g += term[:n]  # k = 0: d(0) = 0, so the (N+1)-th tap is zero
+    return g
+
+
+def _bands(th: np.ndarray, wts: np.ndarray, mu: float) -> tuple[Any, ...]:
+    """The comb (at z and z/μ) and each band's filter H_k, as an FIR (at z and z/μ) and as the
+    comb over its own section (a recursive realization)."""
+    n = 2 * (th.size - 1) + 1
+    sections1 = [_section(t, 1.0) for t in th]
+    sections = [_section(t, mu) for t in th]
+    comb1 = _product(sections1) / n
+    comb = _product(sections) / n
+    norm = np.concatenate([[wts[0].real], np.abs(wts[1:]) ** 2])  # α(0), α²+β² (eq. 2.38)
+    # H_k with the cancellation done exactly: the comb's other sections, not a division
+    band_fir = tuple(p / (n * norm[k]) for k, p in enumerate(_leave_one_out(sections)))
+    band_fir1 = band_fir if mu == 1.0 else tuple(
+        p / (n * norm[k]) for k, p in enumerate(_leave_one_out(sections1)))
+    band_rec = tuple((comb / norm[k], sections[k]) for k in range(th.size))
+    return comb1, comb, band_fir1, band_fir, band_rec
+
+
+def design_lagrange(plant: DiscreteTF, desired: DiscreteTF, omega: Sequence[float], ts: float,
+                    mu: float = 1.0, convention: str = "first-principles",
+                    gain_floor: float = DEFAULT_GAIN_FLOOR) -> LagrangeDesign:
+    """Design the Lagrange interpolation controller (thesis section 2.3.4.1, module docstring).
+
+    ``gain_floor``: refuse a design frequency where ``|G_p| < gain_floor`` (``C + jD = G_o/G_p``
+    would be huge: the thesis's lower bound σ on the plant response that limits the control
+    signal) or where ``|1 - G_d| < gain_floor`` (``G_o`` infinite: an FIR has no integrator).
+    Raises ValueError naming the offending value and the rule.
+    """
+    ts, mu, gain_floor = _checked_args(ts, mu, convention, gain_floor)
+    w = check_omega(omega, ts)
+    th = np.asarray(w) * ts
+    L = th.size - 1
+    N = 2 * L + 1
+
+    gp = plant.response(th)
+    gd = desired.response(th)
+    _check_gains(gp, gd, w, gain_floor)
     go = gd / (1.0 - gd)
     gc = go / gp
     gc[0] = gc[0].real  # real coefficients: D(0) = 0 (eq. 2.20)
@@ -355,32 +391,15 @@ def design_lagrange(plant: DiscreteTF, desired: DiscreteTF, omega: Sequence[floa
     c[0], d1[0] = gc[0].real, 0.0
     d = mu * d1  # the z^-1 of c + d z^-1 becomes μ z^-1 too (eq. 2.53)
 
-    sections1 = [_section(t, 1.0) for t in th]
-    sections = [_section(t, mu) for t in th]
-    comb1 = _product(sections1) / N
-    comb = _product(sections) / N
-    norm = np.concatenate([[wts[0].real], np.abs(wts[1:]) ** 2])  # α(0), α²+β² (eq. 2.38)
-
-    # H_k with the cancellation done exactly: the comb's other sections, not a division
-    band_fir = tuple(p / (N * norm[k]) for k, p in enumerate(_leave_one_out(sections)))
-    band_fir1 = band_fir if mu == 1.0 else tuple(
-        p / (N * norm[k]) for k, p in enumerate(_leave_one_out(sections1)))
-    band_rec = tuple((comb / norm[k], sections[k]) for k in range(L + 1))
+    comb1, comb, band_fir1, band_fir, band_rec = _bands(th, wts, mu)
     # f_k (eq. 2.43) at z/μ
     fk = [np.ones(1)] + [2.0 * np.array([wts[k].real, -mu * (wts[k].real * math.cos(th[k])
                                                               - wts[k].imag * math.sin(th[k]))])
                          for k in range(1, L + 1)]
     interp = tuple(np.convolve(fk[k], band_fir[k]) for k in range(L + 1))
 
-    def realize(dk: np.ndarray, firs: tuple[np.ndarray, ...]) -> np.ndarray:
-        g = np.zeros(N)
-        for k in range(L + 1):
-            term = np.convolve([c[k], dk[k]], firs[k])
-            g += term[:N]  # k = 0: d(0) = 0, so the (N+1)-th tap is zero
-        return g
-
-    interpolant = realize(d1, band_fir1)
-    ctrl = realize(d, band_fir)
+    interpolant = _realize(c, d1, band_fir1, N)
+    ctrl = _realize(c, d, band_fir, N)
     char, poles = closed_loop(plant, ctrl)
     radius = float(np.max(np.abs(poles))) if poles.size else 0.0
     i = np.arange(N)
