@@ -214,12 +214,20 @@ def identify(args: argparse.Namespace) -> dict[str, Any]:
     m = response_matrix(ident.filters.weights, ident.filters.theta)
     a_hist = m[:, 0, 0] * cs + m[:, 0, 1] * ds
     b_hist = m[:, 1, 0] * cs + m[:, 1, 1] * ds
-    half = n // 2
     g_true = None if plant is None else plant.response(ident.filters.theta)
+    return {**_bands(ident.filters.omega, a_hist, b_hist, g_true),
+            "_meta": {"samples": n, "updates": s.updates, "ts": ts}}
+
+
+def _bands(omega: Any, a_hist: np.ndarray, b_hist: np.ndarray, g_true: np.ndarray | None
+           ) -> dict[str, Any]:
+    """Each band's final and second-half mean estimate beside the truth, and when the worst
+    band last erred by 1 % and 5 %."""
+    half = a_hist.shape[0] // 2
     bands = []
-    for k in range(ident.n_bands):
+    for k in range(a_hist.shape[1]):
         bands.append({
-            "k": k, "omega": ident.filters.omega[k], "A": float(a_hist[-1, k]),
+            "k": k, "omega": omega[k], "A": float(a_hist[-1, k]),
             "B": float(b_hist[-1, k]) + 0.0,
             "A_true": None if g_true is None else float(g_true[k].real),
             "B_true": None if g_true is None else float(g_true[k].imag) + 0.0,
@@ -230,7 +238,7 @@ def identify(args: argparse.Namespace) -> dict[str, Any]:
         scale = np.where(np.abs(g_true) > 0.0, np.abs(g_true), 1.0)
         err = np.max(np.abs(a_hist + 1j * b_hist - g_true) / scale, axis=1)
         conv = {"converged_1pct": _last_at_least(err, 0.01), "converged_5pct": _last_at_least(err, 0.05)}
-    return {"bands": bands, **conv, "_meta": {"samples": n, "updates": s.updates, "ts": ts}}
+    return {"bands": bands, **conv}
 
 
 def format_table(res: dict[str, Any]) -> str:

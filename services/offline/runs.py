@@ -141,10 +141,7 @@ def loop_arrays(
             return {"k": np.zeros(0, np.int64), "t": np.zeros(0)}
         loop = names[0]
     if controller is None:
-        u_msgs = log.get(f"adaptlab/{loop}/plant/u", [])
-        named = [m.get("controller") for m in u_msgs if isinstance(m.get("controller"), str)]
-        if named and log.get(f"adaptlab/{loop}/controller/{named[-1]}/state"):
-            controller = named[-1]
+        controller = _last_driver(log, loop)
     chosen: dict[str, tuple[str, str]] = {}
     for out, (pattern, field) in _SOURCES.items():
         name = precomp if pattern.startswith("precomp") else controller
@@ -180,6 +177,15 @@ def loop_arrays(
         # the static gain a precompensator estimates: the closed loop's, b* = GK/(1 + GK)
         res["bstar"] = loop_static_gain(res["dc_gain"], res["static_gain"])
     return res
+
+
+def _last_driver(log: dict[str, list[dict[str, Any]]], loop: str) -> str | None:
+    """The controller named by the last plant/u, if its state is in the log."""
+    u_msgs = log.get(f"adaptlab/{loop}/plant/u", [])
+    named = [m.get("controller") for m in u_msgs if isinstance(m.get("controller"), str)]
+    if named and log.get(f"adaptlab/{loop}/controller/{named[-1]}/state"):
+        return named[-1]
+    return None
 
 
 def _is_int(v: Any) -> bool:

@@ -112,23 +112,31 @@ def chunked(job: Job, todo: list[tuple[int, int, dict[str, Any]]], size: int) ->
     return [replace(job, points=tuple(todo[i:i + size])) for i in range(0, len(todo), size)]
 
 
-def run_sweep(exp_path: str | Path, space: Space, out: Path, *, base: dict[str, Any] | None = None,
-              bound: float = DEFAULT_BOUND, workers: int = 1, dask: str | None = None,
-              chunk: int | None = None, progress: bool = True, twin: bool = False) -> Outcome:
-    """Run every point of ``space`` not yet in ``out``; rows land in ``out`` as chunks finish.
-    KeyboardInterrupt stops it cleanly: the rows done stay, ``interrupted`` is set."""
+def _checked(exp_path: str | Path, space: Space, base: dict[str, Any], bound: float,
+             twin: bool) -> str:
+    """The experiment's text, once the base experiment, the bound and every domain are good."""
     path = str(exp_path)
     try:
         text = Path(exp_path).read_text()
     except OSError as exc:
         raise ExperimentError(f"{path}: cannot read: {exc.strerror}") from None
-    base = dict(base or {})
     base_exp = loads(text, path, base)  # the base experiment itself, before anything else
     if twin:
         twin_of(base_exp)  # ValueError: no emulated path
     if not (bound > 0 and not math.isnan(bound)):
         raise SpaceError(f"--bound: expected a positive number, got {bound}")
     check_domains(text, path, base, space)
+    return text
+
+
+def run_sweep(exp_path: str | Path, space: Space, out: Path, *, base: dict[str, Any] | None = None,
+              bound: float = DEFAULT_BOUND, workers: int = 1, dask: str | None = None,
+              chunk: int | None = None, progress: bool = True, twin: bool = False) -> Outcome:
+    """Run every point of ``space`` not yet in ``out``; rows land in ``out`` as chunks finish.
+    KeyboardInterrupt stops it cleanly: the rows done stay, ``interrupted`` is set."""
+    path = str(exp_path)
+    base = dict(base or {})
+    text = _checked(exp_path, space, base, bound, twin)
     record = {"experiment": path, "experiment_sha256": hashlib.sha256(text.encode()).hexdigest(),
               "set": base, "bound": bound, "twin": twin, **space.record()}
     columns = columns_for(text, path, base, space, twin)

@@ -57,6 +57,49 @@ def _log_fields(meta: dict[str, Any]) -> set[str]:
     return out
 
 
+def _draw_map(fig: Figure, ax: Any, rows: list[dict[str, Any]], x: str, y: str, z: str,
+              ylog: bool) -> str:
+    """z over a grid of x and y, the divergence boundary drawn over it."""
+    xs, ys, zz = grid_of(rows, x, y, z)
+    mesh = ax.pcolormesh(xs, ys, zz, shading="nearest", cmap="viridis")
+    fig.colorbar(mesh, ax=ax, label=z if z != "diverged" else "fraction diverged")
+    if z != "diverged" and "diverged" in rows[0]:
+        _, _, div = grid_of(rows, x, y, "diverged")
+        if np.nanmax(div) >= 0.5 > np.nanmin(div) and len(xs) > 1 and len(ys) > 1:
+            ax.contour(xs, ys, div, levels=[0.5], colors="w", linewidths=1.5)
+            ax.plot([], [], color="w", lw=1.5, label="divergence boundary")
+            ax.legend(loc="upper right", fontsize=8, facecolor="0.3", labelcolor="w")
+        ax.pcolormesh(xs, ys, np.ma.masked_where(div < 0.5, div), shading="nearest",
+                      cmap="Greys", vmin=0, vmax=4, alpha=0.6)
+    ax.set_ylabel(y)
+    if ylog:
+        ax.set_yscale("log")
+    return f"map of {z} over {x} × {y}"
+
+
+def _draw_curves(ax: Any, rows: list[dict[str, Any]], x: str, y: str | None, z: str) -> str:
+    """z against x, one curve per value of y, the spread of repeated runs shaded."""
+    groups: dict[Any, list[dict[str, Any]]] = defaultdict(list)
+    for r in rows:
+        groups[r[y] if y is not None else None].append(r)
+    for key, grp in sorted(groups.items(), key=lambda kv: _sort_key(kv[0])):
+        per_x: dict[Any, list[float]] = defaultdict(list)
+        for r in grp:
+            per_x[r[x]].append(_num(r.get(z)))
+        xv = sorted(per_x, key=_sort_key)
+        mean = [np.nanmean(per_x[v]) if any(map(math.isfinite, per_x[v])) else math.nan
+                for v in xv]
+        line = ax.plot(xv, mean, "o-", ms=3, label=f"{y} = {key}" if y is not None else None)
+        if any(len(per_x[v]) > 1 for v in xv):
+            lo = [np.nanmin(per_x[v]) for v in xv]
+            hi = [np.nanmax(per_x[v]) for v in xv]
+            ax.fill_between(xv, lo, hi, color=line[0].get_color(), alpha=0.2)
+    if y is not None:
+        ax.legend(fontsize=8)
+    ax.set_ylabel(z)
+    return f"{z} against {x}" + (f", one curve per {y}" if y is not None else "")
+
+
 def plot_table(csv: Path, out_png: Path, x: str | None = None, y: str | None = None,
                z: str | None = None, title: str | None = None) -> str:
     """Draw ``csv`` to ``out_png``; returns what was drawn, for the command's message."""
@@ -82,41 +125,9 @@ def plot_table(csv: Path, out_png: Path, x: str | None = None, y: str | None = N
     ax = fig.add_subplot()
     if y is not None and all(isinstance(r[x], int | float) and isinstance(r[y], int | float)
                              for r in rows):
-        xs, ys, zz = grid_of(rows, x, y, z)
-        mesh = ax.pcolormesh(xs, ys, zz, shading="nearest", cmap="viridis")
-        fig.colorbar(mesh, ax=ax, label=z if z != "diverged" else "fraction diverged")
-        if z != "diverged" and "diverged" in rows[0]:
-            _, _, div = grid_of(rows, x, y, "diverged")
-            if np.nanmax(div) >= 0.5 > np.nanmin(div) and len(xs) > 1 and len(ys) > 1:
-                ax.contour(xs, ys, div, levels=[0.5], colors="w", linewidths=1.5)
-                ax.plot([], [], color="w", lw=1.5, label="divergence boundary")
-                ax.legend(loc="upper right", fontsize=8, facecolor="0.3", labelcolor="w")
-            ax.pcolormesh(xs, ys, np.ma.masked_where(div < 0.5, div), shading="nearest",
-                          cmap="Greys", vmin=0, vmax=4, alpha=0.6)
-        ax.set_ylabel(y)
-        if y in logs:
-            ax.set_yscale("log")
-        drawn = f"map of {z} over {x} × {y}"
+        drawn = _draw_map(fig, ax, rows, x, y, z, y in logs)
     else:
-        groups: dict[Any, list[dict[str, Any]]] = defaultdict(list)
-        for r in rows:
-            groups[r[y] if y is not None else None].append(r)
-        for key, grp in sorted(groups.items(), key=lambda kv: _sort_key(kv[0])):
-            per_x: dict[Any, list[float]] = defaultdict(list)
-            for r in grp:
-                per_x[r[x]].append(_num(r.get(z)))
-            xv = sorted(per_x, key=_sort_key)
-            mean = [np.nanmean(per_x[v]) if any(map(math.isfinite, per_x[v])) else math.nan
-                    for v in xv]
-            line = ax.plot(xv, mean, "o-", ms=3, label=f"{y} = {key}" if y is not None else None)
-            if any(len(per_x[v]) > 1 for v in xv):
-                lo = [np.nanmin(per_x[v]) for v in xv]
-                hi = [np.nanmax(per_x[v]) for v in xv]
-                ax.fill_between(xv, lo, hi, color=line[0].get_color(), alpha=0.2)
-        if y is not None:
-            ax.legend(fontsize=8)
-        ax.set_ylabel(z)
-        drawn = f"{z} against {x}" + (f", one curve per {y}" if y is not None else "")
+        drawn = _draw_curves(ax, rows, x, y, z)
     ax.set_xlabel(x)
     if x in logs:
         ax.set_xscale("log")
