@@ -229,7 +229,7 @@ def test_unstable_design_refused_unless_allowed() -> None:
     ({"bumpless_tau": math.inf}, r"bumpless_tau = inf"),
     ({"allow_unstable": "yes"}, r"allow_unstable = 'yes': must be true or false"),
     ({"u_min": 1.0, "u_max": 0.0}, r"u_min must be < u_max"),
-    ({"u_max": math.nan}, r"u_max = nan: must be a finite number"),
+    ({"u_max": math.nan}, r"u_max: expected a finite number .*got nan"),
     ({"convention": "book"}, r"convention = 'book'"),
 ])
 def test_bad_params(change: dict, pattern: str) -> None:

@@ -10,41 +10,18 @@ first standby controller, hold the last u, or a safe value (``fallback_owner``, 
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
-from typing import Any
+
+from services.algorithms.limits import LIMIT_KEYS, Limits
 
 FALLBACKS = ("standby", "hold", "safe")
-ACTUATOR_KEYS = ("u_min", "u_max")
+ACTUATOR_KEYS = LIMIT_KEYS
 
 
-@dataclass(frozen=True, slots=True)
-class Actuator:
-    """The actuator's limits (``[plant] u_min``, ``u_max``): whatever a controller asks, the plant
-    applies at most these, as a real drive does, and counts it. None: unbounded."""
-
-    u_min: float | None = None
-    u_max: float | None = None
-
-    def __post_init__(self) -> None:
-        for name in ACTUATOR_KEYS:
-            v = getattr(self, name)
-            if v is not None and (isinstance(v, bool) or not isinstance(v, int | float)
-                                  or not math.isfinite(v)):
-                raise ValueError(f"{name}: expected a finite number, got {v!r}")
-        if self.u_min is not None and self.u_max is not None and not self.u_min < self.u_max:
-            raise ValueError(f"u_min must be < u_max, got {self.u_min!r} and {self.u_max!r}")
-
-    def apply(self, u: float) -> tuple[float, bool]:
-        """The u the plant integrates, and whether the limits cut it."""
-        if self.u_max is not None and u > self.u_max:
-            return float(self.u_max), True
-        if self.u_min is not None and u < self.u_min:
-            return float(self.u_min), True
-        return u, False
-
-    def with_changes(self, changes: dict[str, Any]) -> Actuator:
-        return Actuator(**{k: changes.get(k, getattr(self, k)) for k in ACTUATOR_KEYS})
+# The plant's drive: whatever a controller asks, the plant applies at most these limits
+# ([plant] u_min, u_max), as a real drive does, and counts it; the same type a controller's
+# own saturation uses.
+Actuator = Limits
 
 
 def fallback_owner(policy: str, alive: set[str], leaving: str | None) -> str | None:

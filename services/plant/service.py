@@ -1,15 +1,13 @@
 """The plant service: the loop's timekeeper, and the hardware interface that owns the actuator.
 
-lockstep: publish ``y_k``, wait for ``u_k`` from the owner controller, advance. If ``u_k`` does not
-come within ``--resend`` seconds, ``y_k`` is published again (a controller answers a repeated
-tick with its cached ``u_k``), so a lost message stalls nothing and changes no number.
-realtime: absolute deadlines of ``ts``; at each deadline the last ``u`` received for the previous
-tick is applied (zero-order hold of the last good ``u`` when it is late, counted).
+lockstep: publish ``y_k``, wait for ``u_k`` from the owner controller, advance; a ``y_k`` whose
+``u_k`` is late by ``--resend`` s goes out again (the controller answers with its cached ``u_k``),
+so a lost message stalls nothing and changes no number. realtime: absolute deadlines of ``ts``;
+at each one the last ``u`` received for the tick is applied (the last good ``u`` held when late).
 
-Who drives, and which u applies, the loop kernel decides (services/core/loop.py); this file
-only carries its decisions to and from the bus. Beside it: ``options`` (the flags), ``u_inbox``
-(receiving u), ``roster`` (who is on the bus), ``logger_pace`` (lockstep never outruns the
-logger), ``status`` (run/status held across a router loss), ``resend``.
+The loop kernel (services/core/loop.py) decides who drives and which u applies; this file only
+carries its decisions to and from the bus. Its other jobs, one file each beside it: ``options``,
+``u_inbox``, ``roster``, ``logger_pace``, ``status``, ``resend``.
 """
 
 from __future__ import annotations

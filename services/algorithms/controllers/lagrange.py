@@ -36,6 +36,7 @@ from services.algorithms.design.lagrange import (
     LagrangeDesign,
     design_from_params,
 )
+from services.algorithms.limits import check_limits, clip
 from services.algorithms.shapes import ControllerBase, Field
 
 # what the state message carries besides controller/*/state's own fields (docs/topics.md);
@@ -100,13 +101,7 @@ class LagrangeController(ControllerBase):
         tau = self.bumpless_tau
         if isinstance(tau, bool) or not isinstance(tau, (int, float)) or not math.isfinite(tau) or tau < 0:
             raise ValueError(f"bumpless_tau = {tau!r}: must be a finite number of seconds >= 0")
-        for name in ("u_min", "u_max"):
-            v = getattr(self, name)
-            if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))
-                                  or not math.isfinite(v)):
-                raise ValueError(f"{name} = {v!r}: must be a finite number (or absent: unbounded)")
-        if self.u_min is not None and self.u_max is not None and not self.u_min < self.u_max:
-            raise ValueError(f"u_min must be < u_max, got u_min={self.u_min!r}, u_max={self.u_max!r}")
+        check_limits(self.u_min, self.u_max)
         des = design_from_params(self.ts, self.plant_num, self.plant_den, self.desired_num,
                                  self.desired_den, self.omega, self.plant_delay, self.desired_delay,
                                  self.mu, self.convention, self.gain_floor)
@@ -159,11 +154,7 @@ class LagrangeController(ControllerBase):
         return (e, *past)
 
     def _clip(self, v: float) -> float:
-        if self.u_max is not None and v > self.u_max:
-            return float(self.u_max)
-        if self.u_min is not None and v < self.u_min:
-            return float(self.u_min)
-        return v
+        return clip(v, self.u_min, self.u_max)
 
     def _step(self, state: LagrangeState, r: float, y: float,
               offset: float) -> tuple[LagrangeState, dict[str, float]]:

@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from services.algorithms.limits import check_limits, clip
 from services.algorithms.shapes import ControllerBase, Field
 
 # what the state messages carry besides controller/*/state's own fields (docs/topics.md)
@@ -22,20 +23,6 @@ _SAT = (Field("saturated", "int", "1 when the limits cut u this step"),
         Field("sat_count", "int", "steps the limits cut u, so far"))
 P_FIELDS: tuple[Field, ...] = (_E, *_SAT, Field("dc_gain", "num", "V/V, the closed loop's static gain"))
 PI_FIELDS: tuple[Field, ...] = (_E, Field("i", "num", "V, the integral term"), *_SAT)
-
-
-def _check_limits(u_min: float | None, u_max: float | None) -> None:
-    if u_min is not None and u_max is not None and not u_min < u_max:
-        raise ValueError(f"u_min must be < u_max, got u_min={u_min!r}, u_max={u_max!r}")
-
-
-def _clip(v: float, u_min: float | None, u_max: float | None) -> float:
-    if u_max is not None and v > u_max:
-        return u_max
-    if u_min is not None and v < u_min:
-        return u_min
-    return v
-
 
 
 @dataclass(frozen=True, slots=True)
@@ -54,7 +41,7 @@ class PController(ControllerBase):
     def __post_init__(self) -> None:
         if not math.isfinite(self.kp):
             raise ValueError(f"kp must be finite, got {self.kp!r}")
-        _check_limits(self.u_min, self.u_max)
+        check_limits(self.u_min, self.u_max)
 
     def initial_state(self) -> PState:
         return PState()
@@ -62,7 +49,7 @@ class PController(ControllerBase):
     def step(self, state: PState, r: float, y: float) -> tuple[PState, dict[str, float]]:
         e = r - y
         v = self.kp * e
-        u = _clip(v, self.u_min, self.u_max)
+        u = clip(v, self.u_min, self.u_max)
         sat = u != v
         nxt = PState(state.sat_count + int(sat))
         # dc_gain lets a log compute the loop's static gain b* = G(1)K/(1 + G(1)K) (eq. 4.4)
@@ -98,7 +85,7 @@ class PiController(ControllerBase):
         for name in ("kp", "ki", "i0"):
             if not math.isfinite(getattr(self, name)):
                 raise ValueError(f"{name} must be finite, got {getattr(self, name)!r}")
-        _check_limits(self.u_min, self.u_max)
+        check_limits(self.u_min, self.u_max)
 
     def initial_state(self) -> PiState:
         return PiState(i=self.i0)
@@ -107,13 +94,13 @@ class PiController(ControllerBase):
         e = r - y
         di = self.ki * self.ts * e
         v = self.kp * e + state.i + di
-        u = _clip(v, self.u_min, self.u_max)
+        u = clip(v, self.u_min, self.u_max)
         sat = u != v
         # clamping: integrate only if it does not drive u deeper into the limit it sits on
         winding = (v > u and di > 0.0) or (v < u and di < 0.0)
         i = state.i if winding else state.i + di
         if winding:
-            u = _clip(self.kp * e + i, self.u_min, self.u_max)
+            u = clip(self.kp * e + i, self.u_min, self.u_max)
         nxt = PiState(i=i, sat_count=state.sat_count + int(sat))
         return nxt, {"u": u, "e": e, "i": i, "saturated": int(sat), "sat_count": nxt.sat_count}
 
