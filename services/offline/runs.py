@@ -46,21 +46,39 @@ def split_key(key: str) -> tuple[str, str] | None:
     return parts[1], parts[2]
 
 
-# aligned-array name -> (topic suffix, field); "*" matches one path segment (the name)
-_SOURCES: dict[str, tuple[str, str]] = {
+# aligned-array name -> (topic suffix, field) of the loop's own topics; "*" matches one path
+# segment (the name). What an algorithm adds comes from its registry declaration (``_declared``).
+_LOOP_SOURCES: dict[str, tuple[str, str]] = {
     "y": ("plant/y", "y"),
     "u": ("plant/u", "u"),
     "u_applied": ("plant/applied", "u"),
     "r": ("reference/r", "r"),
-    "ym": ("controller/*/state", "ym"),
-    "e": ("controller/*/state", "e"),
-    "theta1": ("controller/*/state", "theta1"),
-    "theta2": ("controller/*/state", "theta2"),
-    "bhat": ("precomp/*/state", "bhat"),
     "rf": ("precomp/*/state", "rf"),
-    "static_gain": ("plant/truth", "static_gain"),
-    "dc_gain": ("controller/*/state", "dc_gain"),
 }
+# where each kind of algorithm publishes its declared fields, and the prefix a field takes when
+# its bare name is already taken (a precompensator's e beside the controller's)
+_DECLARED_IN = (("controller/*/state", "CONTROLLERS", "controller."),
+                ("precomp/*/state", "PRECOMPS", "precomp."), ("plant/truth", "PLANTS", "truth."))
+
+
+def _declared(log: dict[str, list[dict[str, Any]]], loop: str, controller: str | None,
+              precomp: str | None) -> dict[str, tuple[str, str]]:
+    """Aligned-array name -> (topic, field) for every field the registry declares (band
+    templates written out for the bands the topic carries) that the log holds."""
+    from services.algorithms import registry
+
+    chosen: dict[str, tuple[str, str]] = {}
+    for pattern, table, prefix in _DECLARED_IN:
+        key = _pick_topic(log, loop, pattern, precomp if table == "PRECOMPS" else controller)
+        if not key:
+            continue
+        present = set().union(*(m.keys() for m in log[key]))
+        for entry in getattr(registry, table).values():
+            bands = max((entry.bands_in(m) for m in log[key][:1]), default=0)
+            for f in entry.fields_of(bands):
+                if f.name in present and (key, f.name) not in chosen.values():
+                    chosen[f.name if f.name not in chosen else prefix + f.name] = (key, f.name)
+    return chosen
 
 
 def _pick_topic(
@@ -143,11 +161,13 @@ def loop_arrays(
     if controller is None:
         controller = _last_driver(log, loop)
     chosen: dict[str, tuple[str, str]] = {}
-    for out, (pattern, field) in _SOURCES.items():
+    for out, (pattern, field) in _LOOP_SOURCES.items():
         name = precomp if pattern.startswith("precomp") else controller
         key = _pick_topic(log, loop, pattern, name)
         if key and any(field in m for m in log[key]):
             chosen[out] = (key, field)
+    chosen.update({n: src for n, src in _declared(log, loop, controller, precomp).items()
+                   if n not in chosen})
     used = {key for key, _ in chosen.values()} | {f"adaptlab/{loop}/plant/y"}
     # the loop's ticks are the plant's; the reference publishes ahead of it, so its last
     # ticks (and anything else past the plant's last y) are not ticks of the run
