@@ -199,7 +199,9 @@ def u_at_deadline(d: Drive, got: float | None, policy: Policy) -> tuple[float, b
 def actuate(d: Drive, u: float) -> tuple[Drive, float, bool]:
     """The u the plant integrates (the actuator's limits), and whether they cut it."""
     applied, cut = d.actuator.apply(u)
-    return replace(d, u_hold=applied), applied, cut
+    # every tick: the constructor, not dataclasses.replace (a third of the cost)
+    return Drive(d.owner, d.epoch, d.designated, d.silenced, d.settled_at, d.reclaim_at, d.silence,
+                 d.actuator, applied), applied, cut
 
 
 # ---- controller side: one controller's seat in the loop ----

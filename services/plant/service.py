@@ -113,7 +113,7 @@ class PlantService:
             self.drive = loop.left(self.drive, name)
         changes = self.events.pop(k, []) + self.config.take()
         self.drive, plant, switches = loop.apply_changes(self.drive, k, changes,
-                                                         frozenset(self.roster.alive), self.policy)
+                                                         self.roster.alive, self.policy)
         self._said(switches)
         for ch in plant:
             self.model = self.model.with_params(**ch)
@@ -121,7 +121,7 @@ class PlantService:
 
     def _check_owner(self, k: int) -> None:
         self.status.flush()
-        self.drive, decisions = loop.check_owner(self.drive, k, frozenset(self.roster.alive),
+        self.drive, decisions = loop.check_owner(self.drive, k, self.roster.alive,
                                                  self.roster.take_joined(), self.policy)
         self._said(decisions)
 
@@ -147,7 +147,7 @@ class PlantService:
         u, late = loop.u_at_deadline(self.drive, got, self.policy)
         self.late += int(late)
         self.drive, switches = loop.after_deadline(self.drive, k, self.inbox.heard,
-                                                   frozenset(self.roster.alive), self.policy)
+                                                   self.roster.alive, self.policy)
         self._said(switches)
         return u
 
