@@ -38,6 +38,11 @@ class PlantModel(Protocol):
     def truth(self, state: Any) -> dict[str, float]:
         """True parameters at this state, for plots and summaries only."""
 
+    @property
+    def input_range(self) -> tuple[float | None, float | None]:
+        """The physical input range of what it models (None: unbounded, or for the experiment
+        file to say): the actuator never applies beyond it unless [plant] u_min/u_max widen it."""
+
     def with_params(self, **changes: Any) -> PlantModel: ...
 
     def params(self) -> dict[str, Any]: ...

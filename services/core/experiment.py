@@ -21,6 +21,7 @@ from services.algorithms.references.signals import Reference
 from services.core import supervision
 from services.core.arbiter import ACTUATOR_KEYS, Actuator
 from services.core.keys import Keys
+from services.core.loop import actuator_for
 from services.core.supervision import Supervision
 
 if TYPE_CHECKING:
@@ -407,6 +408,7 @@ def _build_check(exp: Experiment, ck: _Checker) -> None:
     try:
         plant = build_plant(exp.plant_model, exp.ts, exp.plant_params)
         act = exp.actuator
+        actuator_for(act, plant.input_range)  # [plant] u_min/u_max against the model's own range
         for i, ev in enumerate(exp.plant_events):
             where = f"[plant].events[{i}] (t = {ev.t:g} s)"
             ch = dict(ev.set)

@@ -87,6 +87,18 @@ def start(owner: str, actuator: Actuator, safe_u: float = 0.0) -> Drive:
     return Drive(owner, designated=owner, actuator=actuator, u_hold=float(safe_u))
 
 
+def actuator_for(explicit: Actuator, declared: tuple[float | None, float | None]) -> Actuator:
+    """The actuator's limits: the plant model's declared input range (``input_range``), each
+    side replaced where the experiment sets [plant] u_min or u_max (to widen or to narrow it)."""
+    lo, hi = declared
+    u_min = explicit.u_min if explicit.u_min is not None else lo
+    u_max = explicit.u_max if explicit.u_max is not None else hi
+    if u_min is not None and u_max is not None and not u_min < u_max:
+        raise ValueError(f"[plant] u_min/u_max: {u_min!r} .. {u_max!r} is empty (the model's own "
+                         f"input range is {lo!r} .. {hi!r})")
+    return Actuator(u_min, u_max)
+
+
 def _switch(d: Drive, k: int, owner: str | None, why: str, alive: frozenset[str] | set[str],
             policy: Policy) -> tuple[Drive, Switch]:
     absent = None

@@ -50,9 +50,12 @@ def _beyond(y: float, u: float, bound: float) -> bool:
 
 def simulate(exp: Experiment, log: Callable[[str, dict[str, Any]], None] | None = None,
              progress: Callable[[int, int], None] | None = None,
-             controller: Any = None, precomp: Any = None, bound: float | None = None) -> SimResult:
+             controller: Any = None, precomp: Any = None, bound: float | None = None,
+             declared_range: bool = True) -> SimResult:
     """``controller`` replaces the experiment's owner controller (``adaptlab compare``);
-    ``precomp`` its precompensator (the hc11 twin).
+    ``precomp`` its precompensator (the hc11 twin). ``declared_range=False``: the plant model's
+    input range does not limit u, only the experiment's [plant] u_min/u_max (a sweep studies the
+    algorithm's own stability).
 
     ``bound``: a run whose y or u leaves [-bound, bound] or stops being finite stops there
     (``diverged_at``; the arrays end at that tick), so a diverging sweep run costs little.
@@ -61,9 +64,9 @@ def simulate(exp: Experiment, log: Callable[[str, dict[str, Any]], None] | None 
     applied, the others run in standby (shadow); a plant event ``set = {owner = "b"}`` hands the
     actuator over at that tick, with a new epoch (services/core/loop.py decides all of it).
     """
-    if log is None and controller is None and (fast := _batch(exp, bound)) is not None:
+    if log is None and controller is None and (fast := _batch(exp, bound, declared_range)):
         return fast
-    run = _Run(exp, log, controller, precomp)
+    run = _Run(exp, log, controller, precomp, declared_range)
     n = exp.ticks
     for k in range(n):
         y, u = run.tick(k)
@@ -79,7 +82,7 @@ class _Run:
     precompensator services do from bus messages, done here from variables."""
 
     def __init__(self, exp: Experiment, log: Callable[[str, dict[str, Any]], None] | None,
-                 controller: Any, precomp: Any) -> None:
+                 controller: Any, precomp: Any, declared_range: bool = True) -> None:
         self.exp, self.log, self.keys = exp, log, Keys(exp.loop)
         self.plant = build_plant(exp.plant_model, exp.ts, exp.plant_params)
         self.ctrls = {c.name: build_controller(c.algorithm, exp.ts, c.params, c.arith)
@@ -88,7 +91,8 @@ class _Run:
             self.ctrls[exp.owner] = controller
         self.seats = {name: loop.seat(c, name) for name, c in self.ctrls.items()}
         self.alive = frozenset(self.ctrls)  # one process: every controller is always there
-        self.drive, self.policy = loop.start(exp.owner, exp.actuator), loop.Policy()
+        act = loop.actuator_for(exp.actuator, self.plant.input_range if declared_range else (None, None))
+        self.drive, self.policy = loop.start(exp.owner, act), loop.Policy()
         self.events: dict[int, list[dict[str, Any]]] = defaultdict(list)
         for ev in exp.plant_events:
             self.events[exp.event_tick(ev)].append(ev.set)
@@ -205,19 +209,32 @@ def _record(cols: dict[str, list], row: dict[str, Any], k: int) -> None:
             col.append(math.nan)
 
 
-def _batch(exp: Experiment, bound: float | None = None) -> SimResult | None:
+def _batch(exp: Experiment, bound: float | None = None, declared_range: bool = True
+           ) -> SimResult | None:
     """A C batch loop, for the experiments one covers (registry ``batch``: MRAC in float64 or the
-    C31 listing, on an LTI first-order plant), with no events, limits or precompensator. Same
-    bits as the step-by-step loop, and it stops at the same tick when y or u leaves ``bound``."""
+    C31 listing, on an LTI first-order plant), with no events or precompensator. Same bits as the
+    step-by-step loop, and it stops at the same tick when y or u leaves ``bound``. The C loops
+    know no actuator limits: a run whose u reached them is run again step by step."""
     spec = exp.controller
     kind = controller_entry(spec.algorithm, spec.arith).batch
     if (len(exp.controllers) != 1 or not kind or PLANTS[exp.plant_model].batch != "lti"
-            or exp.plant_events or exp.precomp_on is not None or exp.actuator != Actuator()):
+            or exp.plant_events or exp.precomp_on is not None):
         return None
     plant = build_plant(exp.plant_model, exp.ts, exp.plant_params)
     if not plant.lti:
         return None
-    return (_batch_c31 if kind == "c31" else _batch_f64)(exp, plant, bound)
+    res = (_batch_c31 if kind == "c31" else _batch_f64)(exp, plant, bound)
+    act = loop.actuator_for(exp.actuator, plant.input_range if declared_range else (None, None))
+    if res is not None and not _within(res.u, act):
+        return None
+    return res
+
+
+def _within(u: np.ndarray, act: Actuator) -> bool:
+    """No u the actuator would have cut (a nan is cut by nothing, as in Actuator.apply)."""
+    with np.errstate(invalid="ignore"):
+        return not ((act.u_max is not None and np.any(u > act.u_max))
+                    or (act.u_min is not None and np.any(u < act.u_min)))
 
 
 def _batch_f64(exp: Experiment, plant: Any, bound: float | None) -> SimResult | None:

@@ -83,7 +83,7 @@ def run_point(job: Job, run: int, sample: int, point: dict[str, Any]) -> dict[st
     try:
         exp = loads(job.text, job.path, {**job.base, **point})
         twin = twin_of(exp) if job.twin else {}
-        row.update(metrics_of(exp, simulate(exp, bound=job.bound, **twin)))
+        row.update(metrics_of(exp, simulate(exp, bound=job.bound, declared_range=False, **twin)))
         row["error"] = ""
     except Exception as exc:  # noqa: BLE001 - a run that raises is a row, not a dead sweep
         row["error"] = f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"

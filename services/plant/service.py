@@ -52,7 +52,8 @@ class PlantService:
         # one step thrown away, before tick 0's clock: what a step needs (scipy) is loaded now
         self.model.step(self.model.initial_state(), 0.0, 0)
         self.policy = opts.policy(exp)
-        self.drive = loop.start(exp.owner, exp.actuator, opts.safe_u)
+        self.drive = loop.start(exp.owner, loop.actuator_for(exp.actuator, self.model.input_range),
+                                opts.safe_u)
         self.rejects = codec.Rejects(self.log)
         self.events: dict[int, list[dict[str, Any]]] = defaultdict(list)
         for ev in exp.plant_events:
@@ -69,8 +70,7 @@ class PlantService:
         self.pace = LoggerPace(s, k, self.rejects, self.log, self.roster, self.status,
                                opts.startup_timeout, opts.wait_logger)
         self.token = declare_alive(s, k.alive("plant"))
-        self.late = 0
-        self.saturated = 0  # ticks the actuator's limits cut u
+        self.late, self.saturated = 0, 0  # u late; ticks the actuator's limits cut u
         self.last_truth: dict[str, float] | None = None
 
     def _on_departure(self) -> None:  # Zenoh's thread

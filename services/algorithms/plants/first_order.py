@@ -31,6 +31,9 @@ FIELDS: tuple[Field, ...] = (
     Field("static_gain", "num", "V/V, b/a (inf when a = 0)"))
 
 
+DRIVE_V = 115.0  # V, the motor drive's rating (paper §II)
+
+
 @dataclass(frozen=True, slots=True)
 class FirstOrderState:
     y: float = 0.0
@@ -62,6 +65,12 @@ class FirstOrderPlant(Params):
     @property
     def gam(self) -> float:
         return zoh_first_order_scipy(self.a, self.b, self.ts)[1]
+
+    @property
+    def input_range(self) -> tuple[float | None, float | None]:
+        """The drive's rated ±115 V (paper §II: the Baldor motor takes up to 115 V), symmetric
+        as the paper's linear model; wide of every experiment's u (|u| < 16 V)."""
+        return -DRIVE_V, DRIVE_V
 
     @property
     def lti(self) -> bool:

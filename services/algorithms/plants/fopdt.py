@@ -99,6 +99,12 @@ class FopdtPlant(Params):
     def coefficients(self) -> tuple[float, float, float, int]:
         return self._phi, self._b1, self._b2, self._d
 
+    @property
+    def input_range(self) -> tuple[float | None, float | None]:
+        """A generic FOPDT models no particular actuator: its range is the experiment file's
+        ([plant] u_min, u_max), unbounded without them."""
+        return None, None
+
     def initial_state(self) -> FopdtState:
         return FopdtState(self.y0, (float(self.u0),) * (self._d + 1))
 

@@ -260,6 +260,11 @@ class Pt326Plant(Params):
         return self._phi, self._b1, self._b2, self._d
 
     # ---- PlantModel ----
+    @property
+    def input_range(self) -> tuple[float | None, float | None]:
+        """The thyristor stage's heater command, 0..10 V (``U_MAX``; thesis §3.4)."""
+        return 0.0, U_MAX
+
     def initial_state(self) -> Pt326State:
         p0 = heater_power(self.u0, self.act_curve)
         return Pt326State(self._kth * p0, (p0,) * (self._d + 1))
