@@ -25,7 +25,7 @@ def _step_path(exp: Experiment, bound: float | None) -> SimResult:
     """The step-by-step loop: an owner controller passed in bypasses the batch loop."""
     spec = exp.controller
     ctrl = build_controller(spec.algorithm, exp.ts, spec.params, spec.arith)
-    return simulate(exp, controller=ctrl, bound=bound)
+    return simulate(exp, controller=ctrl, bound=bound, declared_range=False)
 
 
 def _bits(a: np.ndarray) -> np.ndarray:
@@ -70,8 +70,10 @@ CASES: list[tuple[str, dict[str, Any], float | None, str]] = [
 def test_c31_batch_loop_equals_the_step_path_bit_for_bit(over: dict[str, Any],
                                                          bound: float | None, kind: str) -> None:
     exp = load(C31, over)
-    assert _batch(exp, bound) is not None  # the fast path does cover it
-    fast, slow = simulate(exp, bound=bound), _step_path(exp, bound)
+    # the listing's own arithmetic, diverging or not: the motor drive's ±115 V left out, as a
+    # sweep leaves it (simulate's declared_range)
+    assert _batch(exp, bound, declared_range=False) is not None  # the fast path does cover it
+    fast, slow = simulate(exp, bound=bound, declared_range=False), _step_path(exp, bound)
     _same(fast, slow)
     o = fast.outputs
     if kind == "diverged":  # stopped at the first tick beyond the bound, well before the end
@@ -103,6 +105,6 @@ def test_a_non_finite_adc_value_leaves_the_c_loop_to_the_step_path() -> None:
     with pytest.raises(OverflowError):
         _step_path(exp, math.inf)
     with pytest.raises(OverflowError):
-        simulate(exp, bound=math.inf)
+        simulate(exp, bound=math.inf, declared_range=False)
     # with a finite bound it stops first, on both paths alike
-    _same(simulate(exp, bound=1e6), _step_path(exp, 1e6))
+    _same(simulate(exp, bound=1e6, declared_range=False), _step_path(exp, 1e6))

@@ -150,8 +150,9 @@ def test_divergence_stops_the_c_loop_at_the_tick_the_step_by_step_loop_stops(bou
     from services.offline.simulate import simulate
 
     exp = load(DEMO, {"controller.params.gamma": 3e5})
-    fast = simulate(exp, bound=bound)
-    slow = simulate(exp, log=lambda key, msg: None, bound=bound)  # a log: the Python loop
+    # the algorithm's own divergence, as a sweep studies it: the drive's declared range left out
+    fast = simulate(exp, bound=bound, declared_range=False)
+    slow = simulate(exp, log=lambda key, msg: None, bound=bound, declared_range=False)  # the Python loop
     assert fast.diverged_at is not None and fast.diverged_at == slow.diverged_at
     assert len(fast.y) == fast.diverged_at + 1 < exp.ticks
     assert sorted(fast.outputs) == sorted(slow.outputs)
