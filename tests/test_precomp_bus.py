@@ -7,6 +7,7 @@
 
 from __future__ import annotations
 
+import os
 import re
 import signal
 import subprocess
@@ -16,7 +17,17 @@ from pathlib import Path
 import msgpack
 import numpy as np
 import pytest
-from conftest import EXPERIMENTS, adaptlab, client_session, spawn, wait_past_tick
+from conftest import (
+    EXPERIMENTS,
+    adaptlab,
+    client_session,
+    free_port,
+    pids_matching,
+    spawn,
+    wait_for_message,
+    wait_past_tick,
+    wait_until,
+)
 
 from services.algorithms.registry import build_precomp
 from services.cli import main as cli_main
@@ -232,3 +243,53 @@ def test_a_scheduled_join_equals_simulate_bit_for_bit(tmp_path: Path):
     lag = build_precomp("float64", exp.precomp.params).lag  # max(m, 1), thesis eq. 4.7
     assert [bhat[join + j] for j in range(lag)] == [exp.precomp.params["b0"]] * lag
     assert bhat[join + lag] != exp.precomp.params["b0"]
+
+
+def test_a_killed_precompensator_is_restarted_and_joins_the_running_loop(tmp_path: Path, short_exp):
+    """`up` supervises the precompensator too: killed mid-run (kill -9), the controller ramps
+    back to r (its token went), the supervisor restarts it, and it joins the running loop as a
+    live join does: from the loop's set-point, b̂ = b0 held until the controller uses its rf,
+    then adapting again, with no bump in u. Followed on the bus, stopped with Ctrl-C."""
+    exp_path = short_exp("precomp_sim.toml", loop={"duration": 1e5}, plant={"events": []},
+                         reference={"signal": [{"kind": "constant", "value": 2.0}]})
+    out = tmp_path / "restart.mcap"
+    port = free_port()
+    up = spawn("up", str(exp_path), "--port", str(port), "--out", str(out), "--backoff", "0.2",
+               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    plant_log = out.with_suffix(".logs") / "plant.log"
+    try:
+        wait_until(lambda: plant_log.exists() and "running" in plant_log.read_text(), 120, "plant")
+        with client_session(f"tcp/127.0.0.1:{port}") as s:
+            wait_past_tick(s, ROOT, 400, 120)
+            (pid,) = pids_matching(str(exp_path), "services precomp")
+            os.kill(pid, signal.SIGKILL)
+            back = wait_for_message(s, f"{ROOT}/controller/p/state",
+                                    lambda m: m.get("rf_used") == 0, 120)  # it noticed the death
+            again = wait_for_message(s, f"{ROOT}/controller/p/state",
+                                     lambda m: m.get("rf_used") == 1 and m["k"] > back["k"], 180)
+            wait_past_tick(s, ROOT, again["k"] + 300, 120)
+    finally:
+        up.send_signal(signal.SIGINT)
+        _, err = up.communicate(timeout=60)
+    assert up.returncode == 130, err
+    log = read_mcap(out)
+    rf_used = series(log, "controller/p/state", "rf_used")
+    u, bhat = series(log, "plant/u", "u"), series(log, "precomp/precomp/state", "bhat")
+    ks = sorted(u)
+    assert ks == list(range(len(ks)))  # every tick logged across the death and the restart
+    gap = [k for k in ks if k > 400 and not rf_used[k]]
+    k_dead, k_back = gap[0], gap[-1] + 1  # r alone between the death and the rejoin
+    assert rf_used[k_back] and all(rf_used[k] for k in range(k_back, ks[-1] + 1))
+    # the restarted precompensator started from b0 and held it until the controller used its rf
+    first = min(k for k in bhat if k > k_dead)
+    assert bhat[first] == 1.0 and bhat[k_back] == 1.0
+    lag = build_precomp("float64", load(exp_path).precomp.params).lag
+    assert bhat[k_back + lag] != 1.0  # then it adapts again
+    # b̂ had converged before the death (steady state: r - y = 0 with b̂ = b*) and converges again
+    bstar = 2.0 / 3.0  # K kp / (1 + K kp), eq. 4.4
+    last_old = max(k for k in bhat if k < k_dead)  # (its state of the death's tick may be lost)
+    assert last_old > 300 and bhat[last_old] == pytest.approx(bstar, rel=1e-6)  # offline: 3e-8 by tick 200
+    assert bhat[ks[-1]] == pytest.approx(bstar, rel=1e-6)
+    # no bump at the rejoin: rf = r/b0 = r there, the set-point the ramp had brought u back to
+    du = np.abs(np.diff([u[k] for k in range(k_back - 5, k_back + 5)]))
+    assert du.max() < 0.06
