@@ -81,10 +81,14 @@ FIELDS: tuple[Field, ...] = (
     Field("Af{k}", "num", "Re at omega[k], the identifier's own (eq. 3.30)"),
     Field("Bf{k}", "num", "Im at omega[k], the identifier's own (eq. 3.30)"),
     Field("c{k}", "num", "the identifier's cosine coefficient ζ at omega[k]"),
-    Field("d{k}", "num", "the identifier's sine coefficient ζ at omega[k]"))
+    Field("d{k}", "num", "the identifier's sine coefficient ζ at omega[k]"),
+    Field("excited{k}", "num", "1.0 while the excitation monitor lets band k update (robust)"),
+    Field("probe", "num", "V, the probing sines added to u this step (0 when off)"),
+    Field("frozen_count", "num", "steps at which the excitation monitor froze a band, so far"))
 
 _LISTS = ("plant_num", "plant_den", "desired_num", "desired_den", "omega")
 _BOUNDS = ("A_min", "A_max", "B_min", "B_max")
+_ROBUST_LISTS = ("gamma", "dead_zone", "excitation_min", "probe_amplitude")
 OK, UNSTABLE, INFEASIBLE = 0, 1, 2  # verdicts of a redesign
 STABILITY_MODELS = ("nominal", "identified")
 
@@ -108,6 +112,7 @@ class AfrcState:
     infeasible_count: int = 0  # samples whose redesign was refused (|A + jB| < gain_floor, ...)
     r_past: tuple[float, ...] = ()
     ym_past: tuple[float, ...] = ()
+    tick: int = 0  # samples stepped, the probing sines' time base
 
 
 def _bound_list(v: Any, name: str, n: int, what: str) -> tuple[float, ...] | None:
@@ -159,6 +164,14 @@ class AfrcController(ControllerBase):
     bumpless_tau: float = 1.0  # s, decay time of the take-over offset
     u_min: float | None = None
     u_max: float | None = None
+    # robust identification (thesis ch. V; identification/frequency.py, docs/afrc.md), off by default
+    dead_zone: float | Sequence[float] = 0.0
+    noise_std: float = 0.0
+    leakage: float = 0.0
+    leak_to: str = "initial"
+    excitation_window: int = 0
+    excitation_min: float | Sequence[float] = 0.0
+    probe_amplitude: float | Sequence[float] = 0.0  # V, a sine at each omega[k], k >= 1, added to u
     algorithm: str = "afrc"
     identifier: FrequencyIdentifier = field(init=False, repr=False, compare=False)
     initial_design: LagrangeDesign = field(init=False, repr=False, compare=False)
@@ -172,9 +185,10 @@ class AfrcController(ControllerBase):
     _ident_key: tuple = field(init=False, repr=False, compare=False)
     _decay: float = field(init=False, repr=False, compare=False)
     _gd: tuple[tuple[float, ...], tuple[float, ...]] = field(init=False, repr=False, compare=False)
+    _probe: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        for name in (*_LISTS, *_BOUNDS, "gamma"):  # TOML and msgpack give lists; store tuples
+        for name in (*_LISTS, *_BOUNDS, *_ROBUST_LISTS):  # TOML and msgpack give lists; store tuples
             v = getattr(self, name)
             if isinstance(v, list):
                 object.__setattr__(self, name, tuple(v))
@@ -191,8 +205,16 @@ class AfrcController(ControllerBase):
                 raise ValueError(f"{name} = {v!r}: must be a finite number (or absent: unbounded)")
         if self.u_min is not None and self.u_max is not None and not self.u_min < self.u_max:
             raise ValueError(f"u_min must be < u_max, got u_min={self.u_min!r}, u_max={self.u_max!r}")
-        ident = FrequencyIdentifier(self.ts, self.omega, self.gamma, self.mu)
+        ident = FrequencyIdentifier(self.ts, self.omega, self.gamma, self.mu, self.dead_zone,
+                                    self.noise_std, self.leakage, self.leak_to,
+                                    self.excitation_window, self.excitation_min)
         n_b = ident.n_bands
+        probe = _bound_list(self.probe_amplitude if isinstance(self.probe_amplitude, tuple)
+                            else (self.probe_amplitude,) * (n_b - 1), "probe_amplitude", n_b - 1,
+                            "one amplitude in V per band k = 1..L, or one number for all")
+        if any(a < 0 for a in probe):
+            raise ValueError(f"probe_amplitude = {self.probe_amplitude!r}: amplitudes must be >= 0 V")
+        object.__setattr__(self, "_probe", np.array(probe))
         nominal = DiscreteTF(self.plant_num, self.plant_den, self.plant_delay, "plant")
         if len(nominal.den) > 1 and float(np.max(np.abs(np.roots(nominal.den)))) >= 1.0:
             raise ValueError(f"plant_den = {list(nominal.den)}: the nominal plant must be asymptotically "
@@ -364,15 +386,20 @@ class AfrcController(ControllerBase):
         window = self._window(s, e)
         u_own = sum(map(mul, s.taps, window))
         offset = s.offset if active else 0.0
+        probe = self.probe(state.tick) if active else 0.0
         v = u_own + offset
+        if probe:
+            v += probe
         u = self._clip(v)
         sat = u != v
         ym, r_past, ym_past = self._desired_out(s, r)
         # the pair the identifier takes next tick: in standby u is not what the plant got
         s = replace(s, pend=(u, float(y), active), e_past=window[:-1], offset=offset * self._decay,
-                    u_own=u_own, sat_count=s.sat_count + int(sat), r_past=r_past, ym_past=ym_past)
+                    u_own=u_own, sat_count=s.sat_count + int(sat), r_past=r_past, ym_past=ym_past,
+                    tick=state.tick + 1)
         out: dict[str, float] = {
-            "u": u, "e": e, "ym": ym, "u_own": u_own, "offset": offset, "saturated": float(sat),
+            "u": u, "e": e, "ym": ym, "u_own": u_own, "offset": offset, "probe": probe,
+            "frozen_count": float(ident.frozen), "saturated": float(sat),
             "sat_count": float(s.sat_count), "dc_gain": float(sum(s.taps)), "pole_radius": s.radius,
             "clamped": float(clamped), "clamp_hits": float(s.clamp_hits),
             "unstable_count": float(s.unstable_count), "infeasible_count": float(s.infeasible_count),
@@ -380,10 +407,19 @@ class AfrcController(ControllerBase):
         n_b, ab = self.n_bands, s.tried
         for k in range(n_b):  # the clamped estimates the design used (eq. 3.30)
             out[f"A{k}"], out[f"B{k}"] = ab[k], ab[n_b + k] + 0.0
+        excited = self.identifier.excited(ident)
         for k in range(n_b):  # the identifier's own: A_f(k), B_f(k) of eq. 3.30 and ζ(k)
             out[f"Af{k}"], out[f"Bf{k}"] = float(raw[k]), float(raw[n_b + k]) + 0.0
             out[f"c{k}"], out[f"d{k}"] = ident.c[k], ident.d[k] + 0.0
+            out[f"excited{k}"] = float(excited[k])
         return s, out
+
+    def probe(self, tick: int) -> float:
+        """The probing excitation at a tick: ``Σ_{k>=1} a_k sin(ω_k Ts tick)`` (V; 0 when off)."""
+        if not self._probe.any():
+            return 0.0
+        th = self.identifier.filters.theta[1:]
+        return float(np.dot(self._probe, np.sin(th * tick)))
 
     def step(self, state: AfrcState, r: float, y: float) -> tuple[AfrcState, dict[str, float]]:
         return self._step(state, r, y, True)

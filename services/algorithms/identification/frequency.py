@@ -33,13 +33,34 @@ into band k by O(1 - μ), and eq. 3.5 is applied as printed.
 Samples whose input is not the one the plant received (a controller in standby does not see the
 owner's u) are pushed with ``u_known=False``: they fill the windows but stop the updates until
 the regressor window of ``N + 1`` inputs holds only applied ones again.
+
+Robust options (thesis ch. V, first item; all off by default, and off the update above is the
+same bits). Following Ioannou and Sun, *Robust Adaptive Control*, ch. 8 (robust adaptive laws:
+leakage, dead zone, projection, persistent excitation) and Åström and Wittenmark, *Adaptive
+Control* (the thesis's ref. [1]; estimator windup and its cures), per band k, with
+``m_t(k)² = 1 + φ_t(k)ᵀ φ_t(k)`` and the normalized error ``ε_t(k)/m_t(k)``::
+
+    g(k)     = dead_zone(k) + 3 noise_std ||H'_k||₂                  the dead zone's threshold
+    ε_dz     = 0 if |ε/m| <= g, else ε - g m sign(ε)                 (continuous dead zone)
+    P_t(k)   = λ P_{t-1}(k) + (1 - λ) φ_t(k)ᵀ φ_t(k),  λ = 1 - 1/excitation_window
+    excited  = P_t(k) >= excitation_min(k)                           (Definition 3.1, measured online)
+    ζ_{t+1}  = ζ_t + γ (φ ε_dz / m² - σ (ζ_t - ζ°))   if excited, else ζ_t      (σ-modification)
+
+``3 noise_std ||H'_k||₂`` is three standard deviations of white sensor noise through the target's
+filter, so on pure noise below it the estimate does not move; ``ζ°`` is the initial (nominal)
+estimate (``leak_to = "initial"``) or the last trusted one (``"trusted"``: the estimate at the last
+sample whose normalized error was inside the dead zone, i.e. that the data did not contradict).
+With ``φ = 0`` the leakage alone makes ``ζ - ζ°`` decay as ``(1 - γσ)^t``; with any bounded data
+``|ζ - ζ°|`` stays below ``sup |ε°| |φ|/(σ m²)``, ``ε°`` the error of ``ζ°`` (bounded drift). A
+frozen band keeps its estimate bit for bit while its regressor power stays below the threshold
+(a constant input leaves every band k >= 1 without energy, ``H_k(1) = 0``).
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -65,6 +86,27 @@ def _gammas(gamma: Any, n_bands: int) -> tuple[float, ...]:
                              f"normalized gradient converges only for 0 < γ(k) < 2)")
         out.append(g)
     return tuple(out * n_bands) if not many else tuple(out)
+
+
+def _per_band(value: Any, name: str, n_bands: int) -> tuple[float, ...]:
+    """One finite number >= 0 for every band, from one number or a list of one per band."""
+    many = isinstance(value, (list, tuple, np.ndarray))
+    values = list(value) if many else [value]
+    if many and len(values) != n_bands:
+        raise ValueError(f"{name} has {len(values)} values but omega has {n_bands} bands (k = 0.."
+                         f"{n_bands - 1}): give one per band or a single number")
+    out = []
+    for i, v in enumerate(values):
+        label = f"{name}[{i}]" if many else name
+        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+            raise ValueError(f"{label} = {v!r}: must be a number >= 0")
+        if not (math.isfinite(float(v)) and float(v) >= 0.0):
+            raise ValueError(f"{label} = {v!r}: must be a finite number >= 0")
+        out.append(float(v))
+    return tuple(out) if many else tuple(out * n_bands)
+
+
+LEAK_TO = ("initial", "trusted")
 
 
 @dataclass(frozen=True, eq=False)
@@ -153,17 +195,34 @@ class IdentifierState:
     y_win: tuple[float, ...]  # (y_t, ..., y_{t-N+1}): N outputs
     known: int  # how many of the newest samples are applied inputs (saturates at N + 1)
     updates: int = 0  # samples at which ζ was updated
+    power: tuple[float, ...] = ()  # P_t(k), the windowed regressor power (robust options only)
+    anchor: tuple[tuple[float, ...], tuple[float, ...]] | None = None  # ζ° = (c°, d°); None: initial
+    frozen: int = 0  # samples at which at least one band was frozen by the excitation monitor
 
 
 @dataclass(frozen=True, slots=True)
 class FrequencyIdentifier:
     """Parameters: ``ts`` (s), ``omega`` (rad/s, 0 first, increasing, below π/ts), ``gamma``
-    (one number or one per band, each in (0, 2)), ``mu`` (filter radius, (0, 1], default 1)."""
+    (one number or one per band, each in (0, 2)), ``mu`` (filter radius, (0, 1], default 1).
+
+    Robust options (module docstring; all off by default): ``dead_zone`` (V, one or per band,
+    on the normalized error), ``noise_std`` (V, the sensor noise the dead zone is sized from),
+    ``leakage`` (σ >= 0, with γσ < 1), ``leak_to`` (``"initial"`` or ``"trusted"``),
+    ``excitation_window`` (samples, 0: no monitor) and ``excitation_min`` (V², one or per band).
+    """
 
     ts: float
     omega: Sequence[float]
     gamma: float | Sequence[float] = 0.1
     mu: float = 1.0
+    dead_zone: float | Sequence[float] = 0.0
+    noise_std: float = 0.0
+    leakage: float = 0.0
+    leak_to: str = "initial"
+    excitation_window: int = 0
+    excitation_min: float | Sequence[float] = 0.0
+    thresholds: np.ndarray = field(init=False, repr=False, compare=False)
+    _pmin: np.ndarray = field(init=False, repr=False, compare=False)
     filters: BandFilters = field(init=False, repr=False, compare=False)
     gammas: np.ndarray = field(init=False, repr=False, compare=False)
     _f0: np.ndarray = field(init=False, repr=False, compare=False)
@@ -193,6 +252,39 @@ class FrequencyIdentifier:
         for name, v in (("filters", fl), ("gammas", gam), ("_f0", f0), ("_f1", f1), ("_g", g),
                         ("_m", response_matrix(fl.weights, fl.theta))):
             object.__setattr__(self, name, v)
+        self._check_robust(n_b)
+
+    def _check_robust(self, n_b: int) -> None:
+        for name in ("dead_zone", "excitation_min"):
+            if isinstance(getattr(self, name), (list, np.ndarray)):
+                object.__setattr__(self, name, tuple(getattr(self, name)))
+        dz = np.array(_per_band(self.dead_zone, "dead_zone", n_b))
+        noise = _per_band(self.noise_std, "noise_std", 1)[0] if not isinstance(
+            self.noise_std, (list, tuple, np.ndarray)) else None
+        if noise is None:
+            raise ValueError(f"noise_std = {self.noise_std!r}: must be one number >= 0 (V)")
+        sigma = _per_band(self.leakage, "leakage", 1)[0] if not isinstance(
+            self.leakage, (list, tuple, np.ndarray)) else None
+        if sigma is None or float(np.max(self.gammas)) * sigma >= 1.0:
+            raise ValueError(f"leakage = {self.leakage!r}: must be one number >= 0 with gamma * "
+                             f"leakage < 1 (the σ-modification must contract, not overshoot)")
+        if self.leak_to not in LEAK_TO:
+            raise ValueError(f"leak_to = {self.leak_to!r}: must be one of {', '.join(LEAK_TO)}")
+        w = self.excitation_window
+        if isinstance(w, bool) or not isinstance(w, (int, np.integer)) or w < 0:
+            raise ValueError(f"excitation_window = {w!r}: must be a whole number of samples >= 0 "
+                             f"(0: no excitation monitor)")
+        pmin = np.array(_per_band(self.excitation_min, "excitation_min", n_b))
+        norms = np.sqrt(np.sum(self._g ** 2, axis=1))  # ||H'_k||₂: white noise's gain through it
+        object.__setattr__(self, "noise_std", float(noise))
+        object.__setattr__(self, "leakage", float(sigma))
+        object.__setattr__(self, "thresholds", dz + 3.0 * noise * norms)
+        object.__setattr__(self, "_pmin", pmin)
+
+    @property
+    def robust(self) -> bool:
+        """Whether any robust option is on (off: the plain update of eq. 3.21, bit for bit)."""
+        return bool(np.any(self.thresholds > 0.0) or self.leakage > 0.0 or self.excitation_window > 0)
 
     @property
     def n_bands(self) -> int:
@@ -224,8 +316,10 @@ class FrequencyIdentifier:
         else:
             c, d = self.coefficients(response)
         W = self.window
-        return IdentifierState(tuple(float(v) for v in c), tuple(float(v) for v in d), (0.0,) * W,
-                               (0.0,) * (W - 1), W if at_rest else 0)
+        cs, ds = tuple(float(v) for v in c), tuple(float(v) for v in d)
+        power = (0.0,) * n if self.excitation_window > 0 else ()
+        return IdentifierState(cs, ds, (0.0,) * W, (0.0,) * (W - 1), W if at_rest else 0,
+                               power=power, anchor=(cs, ds) if self.robust else None)
 
     def advance(self, state: IdentifierState, u: float, y: float,
                 u_known: bool = True) -> IdentifierState:
@@ -236,16 +330,53 @@ class FrequencyIdentifier:
         W = len(uw)
         known = min(state.known + 1, W) if u_known else 0
         if known < W:
-            return IdentifierState(state.c, state.d, uw, yw, known, state.updates)
+            return replace(state, u_win=uw, y_win=yw, known=known)
         ua = np.array(uw)
         p0 = self._f0 @ ua  # u_t(k)
         p1 = self._f1 @ ua  # u_{t-1}(k), 0 for band 0
         c, d = np.array(state.c), np.array(state.d)
         eps = self._g @ np.array(yw) - (p0 * c + p1 * d)  # ε_t(k), eq. 3.23
+        if self.robust:
+            return self._robust_update(state, uw, yw, known, p0, p1, c, d, eps)
         gain = self.gammas * eps / (1.0 + p0 * p0 + p1 * p1)
         c += gain * p0
         d += gain * p1
         return IdentifierState(tuple(c.tolist()), tuple(d.tolist()), uw, yw, known, state.updates + 1)
+
+    def _robust_update(self, state: IdentifierState, uw: tuple[float, ...], yw: tuple[float, ...],
+                       known: int, p0: np.ndarray, p1: np.ndarray, c: np.ndarray, d: np.ndarray,
+                       eps: np.ndarray) -> IdentifierState:
+        """Eq. 3.21 with the dead zone, σ-modification and excitation monitor (module docstring)."""
+        pp = p0 * p0 + p1 * p1
+        m = np.sqrt(1.0 + pp)
+        thr = self.thresholds
+        inside = np.abs(eps) <= thr * m
+        e_dz = np.where(inside, 0.0, eps - thr * m * np.sign(eps))
+        if self.excitation_window > 0:
+            lam = 1.0 - 1.0 / self.excitation_window
+            old = np.array(state.power) if len(state.power) == c.size else np.zeros(c.size)
+            power = lam * old + (1.0 - lam) * pp
+            excited = power >= self._pmin
+        else:
+            power, excited = np.zeros(0), np.ones(c.size, dtype=bool)
+        c_a, d_a = (np.array(x) for x in (state.anchor or (state.c, state.d)))
+        g = self.gammas
+        nc = c + g * (e_dz * p0 / (m * m) - self.leakage * (c - c_a))
+        nd = d + g * (e_dz * p1 / (m * m) - self.leakage * (d - d_a))
+        nc, nd = np.where(excited, nc, c), np.where(excited, nd, d)
+        if self.leak_to == "trusted":  # the data did not contradict ζ_t: it becomes the anchor
+            trust = inside & excited
+            c_a, d_a = np.where(trust, c, c_a), np.where(trust, d, d_a)
+        return IdentifierState(tuple(nc.tolist()), tuple(nd.tolist()), uw, yw, known,
+                               state.updates + 1, tuple(power.tolist()),
+                               (tuple(c_a.tolist()), tuple(d_a.tolist())),
+                               state.frozen + int(not bool(np.all(excited))))
+
+    def excited(self, state: IdentifierState) -> np.ndarray:
+        """Per band: whether the monitor lets it update (all True without a monitor)."""
+        if self.excitation_window == 0 or len(state.power) != self.n_bands:
+            return np.ones(self.n_bands, dtype=bool)
+        return np.array(state.power) >= self._pmin
 
     def response(self, state: IdentifierState) -> tuple[np.ndarray, np.ndarray]:
         """``(A(k), B(k))`` by eq. 3.5."""
