@@ -161,6 +161,12 @@ def _precomp_float(ts: float, p: dict[str, Any]) -> Any:
     return Precompensator(**p)
 
 
+def _precomp_tracking(ts: float, p: dict[str, Any]) -> Any:
+    from services.algorithms.precomp.tracking import TrackingPrecompensator
+
+    return TrackingPrecompensator(**p)
+
+
 def _precomp_hc11(ts: float, p: dict[str, Any]) -> Any:
     from services.algorithms.chips.hc11_precomp import Hc11PrecompAlgo
 
@@ -177,6 +183,9 @@ def _precomp_hc11_twin(ts: float, p: dict[str, Any]) -> Any:
 PRECOMPS: dict[str, Entry] = {
     "float64": Entry(_precomp_float, about="normalized-gradient b̂, rf = r_{t+m}/b̂ (thesis eqs. 4.7-4.16)",
                      declares="services.algorithms.precomp.static_gain:FIELDS"),
+    "tracking": Entry(_precomp_tracking,
+                      about="gain and one pole of the loop, rf = (r_{t+m} - â r_{t+m-1})/b̂ (thesis ch. V)",
+                      declares="services.algorithms.precomp.tracking:FIELDS"),
     "hc11": Entry(_precomp_hc11, twin=_precomp_hc11_twin,
                   about="the thesis's Appendix A program on an emulated 68HC11",
                   declares="services.algorithms.chips.hc11_precomp:FIELDS"),

@@ -88,7 +88,7 @@ FIELDS: tuple[Field, ...] = (
 
 _LISTS = ("plant_num", "plant_den", "desired_num", "desired_den", "omega")
 _BOUNDS = ("A_min", "A_max", "B_min", "B_max")
-_ROBUST_LISTS = ("gamma", "dead_zone", "excitation_min", "probe_amplitude")
+_ROBUST_LISTS = ("gamma", "dead_zone", "excitation_min", "excitation_share", "probe_amplitude")
 OK, UNSTABLE, INFEASIBLE = 0, 1, 2  # verdicts of a redesign
 STABILITY_MODELS = ("nominal", "identified")
 
@@ -171,6 +171,8 @@ class AfrcController(ControllerBase):
     leak_to: str = "initial"
     excitation_window: int = 0
     excitation_min: float | Sequence[float] = 0.0
+    excitation_share: float | Sequence[float] = 0.0
+    normalization: float = 0.0
     probe_amplitude: float | Sequence[float] = 0.0  # V, a sine at each omega[k], k >= 1, added to u
     algorithm: str = "afrc"
     identifier: FrequencyIdentifier = field(init=False, repr=False, compare=False)
@@ -207,7 +209,8 @@ class AfrcController(ControllerBase):
             raise ValueError(f"u_min must be < u_max, got u_min={self.u_min!r}, u_max={self.u_max!r}")
         ident = FrequencyIdentifier(self.ts, self.omega, self.gamma, self.mu, self.dead_zone,
                                     self.noise_std, self.leakage, self.leak_to,
-                                    self.excitation_window, self.excitation_min)
+                                    self.excitation_window, self.excitation_min,
+                                    self.excitation_share, self.normalization)
         n_b = ident.n_bands
         probe = _bound_list(self.probe_amplitude if isinstance(self.probe_amplitude, tuple)
                             else (self.probe_amplitude,) * (n_b - 1), "probe_amplitude", n_b - 1,

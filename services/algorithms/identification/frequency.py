@@ -42,8 +42,10 @@ Control* (the thesis's ref. [1]; estimator windup and its cures), per band k, wi
 
     g(k)     = dead_zone(k) + 3 noise_std ||H'_k||₂                  the dead zone's threshold
     ε_dz     = 0 if |ε/m| <= g, else ε - g m sign(ε)                 (continuous dead zone)
-    P_t(k)   = λ P_{t-1}(k) + (1 - λ) φ_t(k)ᵀ φ_t(k),  λ = 1 - 1/excitation_window
-    excited  = P_t(k) >= excitation_min(k)                           (Definition 3.1, measured online)
+    z1_t(k)  = λ z1_{t-1}(k) + (1 - λ) u_t e^{-jθ_k t},  z2_t(k) = λ z2_{t-1}(k) + (1 - λ) z1_t(k)
+    a_t(k)   = |z2_t(k)| (x2 for k >= 1)                             u's amplitude at ω_k
+    P_t      = λ P_{t-1} + (1 - λ) u_t²,   λ = 1 - 1/excitation_window       u's power
+    excited  = a_t(k) >= excitation_min(k)  and  a_t(k)² >= share(k) · P_t · (1 if k = 0 else 2)
     ζ_{t+1}  = ζ_t + γ (φ ε_dz / m² - σ (ζ_t - ζ°))   if excited, else ζ_t      (σ-modification)
 
 ``3 noise_std ||H'_k||₂`` is three standard deviations of white sensor noise through the target's
@@ -51,9 +53,20 @@ filter, so on pure noise below it the estimate does not move; ``ζ°`` is the in
 estimate (``leak_to = "initial"``) or the last trusted one (``"trusted"``: the estimate at the last
 sample whose normalized error was inside the dead zone, i.e. that the data did not contradict).
 With ``φ = 0`` the leakage alone makes ``ζ - ζ°`` decay as ``(1 - γσ)^t``; with any bounded data
-``|ζ - ζ°|`` stays below ``sup |ε°| |φ|/(σ m²)``, ``ε°`` the error of ``ζ°`` (bounded drift). A
-frozen band keeps its estimate bit for bit while its regressor power stays below the threshold
-(a constant input leaves every band k >= 1 without energy, ``H_k(1) = 0``).
+``|ζ - ζ°|`` stays below ``sup |ε°| |φ|/(σ m²)``, ``ε°`` the error of ``ζ°`` (bounded drift).
+
+The excitation monitor measures Definition 3.1 online: the amplitude of the input at ω_k over an
+exponential window (a demodulation, two first-order windows in cascade so that the input's mean
+and the slow reference do not leak into the bands at -40 dB/decade; band 0: the input's mean),
+in volts, against
+``excitation_min(k)``; and, with ``excitation_share(k) > 0``, the share of the input's power that
+band k holds. A regressor power would not do: the band filters pass other frequencies (``|H_1|``
+is 1.7 at the reference's 0.0628 rad/s, 25 at its own 1 rad/s), so a band's regressor carries
+energy it cannot identify from. The share is what band 0 needs: its regression
+``H'_0 y = c(0) H_0 u`` holds only where u is nearly constant (the model's FIR misses the plant's
+delay and lag), so while u swings (a transient, an oscillation) band 0 holds its estimate. A
+frozen band keeps its estimate bit for bit (a constant input leaves every band k >= 1 without
+energy, ``H_k(1) = 0``). The monitor starts as if u had been at its first value for ever.
 """
 
 from __future__ import annotations
@@ -195,7 +208,7 @@ class IdentifierState:
     y_win: tuple[float, ...]  # (y_t, ..., y_{t-N+1}): N outputs
     known: int  # how many of the newest samples are applied inputs (saturates at N + 1)
     updates: int = 0  # samples at which ζ was updated
-    power: tuple[float, ...] = ()  # P_t(k), the windowed regressor power (robust options only)
+    monitor: tuple[float, ...] = ()  # (P_t, z1_t(0..L), z2_t(0..L)) as (re, im) pairs; robust only
     anchor: tuple[tuple[float, ...], tuple[float, ...]] | None = None  # ζ° = (c°, d°); None: initial
     frozen: int = 0  # samples at which at least one band was frozen by the excitation monitor
 
@@ -208,7 +221,9 @@ class FrequencyIdentifier:
     Robust options (module docstring; all off by default): ``dead_zone`` (V, one or per band,
     on the normalized error), ``noise_std`` (V, the sensor noise the dead zone is sized from),
     ``leakage`` (σ >= 0, with γσ < 1), ``leak_to`` (``"initial"`` or ``"trusted"``),
-    ``excitation_window`` (samples, 0: no monitor) and ``excitation_min`` (V², one or per band).
+    ``excitation_window`` (samples, 0: no monitor), ``excitation_min`` (V, one or per band: the
+    least amplitude of u at ω_k) and ``excitation_share`` (0..1, one or per band: the least share
+    of u's power at ω_k).
     """
 
     ts: float
@@ -221,8 +236,11 @@ class FrequencyIdentifier:
     leak_to: str = "initial"
     excitation_window: int = 0
     excitation_min: float | Sequence[float] = 0.0
+    excitation_share: float | Sequence[float] = 0.0
+    normalization: float = 0.0
     thresholds: np.ndarray = field(init=False, repr=False, compare=False)
-    _pmin: np.ndarray = field(init=False, repr=False, compare=False)
+    _amin: np.ndarray = field(init=False, repr=False, compare=False)
+    _share: np.ndarray = field(init=False, repr=False, compare=False)
     filters: BandFilters = field(init=False, repr=False, compare=False)
     gammas: np.ndarray = field(init=False, repr=False, compare=False)
     _f0: np.ndarray = field(init=False, repr=False, compare=False)
@@ -255,7 +273,7 @@ class FrequencyIdentifier:
         self._check_robust(n_b)
 
     def _check_robust(self, n_b: int) -> None:
-        for name in ("dead_zone", "excitation_min"):
+        for name in ("dead_zone", "excitation_min", "excitation_share"):
             if isinstance(getattr(self, name), (list, np.ndarray)):
                 object.__setattr__(self, name, tuple(getattr(self, name)))
         dz = np.array(_per_band(self.dead_zone, "dead_zone", n_b))
@@ -268,23 +286,38 @@ class FrequencyIdentifier:
         if sigma is None or float(np.max(self.gammas)) * sigma >= 1.0:
             raise ValueError(f"leakage = {self.leakage!r}: must be one number >= 0 with gamma * "
                              f"leakage < 1 (the σ-modification must contract, not overshoot)")
+        w = self.excitation_window
+        kappa = self.normalization
+        if isinstance(kappa, bool) or not isinstance(kappa, (int, float)) or not (
+                math.isfinite(kappa) and kappa >= 0.0):
+            raise ValueError(f"normalization = {kappa!r}: must be a finite number >= 0")
+        if kappa > 0.0 and w == 0:
+            raise ValueError("normalization > 0 needs excitation_window > 0 (the window over which "
+                             "the input's power away from each band is measured)")
+        object.__setattr__(self, "normalization", float(kappa))
         if self.leak_to not in LEAK_TO:
             raise ValueError(f"leak_to = {self.leak_to!r}: must be one of {', '.join(LEAK_TO)}")
         w = self.excitation_window
         if isinstance(w, bool) or not isinstance(w, (int, np.integer)) or w < 0:
             raise ValueError(f"excitation_window = {w!r}: must be a whole number of samples >= 0 "
                              f"(0: no excitation monitor)")
-        pmin = np.array(_per_band(self.excitation_min, "excitation_min", n_b))
+        amin = np.array(_per_band(self.excitation_min, "excitation_min", n_b))
+        share = np.array(_per_band(self.excitation_share, "excitation_share", n_b))
+        if np.any(share > 1.0):
+            raise ValueError(f"excitation_share = {self.excitation_share!r}: a share of the input's "
+                             f"power, each in [0, 1]")
         norms = np.sqrt(np.sum(self._g ** 2, axis=1))  # ||H'_k||₂: white noise's gain through it
         object.__setattr__(self, "noise_std", float(noise))
         object.__setattr__(self, "leakage", float(sigma))
         object.__setattr__(self, "thresholds", dz + 3.0 * noise * norms)
-        object.__setattr__(self, "_pmin", pmin)
+        object.__setattr__(self, "_amin", amin)
+        object.__setattr__(self, "_share", share * np.where(np.arange(n_b) == 0, 1.0, 2.0))
 
     @property
     def robust(self) -> bool:
         """Whether any robust option is on (off: the plain update of eq. 3.21, bit for bit)."""
-        return bool(np.any(self.thresholds > 0.0) or self.leakage > 0.0 or self.excitation_window > 0)
+        return bool(np.any(self.thresholds > 0.0) or self.leakage > 0.0 or self.excitation_window > 0
+                    or self.normalization > 0.0)
 
     @property
     def n_bands(self) -> int:
@@ -317,9 +350,8 @@ class FrequencyIdentifier:
             c, d = self.coefficients(response)
         W = self.window
         cs, ds = tuple(float(v) for v in c), tuple(float(v) for v in d)
-        power = (0.0,) * n if self.excitation_window > 0 else ()
         return IdentifierState(cs, ds, (0.0,) * W, (0.0,) * (W - 1), W if at_rest else 0,
-                               power=power, anchor=(cs, ds) if self.robust else None)
+                               anchor=(cs, ds) if self.robust else None)
 
     def advance(self, state: IdentifierState, u: float, y: float,
                 u_known: bool = True) -> IdentifierState:
@@ -347,18 +379,12 @@ class FrequencyIdentifier:
                        known: int, p0: np.ndarray, p1: np.ndarray, c: np.ndarray, d: np.ndarray,
                        eps: np.ndarray) -> IdentifierState:
         """Eq. 3.21 with the dead zone, σ-modification and excitation monitor (module docstring)."""
-        pp = p0 * p0 + p1 * p1
-        m = np.sqrt(1.0 + pp)
+        monitor = self._monitor(state, uw[0])
+        excited = self._excited(monitor)
+        m = np.sqrt(1.0 + p0 * p0 + p1 * p1 + self.normalization * self.off_band(monitor))
         thr = self.thresholds
         inside = np.abs(eps) <= thr * m
         e_dz = np.where(inside, 0.0, eps - thr * m * np.sign(eps))
-        if self.excitation_window > 0:
-            lam = 1.0 - 1.0 / self.excitation_window
-            old = np.array(state.power) if len(state.power) == c.size else np.zeros(c.size)
-            power = lam * old + (1.0 - lam) * pp
-            excited = power >= self._pmin
-        else:
-            power, excited = np.zeros(0), np.ones(c.size, dtype=bool)
         c_a, d_a = (np.array(x) for x in (state.anchor or (state.c, state.d)))
         g = self.gammas
         nc = c + g * (e_dz * p0 / (m * m) - self.leakage * (c - c_a))
@@ -368,15 +394,63 @@ class FrequencyIdentifier:
             trust = inside & excited
             c_a, d_a = np.where(trust, c, c_a), np.where(trust, d, d_a)
         return IdentifierState(tuple(nc.tolist()), tuple(nd.tolist()), uw, yw, known,
-                               state.updates + 1, tuple(power.tolist()),
+                               state.updates + 1, monitor,
                                (tuple(c_a.tolist()), tuple(d_a.tolist())),
                                state.frozen + int(not bool(np.all(excited))))
 
+    def _monitor(self, state: IdentifierState, u: float) -> tuple[float, ...]:
+        """The excitation monitor's next ``(P, z1(0..L), z2(0..L))`` (re, im pairs): two
+        exponential windows in cascade on ``u e^{-jθ_k t}`` (module docstring); () when off."""
+        if self.excitation_window == 0:
+            return ()
+        n = self.n_bands
+        if len(state.monitor) != 1 + 4 * n:  # the first sample: as if u had been here for ever
+            z = np.where(np.arange(n) == 0, u, 0.0)
+            pairs = np.column_stack([z, np.zeros(n)]).ravel().tolist()
+            return (u * u, *pairs, *pairs)
+        lam = 1.0 - 1.0 / self.excitation_window
+        mon = np.array(state.monitor)
+        z1 = mon[1:1 + 2 * n:2] + 1j * mon[2:2 + 2 * n:2]
+        z2 = mon[1 + 2 * n::2] + 1j * mon[2 + 2 * n::2]
+        z1 = lam * z1 + (1.0 - lam) * u * np.exp(-1j * self.filters.theta * state.updates)
+        z2 = lam * z2 + (1.0 - lam) * z1
+        p = lam * mon[0] + (1.0 - lam) * u * u
+        out = [float(p)]
+        for z in (z1, z2):
+            out += np.column_stack([z.real, z.imag]).ravel().tolist()
+        return tuple(out)
+
+    def amplitudes(self, state: IdentifierState) -> np.ndarray:
+        """The monitor's amplitude of u at each ω_k (V; band 0: its mean); zeros without one."""
+        return self._amplitudes(state.monitor)
+
+    def _amplitudes(self, monitor: tuple[float, ...]) -> np.ndarray:
+        n = self.n_bands
+        if len(monitor) != 1 + 4 * n:
+            return np.zeros(n)
+        mon = np.array(monitor)
+        z2 = mon[1 + 2 * n::2] + 1j * mon[2 + 2 * n::2]
+        return np.abs(z2) * np.where(np.arange(n) == 0, 1.0, 2.0)
+
+    def _excited(self, monitor: tuple[float, ...]) -> np.ndarray:
+        n = self.n_bands
+        if len(monitor) != 1 + 4 * n:
+            return np.ones(n, dtype=bool)
+        a = self._amplitudes(monitor)
+        return (a >= self._amin) & (a * a >= self._share * monitor[0])
+
+    def off_band(self, monitor: tuple[float, ...]) -> np.ndarray:
+        """Per band: the power of u away from ω_k over the monitor's window, ``P - a(k)²`` (band
+        0) or ``P - a(k)²/2``: what the band's regression cannot explain (zeros without one)."""
+        n = self.n_bands
+        if len(monitor) != 1 + 4 * n:
+            return np.zeros(n)
+        a = self._amplitudes(monitor)
+        return np.maximum(monitor[0] - a * a * np.where(np.arange(n) == 0, 1.0, 0.5), 0.0)
+
     def excited(self, state: IdentifierState) -> np.ndarray:
         """Per band: whether the monitor lets it update (all True without a monitor)."""
-        if self.excitation_window == 0 or len(state.power) != self.n_bands:
-            return np.ones(self.n_bands, dtype=bool)
-        return np.array(state.power) >= self._pmin
+        return self._excited(state.monitor)
 
     def response(self, state: IdentifierState) -> tuple[np.ndarray, np.ndarray]:
         """``(A(k), B(k))`` by eq. 3.5."""
