@@ -44,7 +44,7 @@ Control* (the thesis's ref. [1]; estimator windup and its cures), per band k, wi
     ε_dz     = 0 if |ε/m| <= g, else ε - g m sign(ε)                 (continuous dead zone)
     z1_t(k)  = λ z1_{t-1}(k) + (1 - λ) u_t e^{-jθ_k t},  z2_t(k) = λ z2_{t-1}(k) + (1 - λ) z1_t(k)
     a_t(k)   = |z2_t(k)| (x2 for k >= 1)                             u's amplitude at ω_k
-    P_t      = λ P_{t-1} + (1 - λ) u_t²,   λ = 1 - 1/excitation_window       u's power
+    P_t      = u_t² through the same two windows,   λ = 1 - 1/excitation_window    u's power
     excited  = a_t(k) >= excitation_min(k)  and  a_t(k)² >= share(k) · P_t · (1 if k = 0 else 2)
     ζ_{t+1}  = ζ_t + γ (φ ε_dz / m² - σ (ζ_t - ζ°))   if excited, else ζ_t      (σ-modification)
 
@@ -208,7 +208,7 @@ class IdentifierState:
     y_win: tuple[float, ...]  # (y_t, ..., y_{t-N+1}): N outputs
     known: int  # how many of the newest samples are applied inputs (saturates at N + 1)
     updates: int = 0  # samples at which ζ was updated
-    monitor: tuple[float, ...] = ()  # (P_t, z1_t(0..L), z2_t(0..L)) as (re, im) pairs; robust only
+    monitor: tuple[float, ...] = ()  # (P1_t, P2_t, z1_t(0..L), z2_t(0..L)), (re, im) pairs; robust
     anchor: tuple[tuple[float, ...], tuple[float, ...]] | None = None  # ζ° = (c°, d°); None: initial
     frozen: int = 0  # samples at which at least one band was frozen by the excitation monitor
 
@@ -399,23 +399,24 @@ class FrequencyIdentifier:
                                state.frozen + int(not bool(np.all(excited))))
 
     def _monitor(self, state: IdentifierState, u: float) -> tuple[float, ...]:
-        """The excitation monitor's next ``(P, z1(0..L), z2(0..L))`` (re, im pairs): two
+        """The excitation monitor's next ``(P1, P2, z1(0..L), z2(0..L))`` (re, im pairs): two
         exponential windows in cascade on ``u e^{-jθ_k t}`` (module docstring); () when off."""
         if self.excitation_window == 0:
             return ()
         n = self.n_bands
-        if len(state.monitor) != 1 + 4 * n:  # the first sample: as if u had been here for ever
+        if len(state.monitor) != 2 + 4 * n:  # the first sample: as if u had been here for ever
             z = np.where(np.arange(n) == 0, u, 0.0)
             pairs = np.column_stack([z, np.zeros(n)]).ravel().tolist()
-            return (u * u, *pairs, *pairs)
+            return (u * u, u * u, *pairs, *pairs)
         lam = 1.0 - 1.0 / self.excitation_window
         mon = np.array(state.monitor)
-        z1 = mon[1:1 + 2 * n:2] + 1j * mon[2:2 + 2 * n:2]
-        z2 = mon[1 + 2 * n::2] + 1j * mon[2 + 2 * n::2]
+        z1 = mon[2:2 + 2 * n:2] + 1j * mon[3:3 + 2 * n:2]
+        z2 = mon[2 + 2 * n::2] + 1j * mon[3 + 2 * n::2]
         z1 = lam * z1 + (1.0 - lam) * u * np.exp(-1j * self.filters.theta * state.updates)
         z2 = lam * z2 + (1.0 - lam) * z1
-        p = lam * mon[0] + (1.0 - lam) * u * u
-        out = [float(p)]
+        p1 = lam * mon[0] + (1.0 - lam) * u * u
+        p2 = lam * mon[1] + (1.0 - lam) * p1  # the same two windows: P2 >= |z2(0)|² (Cauchy-Schwarz)
+        out = [float(p1), float(p2)]
         for z in (z1, z2):
             out += np.column_stack([z.real, z.imag]).ravel().tolist()
         return tuple(out)
@@ -426,27 +427,27 @@ class FrequencyIdentifier:
 
     def _amplitudes(self, monitor: tuple[float, ...]) -> np.ndarray:
         n = self.n_bands
-        if len(monitor) != 1 + 4 * n:
+        if len(monitor) != 2 + 4 * n:
             return np.zeros(n)
         mon = np.array(monitor)
-        z2 = mon[1 + 2 * n::2] + 1j * mon[2 + 2 * n::2]
+        z2 = mon[2 + 2 * n::2] + 1j * mon[3 + 2 * n::2]
         return np.abs(z2) * np.where(np.arange(n) == 0, 1.0, 2.0)
 
     def _excited(self, monitor: tuple[float, ...]) -> np.ndarray:
         n = self.n_bands
-        if len(monitor) != 1 + 4 * n:
+        if len(monitor) != 2 + 4 * n:
             return np.ones(n, dtype=bool)
         a = self._amplitudes(monitor)
-        return (a >= self._amin) & (a * a >= self._share * monitor[0])
+        return (a >= self._amin) & (a * a >= self._share * monitor[1])
 
     def off_band(self, monitor: tuple[float, ...]) -> np.ndarray:
         """Per band: the power of u away from ω_k over the monitor's window, ``P - a(k)²`` (band
         0) or ``P - a(k)²/2``: what the band's regression cannot explain (zeros without one)."""
         n = self.n_bands
-        if len(monitor) != 1 + 4 * n:
+        if len(monitor) != 2 + 4 * n:
             return np.zeros(n)
         a = self._amplitudes(monitor)
-        return np.maximum(monitor[0] - a * a * np.where(np.arange(n) == 0, 1.0, 0.5), 0.0)
+        return np.maximum(monitor[1] - a * a * np.where(np.arange(n) == 0, 1.0, 0.5), 0.0)
 
     def excited(self, state: IdentifierState) -> np.ndarray:
         """Per band: whether the monitor lets it update (all True without a monitor)."""
