@@ -79,7 +79,8 @@ def test_dead_zone_never_updates_on_noise_below_its_threshold() -> None:
 def test_dead_zone_sized_from_the_noise() -> None:
     ident = FrequencyIdentifier(TS, OMEGA, dead_zone=0.01, noise_std=0.02)
     norms = np.sqrt(np.sum(ident._g ** 2, axis=1))  # ||H'_k||₂ from the filters' taps
-    np.testing.assert_allclose(ident.thresholds, 0.01 + 3 * 0.02 * norms)
+    np.testing.assert_allclose(ident.noise_thresholds, 3 * 0.02 * norms)
+    np.testing.assert_allclose(ident.thresholds, 0.01)
 
 
 def test_leakage_without_data_decays_as_one_minus_gamma_sigma() -> None:

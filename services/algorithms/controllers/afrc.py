@@ -88,7 +88,8 @@ FIELDS: tuple[Field, ...] = (
 
 _LISTS = ("plant_num", "plant_den", "desired_num", "desired_den", "omega")
 _BOUNDS = ("A_min", "A_max", "B_min", "B_max")
-_ROBUST_LISTS = ("gamma", "dead_zone", "excitation_min", "excitation_share", "probe_amplitude")
+_ROBUST_LISTS = ("gamma", "dead_zone", "excitation_min", "excitation_share", "normalization",
+                 "m0", "probe_amplitude")
 OK, UNSTABLE, INFEASIBLE = 0, 1, 2  # verdicts of a redesign
 STABILITY_MODELS = ("nominal", "identified")
 
@@ -172,7 +173,8 @@ class AfrcController(ControllerBase):
     excitation_window: int = 0
     excitation_min: float | Sequence[float] = 0.0
     excitation_share: float | Sequence[float] = 0.0
-    normalization: float = 0.0
+    normalization: float | Sequence[float] = 0.0
+    m0: float | Sequence[float] = 1.0
     probe_amplitude: float | Sequence[float] = 0.0  # V, a sine at each omega[k], k >= 1, added to u
     algorithm: str = "afrc"
     identifier: FrequencyIdentifier = field(init=False, repr=False, compare=False)
@@ -210,7 +212,7 @@ class AfrcController(ControllerBase):
         ident = FrequencyIdentifier(self.ts, self.omega, self.gamma, self.mu, self.dead_zone,
                                     self.noise_std, self.leakage, self.leak_to,
                                     self.excitation_window, self.excitation_min,
-                                    self.excitation_share, self.normalization)
+                                    self.excitation_share, self.normalization, self.m0)
         n_b = ident.n_bands
         probe = _bound_list(self.probe_amplitude if isinstance(self.probe_amplitude, tuple)
                             else (self.probe_amplitude,) * (n_b - 1), "probe_amplitude", n_b - 1,

@@ -40,16 +40,18 @@ leakage, dead zone, projection, persistent excitation) and Åström and Wittenma
 Control* (the thesis's ref. [1]; estimator windup and its cures), per band k, with
 ``m_t(k)² = 1 + φ_t(k)ᵀ φ_t(k)`` and the normalized error ``ε_t(k)/m_t(k)``::
 
-    g(k)     = dead_zone(k) + 3 noise_std ||H'_k||₂                  the dead zone's threshold
-    ε_dz     = 0 if |ε/m| <= g, else ε - g m sign(ε)                 (continuous dead zone)
+    g(k)     = dead_zone(k) m + 3 noise_std ||H'_k||₂                the dead zone's threshold (V)
+    ε_dz     = 0 if |ε| <= g, else ε - g sign(ε)                     (continuous dead zone)
     z1_t(k)  = λ z1_{t-1}(k) + (1 - λ) u_t e^{-jθ_k t},  z2_t(k) = λ z2_{t-1}(k) + (1 - λ) z1_t(k)
     a_t(k)   = |z2_t(k)| (x2 for k >= 1)                             u's amplitude at ω_k
     P_t      = u_t² through the same two windows,   λ = 1 - 1/excitation_window    u's power
     excited  = a_t(k) >= excitation_min(k)  and  a_t(k)² >= share(k) · P_t · (1 if k = 0 else 2)
     ζ_{t+1}  = ζ_t + γ (φ ε_dz / m² - σ (ζ_t - ζ°))   if excited, else ζ_t      (σ-modification)
 
-``3 noise_std ||H'_k||₂`` is three standard deviations of white sensor noise through the target's
-filter, so on pure noise below it the estimate does not move; ``ζ°`` is the initial (nominal)
+``dead_zone`` acts on the normalized error ``|ε|/m`` (a modelling error that grows with the
+signals, Ioannou and Sun's relative dead zone); ``3 noise_std ||H'_k||₂`` is three standard
+deviations of white sensor noise through the target's filter, the part of ε the noise alone
+makes whatever the signals' size, so on pure noise below it the estimate does not move; ``ζ°`` is the initial (nominal)
 estimate (``leak_to = "initial"``) or the last trusted one (``"trusted"``: the estimate at the last
 sample whose normalized error was inside the dead zone, i.e. that the data did not contradict).
 With ``φ = 0`` the leakage alone makes ``ζ - ζ°`` decay as ``(1 - γσ)^t``; with any bounded data
@@ -221,6 +223,9 @@ class FrequencyIdentifier:
     Robust options (module docstring; all off by default): ``dead_zone`` (V, one or per band,
     on the normalized error), ``noise_std`` (V, the sensor noise the dead zone is sized from),
     ``leakage`` (σ >= 0, with γσ < 1), ``leak_to`` (``"initial"`` or ``"trusted"``),
+    ``normalization`` (κ >= 0, one or per band: ``m² = 1 + φᵀφ + κ P_off(k)``, P_off the power of u
+    away from ω_k over the monitor's window; needs the monitor), ``m0`` (> 0, one or per band,
+    the constant of ``m²``; eq. 3.21 has 1),
     ``excitation_window`` (samples, 0: no monitor), ``excitation_min`` (V, one or per band: the
     least amplitude of u at ω_k) and ``excitation_share`` (0..1, one or per band: the least share
     of u's power at ω_k).
@@ -237,9 +242,13 @@ class FrequencyIdentifier:
     excitation_window: int = 0
     excitation_min: float | Sequence[float] = 0.0
     excitation_share: float | Sequence[float] = 0.0
-    normalization: float = 0.0
-    thresholds: np.ndarray = field(init=False, repr=False, compare=False)
+    normalization: float | Sequence[float] = 0.0
+    m0: float | Sequence[float] = 1.0
+    thresholds: np.ndarray = field(init=False, repr=False, compare=False)  # g(k), on |ε|/m
+    noise_thresholds: np.ndarray = field(init=False, repr=False, compare=False)  # 3σ||H'_k||₂, on |ε|
     _amin: np.ndarray = field(init=False, repr=False, compare=False)
+    _kappa: np.ndarray = field(init=False, repr=False, compare=False)
+    _m0: np.ndarray = field(init=False, repr=False, compare=False)
     _share: np.ndarray = field(init=False, repr=False, compare=False)
     filters: BandFilters = field(init=False, repr=False, compare=False)
     gammas: np.ndarray = field(init=False, repr=False, compare=False)
@@ -287,14 +296,20 @@ class FrequencyIdentifier:
             raise ValueError(f"leakage = {self.leakage!r}: must be one number >= 0 with gamma * "
                              f"leakage < 1 (the σ-modification must contract, not overshoot)")
         w = self.excitation_window
-        kappa = self.normalization
-        if isinstance(kappa, bool) or not isinstance(kappa, (int, float)) or not (
-                math.isfinite(kappa) and kappa >= 0.0):
-            raise ValueError(f"normalization = {kappa!r}: must be a finite number >= 0")
-        if kappa > 0.0 and w == 0:
+        if isinstance(self.normalization, (list, np.ndarray)):
+            object.__setattr__(self, "normalization", tuple(self.normalization))
+        kappa = np.array(_per_band(self.normalization, "normalization", n_b))
+        if np.any(kappa > 0.0) and w == 0:
             raise ValueError("normalization > 0 needs excitation_window > 0 (the window over which "
                              "the input's power away from each band is measured)")
-        object.__setattr__(self, "normalization", float(kappa))
+        object.__setattr__(self, "_kappa", kappa)
+        if isinstance(self.m0, (list, np.ndarray)):
+            object.__setattr__(self, "m0", tuple(self.m0))
+        m0 = np.array(_per_band(self.m0, "m0", n_b))
+        if not np.all(m0 > 0.0):
+            raise ValueError(f"m0 = {self.m0!r}: the normalization's constant must be > 0 (eq. "
+                             f"3.21 has 1: m² = m0 + φᵀφ)")
+        object.__setattr__(self, "_m0", m0)
         if self.leak_to not in LEAK_TO:
             raise ValueError(f"leak_to = {self.leak_to!r}: must be one of {', '.join(LEAK_TO)}")
         w = self.excitation_window
@@ -309,15 +324,16 @@ class FrequencyIdentifier:
         norms = np.sqrt(np.sum(self._g ** 2, axis=1))  # ||H'_k||₂: white noise's gain through it
         object.__setattr__(self, "noise_std", float(noise))
         object.__setattr__(self, "leakage", float(sigma))
-        object.__setattr__(self, "thresholds", dz + 3.0 * noise * norms)
+        object.__setattr__(self, "thresholds", dz)
+        object.__setattr__(self, "noise_thresholds", 3.0 * noise * norms)
         object.__setattr__(self, "_amin", amin)
         object.__setattr__(self, "_share", share * np.where(np.arange(n_b) == 0, 1.0, 2.0))
 
     @property
     def robust(self) -> bool:
         """Whether any robust option is on (off: the plain update of eq. 3.21, bit for bit)."""
-        return bool(np.any(self.thresholds > 0.0) or self.leakage > 0.0 or self.excitation_window > 0
-                    or self.normalization > 0.0)
+        return bool(np.any(self.thresholds > 0.0) or self.noise_std > 0.0 or self.leakage > 0.0 or self.excitation_window > 0
+                    or bool(np.any(self._kappa > 0.0)) or bool(np.any(self._m0 != 1.0)))
 
     @property
     def n_bands(self) -> int:
@@ -381,10 +397,10 @@ class FrequencyIdentifier:
         """Eq. 3.21 with the dead zone, σ-modification and excitation monitor (module docstring)."""
         monitor = self._monitor(state, uw[0])
         excited = self._excited(monitor)
-        m = np.sqrt(1.0 + p0 * p0 + p1 * p1 + self.normalization * self.off_band(monitor))
-        thr = self.thresholds
-        inside = np.abs(eps) <= thr * m
-        e_dz = np.where(inside, 0.0, eps - thr * m * np.sign(eps))
+        m = np.sqrt(self._m0 + p0 * p0 + p1 * p1 + self._kappa * self.off_band(monitor))
+        thr = self.thresholds * m + self.noise_thresholds  # in volts of ε
+        inside = np.abs(eps) <= thr
+        e_dz = np.where(inside, 0.0, eps - thr * np.sign(eps))
         c_a, d_a = (np.array(x) for x in (state.anchor or (state.c, state.d)))
         g = self.gammas
         nc = c + g * (e_dz * p0 / (m * m) - self.leakage * (c - c_a))
