@@ -58,11 +58,12 @@ RECOVERY_BAND = 0.10  # |y - G_d r| within 10 % of G_d r
 LAST = 20.0  # s, the end of a segment whose largest relative error is reported
 
 
-def segment_recovery(res: SimResult) -> list[tuple[float | None, float]]:
+def segment_recovery(res: SimResult, y: np.ndarray | None = None) -> list[tuple[float | None, float]]:
     """Per throttle segment: the time from its start to the first sample from which
     ``|y - G_d r| <= 10 % |G_d r|`` holds to the segment's end (None: not by its end), and the
-    largest ``|y - G_d r|/|G_d r|`` over its last 20 s."""
-    t, y, ym = res.t, res.y, res.outputs["ym"]
+    largest ``|y - G_d r|/|G_d r|`` over its last 20 s. ``y``: another output (the noise-free one)."""
+    t, ym = res.t, res.outputs["ym"]
+    y = res.y if y is None else y
     out: list[tuple[float | None, float]] = []
     for a, b in SEGMENTS:
         m = (t >= a) & (t < b)
@@ -77,6 +78,64 @@ def segment_recovery(res: SimResult) -> list[tuple[float | None, float]]:
         last = tt >= b - LAST
         out.append((settle, float(np.max(err[last] / ref[last]))))
     return out
+
+
+# ---- the robust identifier, noise, probing (thesis ch. V; docs/afrc.md) ----
+
+# the plain identifier on a robust file: the monitor and the dynamic normalization off
+ROBUST_OFF = {"controller.params.excitation_window": 0, "controller.params.normalization": 0.0}
+PROBE_OFF = {"controller.params.probe_amplitude": 0.0}
+CYCLE_S = 30.0  # s: the end of a segment over which A(0)'s swing is measured
+
+
+def true_output(res: SimResult, plant_params: dict[str, Any]) -> np.ndarray:
+    """The PT326 model's noise-free output per tick: its sensor curve at the truth's temperature."""
+    from services.algorithms.plants.pt326 import Pt326Plant, sensor_volts
+
+    p = Pt326Plant(ts=0.25, **{k: v for k, v in plant_params.items() if k != "ts"})
+    return np.array([sensor_volts(th, p.sensor_B, p.sensor_zero, p.sensor_full)
+                     for th in res.truth["temperature"]])
+
+
+def segment_ends(res: SimResult) -> list[int]:
+    """The index of each throttle segment's last sample."""
+    return [int(np.flatnonzero(res.t < b)[-1]) for _, b in SEGMENTS]
+
+
+def secant_gap(res: SimResult, y: np.ndarray | None = None) -> list[tuple[float, float]]:
+    """Per segment end: ``A(0)`` (clamped, as designed with) and the plant's secant ``y/u_eq``."""
+    y = res.y if y is None else y
+    u_eq = res.truth["u_eq"]
+    return [(float(res.outputs["A0"][j]), float(y[j] / u_eq[j])) for j in segment_ends(res)]
+
+
+def a0_swing(res: SimResult) -> list[float]:
+    """Per segment: max - min of ``A(0)`` over its last 30 s, relative to its mean there (a limit
+    cycle swings it by tens of percent, a settled loop by a few)."""
+    out = []
+    for _, b in SEGMENTS:
+        m = (res.t >= b - CYCLE_S) & (res.t < b)
+        x = res.outputs["A0"][m]
+        out.append(float((x.max() - x.min()) / abs(x.mean())))
+    return out
+
+
+def band_errors(res: SimResult, omega: list[float], ts: float) -> list[np.ndarray]:
+    """Per segment end: ``|Â(k) + jB̂(k) - G(k)|/|G(k)|`` for every band, ``G`` the plant's own
+    (plant_values: the secant for band 0, the small-signal FOPDT at ω_k for k >= 1)."""
+    truth = plant_values(res, omega, ts)
+    o = res.outputs
+    out = []
+    for j in segment_ends(res):
+        est = np.array([o[f"Af{k}"][j] + 1j * o[f"Bf{k}"][j] for k in range(len(omega))])
+        out.append(np.abs(est - truth[j]) / np.abs(truth[j]))
+    return out
+
+
+def tracking_rms(res: SimResult, after: float = 0.0) -> float:
+    """RMS of ``y - G_d r`` from ``after`` seconds on."""
+    e = (res.y - res.outputs["ym"])[res.t >= after]
+    return float(np.sqrt(np.mean(e * e)))
 
 
 def _recovery_cell(settle: float | None, worst: float) -> str:

@@ -894,6 +894,184 @@ def _afrc_entries() -> tuple[list[Reproduction], list[Section]]:
     return entries, skipped
 
 
+# ------------------------------------------------------------------------------------ ch. V: future work
+
+CH5_ROBUST = ("[Future work:] find an identification structure more robust to noise and to changes of "
+              "the reference, so that the parameters need not be re-tuned for disturbances that do not "
+              "affect the process dynamics.")
+CH5_TRACKING = ("[Future work:] extend the precompensator so that it identifies more terms and solves "
+                "tracking problems, not only regulation.")
+_OFF = tuple(__import__("services.offline.afrc_report", fromlist=["ROBUST_OFF"]).ROBUST_OFF.items())
+ROBUST_RANGE, ROBUST_THROTTLE = Run("afrc_pt326_range_robust.toml"), Run("afrc_pt326_throttle_robust.toml")
+PLAIN_RANGE, PLAIN_THROTTLE = Run("afrc_pt326_range.toml"), Run("afrc_pt326_throttle.toml")
+FIXED_RANGE = Run("pt326_range_fixed.toml")
+TRACKING, TRACKING_STATIC = Run("tracking_thermal.toml"), Run(
+    "tracking_thermal.toml", (("precomp.arith", "float64"),), "the static precompensator")
+
+
+def _noisy(file: str) -> tuple[Run, Run]:
+    return Run(file), Run(file, _OFF, "the plain identifier")
+
+
+def _settle_rows(label: str, res: SimResult, y: np.ndarray | None = None) -> list[tuple[str, str, str]]:
+    from services.offline import afrc_report as ar
+
+    cells = [ar._recovery_cell(*c) for c in ar.segment_recovery(res, y)]
+    return [(f"{label}: time to stay within 10 % of G_d r; worst over the last 20 s, per segment",
+             " | ".join(cells), "within 30 s")]
+
+
+def _robust(run: Run, plain: Run, fixed: Run | None) -> Callable[[Runs, Reproduction], Outcome]:
+    """The issue's targets on a robust run: every segment within 10 % of G_d r after at most 30 s,
+    A(0) settled (no limit cycle), IAE below the fixed design's (range) / the plain one's (throttle)."""
+    def evaluate(ctx: Runs, rep: Reproduction) -> Outcome:
+        from services.offline import afrc_report as ar
+
+        res, pl = ctx.sim(run), ctx.sim(plain)
+        iae_r, iae_p = sum(ar.segment_iae(res)), sum(ar.segment_iae(pl))
+        base = sum(ar.segment_iae(ctx.sim(fixed))) if fixed is not None else iae_p
+        settle = [c[0] for c in ar.segment_recovery(res)]
+        swing = ar.a0_swing(res)
+        ok_settle = all(x is not None and x <= 30.0 for x in settle)
+        ok_cycle = max(swing) < 0.1
+        ok_iae = iae_r < base if fixed is not None else iae_r <= iae_p
+        rows = [*_settle_rows("robust", res), *_settle_rows("plain (as the thesis)", pl),
+                ("IAE of y - G_d r, robust / plain [V·s]", f"{iae_r:.1f} / {iae_p:.1f}",
+                 f"below {base:.1f} ({'fixed design' if fixed is not None else 'plain'})"),
+                ("A(0) swing over each segment's last 30 s, robust",
+                 " | ".join(f"{100 * x:.1f} %" for x in swing),
+                 "no limit cycle (< 10 %)"),
+                ("A(0) / secant y/u at each segment's end, robust", " | ".join(
+                    f"{a:.3f} / {b:.3f}" for a, b in ar.secant_gap(res)), "")]
+        met = sum((ok_settle, ok_cycle, ok_iae))
+        verdict = REPRODUCED if met == 3 else PARTLY if met else NOT_REPRODUCED
+        return Outcome(rows, f"robust IAE {iae_r:.1f} (plain {iae_p:.1f}, baseline {base:.1f}); settled "
+                       + ", ".join("never" if x is None else f"{x:.2f} s" for x in settle), verdict,
+                       f"with the thesis's γ = 0.1: settle within 30 s {'met' if ok_settle else 'not met'}, "
+                       f"no limit cycle {'met' if ok_cycle else 'not met'}, "
+                       f"IAE {'met' if ok_iae else 'not met'}.",
+                       plot=loop_plot(ctx.arrays(run)), numbers={"iae": iae_r, "plain_iae": iae_p,
+                                                                  "settle": settle, "swing": swing})
+    return evaluate
+
+
+def _noise(run: Run, plain: Run) -> Callable[[Runs, Reproduction], Outcome]:
+    """Noisy run: the noise-free output within 10 % of G_d r after at most 30 s in every segment and
+    A(0) within 10 % of the plant's secant at every segment's end; the plain identifier beside it."""
+    def evaluate(ctx: Runs, rep: Reproduction) -> Outcome:
+        from services.offline import afrc_report as ar
+
+        res, pl = ctx.sim(run), ctx.sim(plain)
+        params = ctx.exp(run).plant_params
+        yt, ytp = ar.true_output(res, params), ar.true_output(pl, params)
+        settle = [c[0] for c in ar.segment_recovery(res, yt)]
+        gap = ar.secant_gap(res, yt)
+        rel = [abs(a - b) / b for a, b in gap]
+        ok_settle = all(x is not None and x <= 30.0 for x in settle)
+        ok_gain = max(rel) <= 0.10
+        rows = [*_settle_rows("robust, noise-free output", res, yt),
+                *_settle_rows("robust, measured output", res),
+                *_settle_rows("plain, noise-free output", pl, ytp),
+                ("A(0) / secant at each segment's end, robust", " | ".join(
+                    f"{a:.3f} / {b:.3f} ({100 * r:.1f} %)" for (a, b), r in zip(gap, rel, strict=True)),
+                 "within 10 %"),
+                ("IAE, robust / plain [V·s]",
+                 f"{sum(ar.segment_iae(res)):.1f} / {sum(ar.segment_iae(pl)):.1f}", "")]
+        met = ok_settle + ok_gain
+        return Outcome(rows, f"A(0) off the secant by at most {100 * max(rel):.1f} %; settled "
+                       + ", ".join("never" if x is None else f"{x:.2f} s" for x in settle),
+                       REPRODUCED if met == 2 else PARTLY if met else NOT_REPRODUCED,
+                       f"sensor noise σ = {params.get('noise_std', 0):g} V: 10 % band after 30 s "
+                       f"{'met' if ok_settle else 'not met'}, "
+                       f"A(0) within 10 % {'met' if ok_gain else 'not met'}.",
+                       plot=loop_plot(ctx.arrays(run)), numbers={"settle": settle, "gap": gap})
+    return evaluate
+
+
+def _probing(run: Run) -> Callable[[Runs, Reproduction], Outcome]:
+    """Probing on: bands 1-3 within 15 % of the plant's small-signal response at each segment's end,
+    at a cost (RMS of y - G_d r with minus without, over the run) below 2 % of RMS(G_d r)."""
+    def evaluate(ctx: Runs, rep: Reproduction) -> Outcome:
+        from services.offline import afrc_report as ar
+
+        off = replace(run, overrides=run.overrides + tuple(ar.PROBE_OFF.items()), note="no probe")
+        res, no = ctx.sim(run), ctx.sim(off)
+        exp = ctx.exp(run)
+        omega = list(exp.controller.params["omega"])
+        err, err_no = ar.band_errors(res, omega, exp.ts), ar.band_errors(no, omega, exp.ts)
+        worst = max(float(np.max(e[1:])) for e in err)
+        ym_rms = float(np.sqrt(np.mean(res.outputs["ym"] ** 2)))
+        cost = (ar.tracking_rms(res) - ar.tracking_rms(no)) / ym_rms
+        rows = [(f"segment {i + 1} end: |estimate - plant|/|plant|, bands 1-3, with / without probe",
+                 " ".join(f"{100 * x:.1f}" for x in e[1:]) + " % / "
+                 + " ".join(f"{100 * x:.1f}" for x in f[1:])
+                 + " %", "within 15 %") for i, (e, f) in enumerate(zip(err, err_no, strict=True))]
+        rows.append(("cost: RMS(y - G_d r) with minus without, over RMS(G_d r)", f"{100 * cost:.2f} %",
+                     "below 2 %"))
+        ok = (worst <= 0.15) + (cost < 0.02)
+        return Outcome(rows, f"bands 1-3 within {100 * worst:.1f} % at the segment ends; "
+                       f"cost {100 * cost:.2f} %",
+                       REPRODUCED if ok == 2 else PARTLY if ok else NOT_REPRODUCED,
+                       f"identification within 15 % {'met' if worst <= 0.15 else 'not met'} (worst "
+                       f"{100 * worst:.1f} %), cost below 2 % {'met' if cost < 0.02 else 'not met'}.",
+                       plot=loop_plot(ctx.arrays(run)), numbers={"worst": worst, "cost": cost})
+    return evaluate
+
+
+def _tracking(ctx: Runs, rep: Reproduction) -> Outcome:
+    """RMS of r - y with the tracking precompensator at most a third of the static one's."""
+    tr, st = ctx.sim(TRACKING), ctx.sim(TRACKING_STATIC)
+
+    def rms(res: SimResult, after: float = 0.0) -> float:
+        e = (res.r - res.y)[res.t >= after]
+        return float(np.sqrt(np.mean(e * e)))
+
+    ratio, late = rms(tr) / rms(st), rms(tr, 20.0) / rms(st, 20.0)
+    rows = [("RMS of r - y, whole run: tracking / static [V]", f"{rms(tr):.4f} / {rms(st):.4f}",
+             "ratio at most 1/3"), ("ratio, whole run / after 20 s", f"{ratio:.3f} / {late:.3f}", "≤ 0.333"),
+            ("â at the end of each throttle segment", " | ".join(
+                f"{tr.outputs['precomp.ahat'][j]:.3f}" for j in (159, 319, 479)), "")]
+    a = ctx.arrays(TRACKING)
+    return Outcome(rows, f"RMS(r - y) tracking / static = {ratio:.3f} (after 20 s {late:.3f})",
+                   REPRODUCED if ratio <= 1 / 3 else PARTLY if ratio < 1.0 else NOT_REPRODUCED,
+                   "the target (at most a third) is " + ("met." if ratio <= 1 / 3 else "not met: the static "
+                   "precompensator already follows this slow reference (its look-ahead m covers the dead "
+                   "time); the error left is b̂'s re-adaptation after each throttle step, which the pole "
+                   "does not shorten (docs/precomp.md)."), plot=_thermal_plot(a, "tracking"),
+                   numbers={"ratio": ratio, "ratio_after_20s": late})
+
+
+def _ch5_entries() -> list[Reproduction]:
+    def rep(name: str, fig: str, title: str, claim: str, measure: str, runs: tuple[Run, ...],
+            ev: Callable[[Runs, Reproduction], Outcome]) -> Reproduction:
+        return Reproduction(name, THESIS, fig, title, claim, "chapter V", measure, runs, ev)
+
+    out = [rep("thesis-ch5-robust-range", "ch. V, Ilustr. 15-19", "robust identifier, range run",
+               CH5_ROBUST + " " + ILUSTR_15, "afrc_report: settle time, A(0) swing, IAE against the fixed "
+               "design", (ROBUST_RANGE, PLAIN_RANGE, FIXED_RANGE),
+               _robust(ROBUST_RANGE, PLAIN_RANGE, FIXED_RANGE)),
+           rep("thesis-ch5-robust-throttle", "ch. V, Ilustr. 10-14", "robust identifier, throttle run",
+               CH5_ROBUST + " " + ILUSTR_10, "as the range entry, IAE against the plain identifier's",
+               (ROBUST_THROTTLE, PLAIN_THROTTLE), _robust(ROBUST_THROTTLE, PLAIN_THROTTLE, None))]
+    for tag in ("02", "05"):
+        for what in ("range", "throttle"):
+            r, pl = _noisy(f"robust_noise{tag}_{what}.toml")
+            out.append(rep(f"thesis-ch5-noise{tag}-{what}", "ch. V",
+                           f"σ = 0.{tag} V sensor noise, {what} run",
+                           CH5_ROBUST, "settle time on the noise-free output; A(0) against the secant",
+                           (r, pl), _noise(r, pl)))
+    for what in ("range", "throttle"):
+        r = Run(f"probing_{what}.toml")
+        out.append(rep(f"thesis-ch5-probing-{what}", "ch. V, Definition 3.1",
+                       f"probing excitation, {what} run", CH5_ROBUST,
+                       "bands 1-3 against the small-signal FOPDT at ω_k; cost in RMS of y - G_d r",
+                       (r,), _probing(r)))
+    out.append(rep("thesis-ch5-tracking", "ch. V", "tracking precompensator", CH5_TRACKING,
+                   "RMS of r - y, tracking against the static precompensator on the same run",
+                   (TRACKING, TRACKING_STATIC), _tracking))
+    return out
+
+
 # ------------------------------------------------------------------------------------ the list
 
 def _p(text: str) -> str:
@@ -1047,6 +1225,7 @@ def registry() -> tuple[list[Reproduction], list[Section]]:
     thesis += afrc
     thesis += [Reproduction(name, THESIS, fig, title, claim, source, measure, runs, ev)
                for name, fig, title, claim, source, measure, runs, ev in _THESIS_4]
+    thesis += _ch5_entries()
     return paper + thesis, skipped
 
 

@@ -36,39 +36,43 @@ the regressor window of ``N + 1`` inputs holds only applied ones again.
 
 Robust options (thesis ch. V, first item; all off by default, and off the update above is the
 same bits). Following Ioannou and Sun, *Robust Adaptive Control*, ch. 8 (robust adaptive laws:
-leakage, dead zone, projection, persistent excitation) and Åström and Wittenmark, *Adaptive
-Control* (the thesis's ref. [1]; estimator windup and its cures), per band k, with
-``m_t(k)² = 1 + φ_t(k)ᵀ φ_t(k)`` and the normalized error ``ε_t(k)/m_t(k)``::
+dynamic normalization, leakage, dead zone, persistent excitation) and Åström and Wittenmark,
+*Adaptive Control* (the thesis's ref. [1]: estimator windup under poor excitation), per band k::
 
-    g(k)     = dead_zone(k) m + 3 noise_std ||H'_k||₂                the dead zone's threshold (V)
-    ε_dz     = 0 if |ε| <= g, else ε - g sign(ε)                     (continuous dead zone)
+    m_t(k)²  = m0(k) + φ_t(k)ᵀ φ_t(k) + κ(k) P_off,t(k)                 (dynamic normalization)
+    g_t(k)   = dead_zone(k) m_t(k) + 3 noise_std ||H'_k||₂              (the dead zone, in V of ε)
+    ε_dz     = 0 if |ε| <= g, else ε - g sign(ε)                        (continuous dead zone)
+    ζ_{t+1}  = ζ_t + γ (φ ε_dz / m² - σ (ζ_t - ζ°))   if band k is excited, else ζ_t
+
+with the excitation monitor (Definition 3.1 measured online), λ = 1 - 1/excitation_window::
+
     z1_t(k)  = λ z1_{t-1}(k) + (1 - λ) u_t e^{-jθ_k t},  z2_t(k) = λ z2_{t-1}(k) + (1 - λ) z1_t(k)
-    a_t(k)   = |z2_t(k)| (x2 for k >= 1)                             u's amplitude at ω_k
-    P_t      = u_t² through the same two windows,   λ = 1 - 1/excitation_window    u's power
-    excited  = a_t(k) >= excitation_min(k)  and  a_t(k)² >= share(k) · P_t · (1 if k = 0 else 2)
-    ζ_{t+1}  = ζ_t + γ (φ ε_dz / m² - σ (ζ_t - ζ°))   if excited, else ζ_t      (σ-modification)
+    a_t(k)   = |z2_t(k)| (times 2 for k >= 1)            u's amplitude at ω_k (band 0: its mean)
+    P_t      = u_t² through the same two windows         u's power
+    P_off(k) = P_t - a_t(k)² (band 0) or P_t - a_t(k)²/2  u's power away from ω_k
+    excited  = a_t(k) >= excitation_min(k)  and  a_t(k)² >= share(k) P_t (x2 for k >= 1)
 
-``dead_zone`` acts on the normalized error ``|ε|/m`` (a modelling error that grows with the
-signals, Ioannou and Sun's relative dead zone); ``3 noise_std ||H'_k||₂`` is three standard
-deviations of white sensor noise through the target's filter, the part of ε the noise alone
-makes whatever the signals' size, so on pure noise below it the estimate does not move; ``ζ°`` is the initial (nominal)
-estimate (``leak_to = "initial"``) or the last trusted one (``"trusted"``: the estimate at the last
-sample whose normalized error was inside the dead zone, i.e. that the data did not contradict).
-With ``φ = 0`` the leakage alone makes ``ζ - ζ°`` decay as ``(1 - γσ)^t``; with any bounded data
-``|ζ - ζ°|`` stays below ``sup |ε°| |φ|/(σ m²)``, ``ε°`` the error of ``ζ°`` (bounded drift).
+``m0 = 1``, ``κ = 0`` is eq. 3.21's normalization. ``κ P_off`` is the normalizing signal Ioannou
+and Sun add against unmodelled dynamics: band k's regression ``H'_k y = (c + d q^-1) H_k u`` holds
+for the plant only at ω_k, and the N-tap model misses the PT326's delay and lag, so whatever u
+does away from ω_k (a transient, an oscillation of the loop) is error the estimate must not chase;
+normalizing by that power slows the update exactly then and leaves it at γ while u sits at the
+band. ``dead_zone`` acts on the normalized error (a relative dead zone for errors that grow with
+the signals); ``3 noise_std ||H'_k||₂`` is three standard deviations of white sensor noise through
+the target's filter, the part of ε the noise alone makes whatever the signals' size, so on pure
+noise below it the estimate does not move. ``ζ°`` is the initial (nominal) estimate (``leak_to =
+"initial"``) or the last trusted one (``"trusted"``: the estimate at the last sample whose error was
+inside the dead zone, i.e. that the data did not contradict). With ``φ = 0`` the leakage alone
+makes ``ζ - ζ°`` decay as ``(1 - γσ)^t``; with bounded data ``|ζ - ζ°|`` stays below
+``sup |ε°| |φ| / (σ m²)``, ``ε°`` the error of ``ζ°`` (bounded drift; both tested).
 
-The excitation monitor measures Definition 3.1 online: the amplitude of the input at ω_k over an
-exponential window (a demodulation, two first-order windows in cascade so that the input's mean
-and the slow reference do not leak into the bands at -40 dB/decade; band 0: the input's mean),
-in volts, against
-``excitation_min(k)``; and, with ``excitation_share(k) > 0``, the share of the input's power that
-band k holds. A regressor power would not do: the band filters pass other frequencies (``|H_1|``
-is 1.7 at the reference's 0.0628 rad/s, 25 at its own 1 rad/s), so a band's regressor carries
-energy it cannot identify from. The share is what band 0 needs: its regression
-``H'_0 y = c(0) H_0 u`` holds only where u is nearly constant (the model's FIR misses the plant's
-delay and lag), so while u swings (a transient, an oscillation) band 0 holds its estimate. A
-frozen band keeps its estimate bit for bit (a constant input leaves every band k >= 1 without
-energy, ``H_k(1) = 0``). The monitor starts as if u had been at its first value for ever.
+The monitor measures the input's amplitude at ω_k (a demodulation over two first-order windows in
+cascade, so that the input's mean and the slow reference leak into the bands at -40 dB/decade,
+not -20), in volts. A regressor power would not do: the band filters pass other frequencies
+(``|H_1|`` is 1.7 at the reference's 0.0628 rad/s, 25 at its own 1 rad/s), so a band's regressor
+carries energy the band cannot identify from. A frozen band keeps its estimate bit for bit (a
+constant input leaves every band k >= 1 without energy, ``H_k(1) = 0``). The monitor starts as if
+u had been at its first value for ever.
 """
 
 from __future__ import annotations
@@ -332,7 +336,8 @@ class FrequencyIdentifier:
     @property
     def robust(self) -> bool:
         """Whether any robust option is on (off: the plain update of eq. 3.21, bit for bit)."""
-        return bool(np.any(self.thresholds > 0.0) or self.noise_std > 0.0 or self.leakage > 0.0 or self.excitation_window > 0
+        return bool(np.any(self.thresholds > 0.0) or self.noise_std > 0.0 or self.leakage > 0.0
+                    or self.excitation_window > 0
                     or bool(np.any(self._kappa > 0.0)) or bool(np.any(self._m0 != 1.0)))
 
     @property
