@@ -174,8 +174,8 @@ def test_probe_adds_the_sines_and_nothing_when_off() -> None:
         s1, o1 = plain.step(s1, 1.0, 0.2)
         s2, o2 = probed.step(s2, 1.0, 0.2)
         expect = sum(a * math.sin(w * TS * k) for a, w in zip([0.1, 0.2, 0.3], OMEGA[1:], strict=True))
-        assert o1["probe"] == 0.0
-        assert o2["probe"] == pytest.approx(expect, abs=1e-12)
+        assert plain.probe(k) == 0.0
+        assert probed.probe(k) == pytest.approx(expect, abs=1e-12)
         if k < 7:  # before the first update (the windows fill) both design the same controller
             assert o2["u"] == pytest.approx(o1["u"] + expect, abs=1e-12)
 

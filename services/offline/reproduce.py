@@ -1044,7 +1044,9 @@ def _tracking(ctx: Runs, rep: Reproduction) -> Outcome:
 def _ch5_entries() -> list[Reproduction]:
     def rep(name: str, fig: str, title: str, claim: str, measure: str, runs: tuple[Run, ...],
             ev: Callable[[Runs, Reproduction], Outcome]) -> Reproduction:
-        return Reproduction(name, THESIS, fig, title, claim, "chapter V", measure, runs, ev)
+        source = "chapter V (future work), on the run of section " + (
+            "4.6" if "tracking" in name else "3.4.3")
+        return Reproduction(name, THESIS, fig, title, claim, source, measure, runs, ev)
 
     out = [rep("thesis-ch5-robust-range", "ch. V, Ilustr. 15-19", "robust identifier, range run",
                CH5_ROBUST + " " + ILUSTR_15, "afrc_report: settle time, A(0) swing, IAE against the fixed "

@@ -81,10 +81,7 @@ FIELDS: tuple[Field, ...] = (
     Field("Af{k}", "num", "Re at omega[k], the identifier's own (eq. 3.30)"),
     Field("Bf{k}", "num", "Im at omega[k], the identifier's own (eq. 3.30)"),
     Field("c{k}", "num", "the identifier's cosine coefficient ζ at omega[k]"),
-    Field("d{k}", "num", "the identifier's sine coefficient ζ at omega[k]"),
-    Field("excited{k}", "num", "1.0 while the excitation monitor lets band k update (robust)"),
-    Field("probe", "num", "V, the probing sines added to u this step (0 when off)"),
-    Field("frozen_count", "num", "steps at which the excitation monitor froze a band, so far"))
+    Field("d{k}", "num", "the identifier's sine coefficient ζ at omega[k]"))
 
 _LISTS = ("plant_num", "plant_den", "desired_num", "desired_den", "omega")
 _BOUNDS = ("A_min", "A_max", "B_min", "B_max")
@@ -403,8 +400,7 @@ class AfrcController(ControllerBase):
                     u_own=u_own, sat_count=s.sat_count + int(sat), r_past=r_past, ym_past=ym_past,
                     tick=state.tick + 1)
         out: dict[str, float] = {
-            "u": u, "e": e, "ym": ym, "u_own": u_own, "offset": offset, "probe": probe,
-            "frozen_count": float(ident.frozen), "saturated": float(sat),
+            "u": u, "e": e, "ym": ym, "u_own": u_own, "offset": offset, "saturated": float(sat),
             "sat_count": float(s.sat_count), "dc_gain": float(sum(s.taps)), "pole_radius": s.radius,
             "clamped": float(clamped), "clamp_hits": float(s.clamp_hits),
             "unstable_count": float(s.unstable_count), "infeasible_count": float(s.infeasible_count),
@@ -412,11 +408,9 @@ class AfrcController(ControllerBase):
         n_b, ab = self.n_bands, s.tried
         for k in range(n_b):  # the clamped estimates the design used (eq. 3.30)
             out[f"A{k}"], out[f"B{k}"] = ab[k], ab[n_b + k] + 0.0
-        excited = self.identifier.excited(ident)
         for k in range(n_b):  # the identifier's own: A_f(k), B_f(k) of eq. 3.30 and ζ(k)
             out[f"Af{k}"], out[f"Bf{k}"] = float(raw[k]), float(raw[n_b + k]) + 0.0
             out[f"c{k}"], out[f"d{k}"] = ident.c[k], ident.d[k] + 0.0
-            out[f"excited{k}"] = float(excited[k])
         return s, out
 
     def probe(self, tick: int) -> float:
