@@ -86,6 +86,7 @@ def segment_recovery(res: SimResult, y: np.ndarray | None = None) -> list[tuple[
 ROBUST_OFF = {"controller.params.excitation_window": 0, "controller.params.normalization": 0.0}
 PROBE_OFF = {"controller.params.probe_amplitude": 0.0}
 CYCLE_S = 30.0  # s: the end of a segment over which A(0)'s swing is measured
+CYCLE_SLACK = 0.05  # A(0) may swing this much more than the plant's secant without a limit cycle
 
 
 def true_output(res: SimResult, plant_params: dict[str, Any]) -> np.ndarray:
@@ -109,14 +110,16 @@ def secant_gap(res: SimResult, y: np.ndarray | None = None) -> list[tuple[float,
     return [(float(res.outputs["A0"][j]), float(y[j] / u_eq[j])) for j in segment_ends(res)]
 
 
-def a0_swing(res: SimResult) -> list[float]:
-    """Per segment: max - min of ``A(0)`` over its last 30 s, relative to its mean there (a limit
-    cycle swings it by tens of percent, a settled loop by a few)."""
+def a0_swing(res: SimResult) -> list[tuple[float, float]]:
+    """Per segment: max - min over its last 30 s, relative to the mean there, of ``A(0)`` and of the
+    plant's secant ``y/u_eq``. A limit cycle swings A(0) far more than the plant's gain moves (1.3
+    against 0.5 on the plain range run); a settled estimate follows the operating point only."""
+    sec = res.y / res.truth["u_eq"]
     out = []
     for _, b in SEGMENTS:
         m = (res.t >= b - CYCLE_S) & (res.t < b)
-        x = res.outputs["A0"][m]
-        out.append(float((x.max() - x.min()) / abs(x.mean())))
+        x, g = res.outputs["A0"][m], sec[m]
+        out.append((float((x.max() - x.min()) / abs(x.mean())), float((g.max() - g.min()) / abs(g.mean()))))
     return out
 
 

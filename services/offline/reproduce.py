@@ -933,14 +933,14 @@ def _robust(run: Run, plain: Run, fixed: Run | None) -> Callable[[Runs, Reproduc
         settle = [c[0] for c in ar.segment_recovery(res)]
         swing = ar.a0_swing(res)
         ok_settle = all(x is not None and x <= 30.0 for x in settle)
-        ok_cycle = max(swing) < 0.1
+        ok_cycle = all(a <= g + ar.CYCLE_SLACK for a, g in swing)
         ok_iae = iae_r < base if fixed is not None else iae_r <= iae_p
         rows = [*_settle_rows("robust", res), *_settle_rows("plain (as the thesis)", pl),
                 ("IAE of y - G_d r, robust / plain [V·s]", f"{iae_r:.1f} / {iae_p:.1f}",
                  f"below {base:.1f} ({'fixed design' if fixed is not None else 'plain'})"),
-                ("A(0) swing over each segment's last 30 s, robust",
-                 " | ".join(f"{100 * x:.1f} %" for x in swing),
-                 "no limit cycle (< 10 %)"),
+                ("A(0) swing / the plant's secant's swing over each segment's last 30 s, robust",
+                 " | ".join(f"{100 * a:.1f} / {100 * g:.1f} %" for a, g in swing),
+                 "no limit cycle (A(0) within 5 points of the plant)"),
                 ("A(0) / secant y/u at each segment's end, robust", " | ".join(
                     f"{a:.3f} / {b:.3f}" for a, b in ar.secant_gap(res)), "")]
         met = sum((ok_settle, ok_cycle, ok_iae))
