@@ -1,0 +1,109 @@
+"""The tracking precompensator (thesis ch. V; services/algorithms/precomp/tracking.py).
+
+Checked against first principles: with the pole's gain off it is the static precompensator of
+eqs. 4.7-4.16 bit for bit; on a loop that is exactly its model, with the true estimates, the
+tracking error obeys ``e_{t+m} = a e_{t+m-1}`` for any reference; from wrong estimates under a
+rich reference they converge to the loop's own a and b. Loops are written out here from the model
+equation, all signals seeded.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from services.algorithms.precomp.static_gain import Precompensator
+from services.algorithms.precomp.tracking import TrackingPrecompensator
+from services.algorithms.registry import build_precomp
+from services.core.experiment import load
+from conftest import REPO
+
+
+def loop(pre: TrackingPrecompensator, a: float, b: float, m: int, r, n: int) -> tuple[list, list, object]:
+    """The loop ``y_{t+1} = a y_t + (1 - a) b rf_{t+1-m}`` (y_t = a y_{t-1} + (1 - a) b rf_{t-m})
+    driven by the precompensator on ``r(t + m)``; returns (y_t, r_t) per tick and the last state."""
+    s = pre.initial_state()
+    rf = [0.0] * (m + 1)  # rf_t, rf_{t-1}, ...: from rest
+    y, ys, rs = 0.0, [], []
+    for t in range(n):
+        s, out = pre.step(s, r(t + m), y)
+        ys.append(y)
+        rs.append(r(t))
+        rf = [out["rf"], *rf[:-1]]
+        y = a * y + (1.0 - a) * b * rf[m - 1]
+    return ys, rs, s
+
+
+# m >= 1: the loop's delay is the model's m (with m = 0 a sampled loop still answers one sample late)
+
+
+def test_without_the_pole_it_is_the_static_precompensator_bit_for_bit() -> None:
+    rng = np.random.default_rng(2)
+    kw = dict(gamma=0.3, b0=1.0, bmin=0.1, bmax=2.0, m=3)
+    st, tr = Precompensator(**kw), TrackingPrecompensator(**kw, gamma_a=0.0)
+    s1, s2 = st.initial_state(0.5), tr.initial_state(0.5)
+    for k in range(400):
+        r, y = 1.0 + rng.uniform(-0.5, 0.5), rng.uniform(0.0, 2.0)
+        step = "hold_step" if k % 50 == 7 else "step"
+        s1, o1 = getattr(st, step)(s1, r, y)
+        s2, o2 = getattr(tr, step)(s2, r, y)
+        for key in ("rf", "bhat", "yhat", "e", "regressor", "clamped", "bound", "clamp_count"):
+            assert o1[key] == o2[key], (k, key)
+    assert o2["ahat"] == 0.0
+
+
+@pytest.mark.parametrize("a,b,m", [(0.8, 0.5, 2), (0.6, 1.4, 1), (0.9, 0.3, 4)])
+def test_with_the_true_model_the_error_decays_by_a_for_any_reference(a: float, b: float, m: int) -> None:
+    pre = TrackingPrecompensator(gamma=0.5, gamma_a=0.5, a0=a, b0=b, bmin=0.1, bmax=2.0, amax=0.95, m=m)
+
+    def r(t: int) -> float:  # a moving reference: a sine plus a ramp, no plateau anywhere
+        return 2.0 + math.sin(0.07 * t) + 0.002 * t
+
+    ys, rs, s = loop(pre, a, b, m, r, 600)
+    e = np.array(ys) - np.array(rs)
+    lag = max(m, 1) + 1
+    np.testing.assert_allclose(e[lag + 1:], a * e[lag:-1], atol=1e-9)
+    assert abs(s.ahat - a) < 1e-9 and abs(s.bhat - b) < 1e-9  # the data never contradicted them
+    assert np.max(np.abs(e[-100:])) < 1e-9
+
+
+def test_from_wrong_estimates_it_converges_to_the_loops_gain_and_pole() -> None:
+    a, b, m = 0.8, 0.5, 2
+    pre = TrackingPrecompensator(gamma=0.5, gamma_a=0.1, b0=1.0, bmin=0.1, bmax=2.0, m=m)
+
+    def r(t: int) -> float:  # plateaus (for b) and a sine (for a)
+        return 1.0 + 0.5 * ((t // 40) % 2) + 0.3 * math.sin(0.05 * t)
+
+    n = 2000
+    ys, rs, s = loop(pre, a, b, m, r, n)
+    assert abs(s.bhat - b) < 1e-3 and abs(s.ahat - a) < 1e-3
+    e = np.abs(np.array(ys) - np.array(rs))
+    static = Precompensator(gamma=0.5, b0=1.0, bmin=0.1, bmax=2.0, m=m)
+    s2 = static.initial_state()
+    rf, y, e2 = [0.0] * (m + 1), 0.0, []
+    for t in range(n):  # the same loop with the static one: it lags the sine
+        s2, out = static.step(s2, r(t + m), y)
+        e2.append(abs(y - r(t)))
+        rf = [out["rf"], *rf[:-1]]
+        y = a * y + (1.0 - a) * b * rf[m - 1]
+    late = slice(n - 500, n)
+    assert np.sqrt(np.mean(e[late] ** 2)) < np.sqrt(np.mean(np.array(e2)[late] ** 2)) / 3
+
+
+@pytest.mark.parametrize("field,value", [
+    ("gamma", 0.0), ("gamma", 2.0), ("gamma_a", -0.1), ("delta", 0.0), ("bmin", -1.0),
+    ("b0", 5.0), ("amax", 1.0), ("amin", -1.0), ("a0", 0.99), ("m", -1), ("m", 1.5),
+    ("gamma", math.nan), ("b0", "x")])
+def test_bad_parameters_name_their_field(field: str, value: object) -> None:
+    with pytest.raises(ValueError, match=field):
+        TrackingPrecompensator(**{field: value})
+
+
+def test_registered_for_the_service_and_the_experiment_loads() -> None:
+    pre = build_precomp("tracking", {"gamma": 0.2, "m": 4})
+    assert isinstance(pre, TrackingPrecompensator) and pre.lag == 4
+    assert pre.with_params(gamma=0.3).params()["gamma"] == 0.3
+    exp = load(REPO / "experiments" / "tracking_thermal.toml")
+    assert exp.precomp_on is not None and exp.precomp_on.arith == "tracking"
