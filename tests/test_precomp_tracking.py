@@ -13,12 +13,12 @@ import math
 
 import numpy as np
 import pytest
+from conftest import REPO
 
 from services.algorithms.precomp.static_gain import Precompensator
 from services.algorithms.precomp.tracking import TrackingPrecompensator
 from services.algorithms.registry import build_precomp
 from services.core.experiment import load
-from conftest import REPO
 
 
 def loop(pre: TrackingPrecompensator, a: float, b: float, m: int, r, n: int) -> tuple[list, list, object]:
