@@ -184,3 +184,24 @@ def test_probe_adds_the_sines_and_nothing_when_off() -> None:
 def test_bad_probe_names_its_field(value: object) -> None:
     with pytest.raises(ValueError, match="probe_amplitude"):
         AfrcController(ts=TS, **AFRC, probe_amplitude=value)
+
+
+def test_prefilter_keeps_the_identity_at_the_design_frequencies() -> None:
+    # the same unit-gain low-pass on u and y multiplies both sides of eq. 3.21's regression by
+    # F(z_k) at every design frequency, so on sines at Ω it still converges to the plant's response
+    ident = FrequencyIdentifier(TS, OMEGA, prefilter=0.5)
+    assert ident.robust
+    n = 30000  # |F(z_3)| = 0.34 at 10 rad/s: band 3's regressor is a third, its convergence slower
+    u = sines(n, dc=1.0)
+    y = plant_out(u)
+    s = ident.initial_state()
+    for i in range(n):
+        s = ident.advance(s, u[i], y[i])
+    a, b = ident.response(s)
+    np.testing.assert_allclose(a + 1j * b, true_response(ident.filters.theta), atol=2e-3)
+
+
+@pytest.mark.parametrize("value", [-0.1, 1.0, math.nan, "x"])
+def test_bad_prefilter_names_its_field(value: object) -> None:
+    with pytest.raises(ValueError, match="prefilter"):
+        FrequencyIdentifier(TS, OMEGA, prefilter=value)

@@ -172,6 +172,7 @@ class AfrcController(ControllerBase):
     excitation_share: float | Sequence[float] = 0.0
     normalization: float | Sequence[float] = 0.0
     m0: float | Sequence[float] = 1.0
+    prefilter: float = 0.0
     probe_amplitude: float | Sequence[float] = 0.0  # V, a sine at each omega[k], k >= 1, added to u
     algorithm: str = "afrc"
     identifier: FrequencyIdentifier = field(init=False, repr=False, compare=False)
@@ -209,7 +210,8 @@ class AfrcController(ControllerBase):
         ident = FrequencyIdentifier(self.ts, self.omega, self.gamma, self.mu, self.dead_zone,
                                     self.noise_std, self.leakage, self.leak_to,
                                     self.excitation_window, self.excitation_min,
-                                    self.excitation_share, self.normalization, self.m0)
+                                    self.excitation_share, self.normalization, self.m0,
+                                    self.prefilter)
         n_b = ident.n_bands
         probe = _bound_list(self.probe_amplitude if isinstance(self.probe_amplitude, tuple)
                             else (self.probe_amplitude,) * (n_b - 1), "probe_amplitude", n_b - 1,

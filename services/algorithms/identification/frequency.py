@@ -217,6 +217,7 @@ class IdentifierState:
     monitor: tuple[float, ...] = ()  # (P1_t, P2_t, z1_t(0..L), z2_t(0..L)), (re, im) pairs; robust
     anchor: tuple[tuple[float, ...], tuple[float, ...]] | None = None  # ζ° = (c°, d°); None: initial
     frozen: int = 0  # samples at which at least one band was frozen by the excitation monitor
+    pre: tuple[float, float] | None = None  # the prefilter's last (u, y) (robust option only)
 
 
 @dataclass(frozen=True, slots=True)
@@ -248,6 +249,7 @@ class FrequencyIdentifier:
     excitation_share: float | Sequence[float] = 0.0
     normalization: float | Sequence[float] = 0.0
     m0: float | Sequence[float] = 1.0
+    prefilter: float = 0.0
     thresholds: np.ndarray = field(init=False, repr=False, compare=False)  # g(k), on |ε|/m
     noise_thresholds: np.ndarray = field(init=False, repr=False, compare=False)  # 3σ||H'_k||₂, on |ε|
     _amin: np.ndarray = field(init=False, repr=False, compare=False)
@@ -314,6 +316,12 @@ class FrequencyIdentifier:
             raise ValueError(f"m0 = {self.m0!r}: the normalization's constant must be > 0 (eq. "
                              f"3.21 has 1: m² = m0 + φᵀφ)")
         object.__setattr__(self, "_m0", m0)
+        pf = self.prefilter
+        if isinstance(pf, bool) or not isinstance(pf, (int, float)) or not (math.isfinite(pf)
+                                                                          and 0.0 <= pf < 1.0):
+            raise ValueError(f"prefilter = {pf!r}: the pole of the unit-gain low-pass on u and y, "
+                             f"in [0, 1) (0: none)")
+        object.__setattr__(self, "prefilter", float(pf))
         if self.leak_to not in LEAK_TO:
             raise ValueError(f"leak_to = {self.leak_to!r}: must be one of {', '.join(LEAK_TO)}")
         w = self.excitation_window
@@ -338,7 +346,8 @@ class FrequencyIdentifier:
         """Whether any robust option is on (off: the plain update of eq. 3.21, bit for bit)."""
         return bool(np.any(self.thresholds > 0.0) or self.noise_std > 0.0 or self.leakage > 0.0
                     or self.excitation_window > 0
-                    or bool(np.any(self._kappa > 0.0)) or bool(np.any(self._m0 != 1.0)))
+                    or bool(np.any(self._kappa > 0.0)) or bool(np.any(self._m0 != 1.0))
+                    or self.prefilter > 0.0)
 
     @property
     def n_bands(self) -> int:
@@ -378,19 +387,24 @@ class FrequencyIdentifier:
                 u_known: bool = True) -> IdentifierState:
         """Push the pair ``(u_t, y_t)`` (``y_t`` the output with ``u_t`` held, i.e. ``y = G_p(q) u``)
         and update ζ by eq. 3.21 when the regressor window holds only applied inputs."""
-        uw = (float(u), *state.u_win[:-1])
-        yw = (float(y), *state.y_win[:-1])
+        u, y, pre = float(u), float(y), state.pre
+        if self.prefilter > 0.0:  # the same unit-gain low-pass on both: eq. 3.21's identity holds
+            p = self.prefilter
+            pre = (u, y) if pre is None else (p * pre[0] + (1.0 - p) * u, p * pre[1] + (1.0 - p) * y)
+            u, y = pre
+        uw = (u, *state.u_win[:-1])
+        yw = (y, *state.y_win[:-1])
         W = len(uw)
         known = min(state.known + 1, W) if u_known else 0
         if known < W:
-            return replace(state, u_win=uw, y_win=yw, known=known)
+            return replace(state, u_win=uw, y_win=yw, known=known, pre=pre)
         ua = np.array(uw)
         p0 = self._f0 @ ua  # u_t(k)
         p1 = self._f1 @ ua  # u_{t-1}(k), 0 for band 0
         c, d = np.array(state.c), np.array(state.d)
         eps = self._g @ np.array(yw) - (p0 * c + p1 * d)  # ε_t(k), eq. 3.23
         if self.robust:
-            return self._robust_update(state, uw, yw, known, p0, p1, c, d, eps)
+            return replace(self._robust_update(state, uw, yw, known, p0, p1, c, d, eps), pre=pre)
         gain = self.gammas * eps / (1.0 + p0 * p0 + p1 * p1)
         c += gain * p0
         d += gain * p1
