@@ -66,6 +66,12 @@ inside the dead zone, i.e. that the data did not contradict). With ``φ = 0`` th
 makes ``ζ - ζ°`` decay as ``(1 - γσ)^t``; with bounded data ``|ζ - ζ°|`` stays below
 ``sup |ε°| |φ| / (σ m²)``, ``ε°`` the error of ``ζ°`` (bounded drift; both tested).
 
+``prefilter = p`` passes u and y both through the same unit-gain low-pass ``F = (1 - p)/(1 - p
+q^-1)`` before the band filters: both sides of the regression are multiplied by ``F(z_k)`` at every
+design frequency, so the identity (and the limit on sines at Ω) is unchanged, while sensor noise,
+which the loop's controller puts on u as well, is cut on both sides; that noise, correlated
+between ``H_0 u`` and ``H'_0 y`` through the feedback, is what biases A(0) in closed loop.
+
 The monitor measures the input's amplitude at ω_k (a demodulation over two first-order windows in
 cascade, so that the input's mean and the slow reference leak into the bands at -40 dB/decade,
 not -20), in volts. A regressor power would not do: the band filters pass other frequencies
@@ -230,7 +236,8 @@ class FrequencyIdentifier:
     ``leakage`` (σ >= 0, with γσ < 1), ``leak_to`` (``"initial"`` or ``"trusted"``),
     ``normalization`` (κ >= 0, one or per band: ``m² = 1 + φᵀφ + κ P_off(k)``, P_off the power of u
     away from ω_k over the monitor's window; needs the monitor), ``m0`` (> 0, one or per band,
-    the constant of ``m²``; eq. 3.21 has 1),
+    the constant of ``m²``; eq. 3.21 has 1), ``prefilter`` (p in [0, 1): u and y both through
+    ``(1 - p)/(1 - p q^-1)`` before the band filters),
     ``excitation_window`` (samples, 0: no monitor), ``excitation_min`` (V, one or per band: the
     least amplitude of u at ω_k) and ``excitation_share`` (0..1, one or per band: the least share
     of u's power at ω_k).
