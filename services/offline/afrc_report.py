@@ -1,7 +1,7 @@
 """The numbers and figures of docs/afrc.md: the adaptive compensator beside the fixed Lagrange
 controller on the thesis's PT326 runs (section 3.4), from ``simulate`` results.
 
-    .venv/bin/python -m services.offline.afrc_report [--plots docs/img] [--startup]
+    .venv/bin/python -m services.offline.afrc_report [--plots docs/img] [--startup] [--robust]
 
 Prints markdown tables: IAE of ``y - G_d r`` per throttle segment (0-100, 100-200, 200-300 s) for
 each experiment pair and for ``γ`` variants of the adaptive runs, and per segment the time until y
@@ -10,7 +10,8 @@ stays within 10 % of ``G_d r`` with the largest relative error over its last 20 
 ``--plots DIR`` writes ``afrc_throttle.png`` and ``afrc_range.png``: y of both controllers against
 G_d r, u, and the estimates A(k), B(k) with the plant's own values (band 0: the secant y/u of the
 static curve at the present temperature, which is what the loop's static gain needs; bands k >= 1:
-the linearization's response at ω_k).
+the linearization's response at ω_k). ``--robust`` prints only the table of the robust identifier
+(thesis ch. V) on the robust, plain and noisy files; the reproduce entries use the same functions.
 """
 
 from __future__ import annotations
@@ -280,12 +281,42 @@ def startup(gammas: tuple[float, ...] = (0.1, 0.03, 0.01),
     return "\n".join(lines)
 
 
+ROBUST_RUNS = (  # (label, file, overrides) of docs/afrc.md's robust and noise tables
+    ("range, plain", "experiments/afrc_pt326_range.toml", {}),
+    ("range, robust", "experiments/afrc_pt326_range_robust.toml", {}),
+    ("throttle, plain", "experiments/afrc_pt326_throttle.toml", {}),
+    ("throttle, robust", "experiments/afrc_pt326_throttle_robust.toml", {}),
+    *((f"{run}, σ = 0.{tag} V, {what}", f"experiments/robust_noise{tag}_{run}.toml", over)
+      for tag in ("02", "05") for run in ("range", "throttle")
+      for what, over in (("robust", {}), ("plain", ROBUST_OFF))))
+
+
+def robust_tables() -> str:
+    """The robust identifier's table (thesis ch. V): IAE, the settle time on the noise-free output
+    with the worst relative error over each segment's last 20 s, and A(0) against the secant."""
+    lines = ["| run | IAE (V·s) | settled after (noise-free y; worst over the last 20 s) | "
+             "A(0) / secant at the segment ends |", "|---|---:|---|---|"]
+    for label, path, over in ROBUST_RUNS:
+        exp = load(REPO / path, over)
+        res = simulate(exp)
+        yt = true_output(res, exp.plant_params)
+        cells = " / ".join(_recovery_cell(*c) for c in segment_recovery(res, yt))
+        gap = ", ".join(f"{a:.3f} / {b:.3f}" for a, b in secant_gap(res, yt))
+        lines.append(f"| {label} | {sum(segment_iae(res)):.1f} | {cells} | {gap} |")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m services.offline.afrc_report", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--plots", metavar="DIR", help="write afrc_throttle.png and afrc_range.png there")
     ap.add_argument("--startup", action="store_true", help="also the start-up table (gamma against K)")
+    ap.add_argument("--robust", action="store_true",
+                    help="only the robust identifier's table (thesis ch. V, docs/afrc.md)")
     args = ap.parse_args(argv)
+    if args.robust:
+        print(robust_tables())
+        return 0
     print(tables(Path(args.plots) if args.plots else None))
     if args.startup:
         print(startup())

@@ -138,6 +138,10 @@ class AfrcController(ControllerBase):
     ``desired_*``, ``omega``, ``mu``, ``gain_floor``: the chapter II design; ``gamma``: γ(k), one
     number or one per band; ``A_min``/``A_max`` (L + 1 values, k = 0..L) and ``B_min``/``B_max``
     (L values, k = 1..L; B(0) = 0): the a-priori bounds of eq. 3.29, each pair optional.
+    ``dead_zone``, ``noise_std``, ``leakage``, ``leak_to``, ``excitation_window``, ``excitation_min``,
+    ``excitation_share``, ``normalization``, ``m0``, ``prefilter``: the identifier's robust options
+    (thesis ch. V; FrequencyIdentifier, docs/afrc.md), all off by default; ``probe_amplitude``: V of
+    a sine at each ``omega[k]``, k >= 1 (one number or L), added to u while active (0: none).
     ``with_params`` re-validates; the state carries over (other bands restart the estimates).
     """
 
