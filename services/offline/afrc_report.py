@@ -306,16 +306,48 @@ def robust_tables() -> str:
     return "\n".join(lines)
 
 
+def probe_open_loop(n: int = 4000, amps: tuple[float, ...] = (0.3, 0.2, 0.2)) -> str:
+    """The probing files' sines identified in open loop on the PT326 model at a fixed operating
+    point, with and without a 1 V slow sine at the reference's 0.0628 rad/s on top: the relative
+    error of bands 1-3 against the small-signal FOPDT at u0 after n samples (γ = 0.1, the probing
+    files' m0)."""
+    from services.algorithms.identification.frequency import FrequencyIdentifier
+    from services.algorithms.plants.pt326 import Pt326Plant
+
+    ts, om = 0.25, [0.0, 1.0, 5.0, 10.0]
+    zi = np.exp(-1j * np.array(om[1:]) * ts)
+    lines = ["| throttle, u0 | slow sine | bands 1 / 2 / 3 off the small-signal response |", "|---|---|---|"]
+    for th, u0 in ((20.0, 2.5), (40.0, 3.5), (170.0, 4.0)):
+        p = Pt326Plant(ts=ts, throttle=th, u0=u0)
+        ss = p.small_signal(u0)
+        phi, b1, b2, d = fopdt_coefficients(ss.K, ss.T, ss.tau, ts)
+        truth = zi ** (d + 1) * (b1 + b2 * zi) / (1.0 - phi * zi)
+        for slow in (0.0, 1.0):
+            ident = FrequencyIdentifier(ts, om, gamma=0.1, m0=[1.0, 1.0, 0.01, 0.01])
+            s, st = ident.initial_state(at_rest=False), p.initial_state()
+            for k in range(n):
+                u = u0 + slow * math.sin(0.0628 * k * ts) + sum(
+                    a * math.sin(w * ts * k) for a, w in zip(amps, om[1:], strict=True))
+                s = ident.advance(s, u, p.output(st, k))
+                st = p.step(st, u, k)
+            a, b = ident.response(s)
+            err = np.abs((a + 1j * b)[1:] - truth) / np.abs(truth)
+            lines.append(f"| {th:g}°, {u0:g} V | {slow:g} V | " + " / ".join(f"{100 * x:.1f} %" for x in err)
+                         + " |")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m services.offline.afrc_report", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--plots", metavar="DIR", help="write afrc_throttle.png and afrc_range.png there")
     ap.add_argument("--startup", action="store_true", help="also the start-up table (gamma against K)")
     ap.add_argument("--robust", action="store_true",
-                    help="only the robust identifier's table (thesis ch. V, docs/afrc.md)")
+                    help="only the robust identifier's tables (thesis ch. V, docs/afrc.md)")
     args = ap.parse_args(argv)
     if args.robust:
         print(robust_tables())
+        print(probe_open_loop())
         return 0
     print(tables(Path(args.plots) if args.plots else None))
     if args.startup:
