@@ -205,3 +205,40 @@ def test_prefilter_keeps_the_identity_at_the_design_frequencies() -> None:
 def test_bad_prefilter_names_its_field(value: object) -> None:
     with pytest.raises(ValueError, match="prefilter"):
         FrequencyIdentifier(TS, OMEGA, prefilter=value)
+
+
+def test_leak_to_trusted_keeps_an_estimate_the_data_does_not_contradict() -> None:
+    # u = y = 0: the error is 0, inside any dead zone, so the estimate becomes the anchor and the
+    # leakage pulls it nowhere; toward the initial estimate it decays as (1 - γσ)^t instead
+    gamma, sigma, n = 0.1, 0.2, 50
+    ends = {}
+    for to in ("trusted", "initial"):
+        ident = FrequencyIdentifier(TS, OMEGA, gamma=gamma, leakage=sigma, dead_zone=0.01, leak_to=to)
+        s = ident.initial_state(true_response(ident.filters.theta))
+        start = np.array(s.c) + 1.0
+        s = type(s)(tuple(start.tolist()), s.d, s.u_win, s.y_win, s.known, anchor=s.anchor)
+        for _ in range(n):
+            s = ident.advance(s, 0.0, 0.0)
+        ends[to] = np.array(s.c) - (start - 1.0)
+    assert np.all(ends["trusted"] == 1.0)
+    np.testing.assert_allclose(ends["initial"], (1.0 - gamma * sigma) ** n, rtol=1e-12)
+
+
+def test_excitation_share_holds_band_0_while_u_swings() -> None:
+    # band 0's share of u's power: mean² / P. A swing of 1.5 V on 2 V gives 4/(4 + 1.125) = 0.78,
+    # below 0.9: band 0 holds; a constant input gives 1 and band 0 learns again
+    ident = FrequencyIdentifier(TS, OMEGA, excitation_window=20, excitation_share=[0.9, 0.0, 0.0, 0.0])
+    n = 1500
+    t = np.arange(n)
+    u = np.concatenate([2.0 + 1.5 * np.sin(0.3 * TS * t), np.full(n, 2.0)])
+    y = plant_out(u)
+    s = ident.initial_state()
+    held = []
+    for i in range(u.size):
+        s = ident.advance(s, u[i], y[i])
+        if 300 <= i < n:  # the monitor's windows have seen the swing
+            held.append(s.c[0])
+            assert not ident.excited(s)[0]
+    assert len(set(held)) == 1  # bit for bit
+    assert ident.excited(s)[0] and s.c[0] != held[0]
+    assert ident.amplitudes(s)[0] == pytest.approx(2.0, rel=1e-3)

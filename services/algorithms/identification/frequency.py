@@ -428,13 +428,13 @@ class FrequencyIdentifier:
         inside = np.abs(eps) <= thr
         e_dz = np.where(inside, 0.0, eps - thr * np.sign(eps))
         c_a, d_a = (np.array(x) for x in (state.anchor or (state.c, state.d)))
+        if self.leak_to == "trusted":  # the data did not contradict ζ_t: it is the anchor from now
+            trust = inside & excited
+            c_a, d_a = np.where(trust, c, c_a), np.where(trust, d, d_a)
         g = self.gammas
         nc = c + g * (e_dz * p0 / (m * m) - self.leakage * (c - c_a))
         nd = d + g * (e_dz * p1 / (m * m) - self.leakage * (d - d_a))
         nc, nd = np.where(excited, nc, c), np.where(excited, nd, d)
-        if self.leak_to == "trusted":  # the data did not contradict ζ_t: it becomes the anchor
-            trust = inside & excited
-            c_a, d_a = np.where(trust, c, c_a), np.where(trust, d, d_a)
         return IdentifierState(tuple(nc.tolist()), tuple(nd.tolist()), uw, yw, known,
                                state.updates + 1, monitor,
                                (tuple(c_a.tolist()), tuple(d_a.tolist())),
