@@ -1,7 +1,7 @@
 """The numbers and figures of docs/afrc.md: the adaptive compensator beside the fixed Lagrange
 controller on the thesis's PT326 runs (section 3.4), from ``simulate`` results.
 
-    .venv/bin/python -m services.offline.afrc_report [--plots docs/img] [--startup]
+    .venv/bin/python -m services.offline.afrc_report [--plots docs/img] [--startup] [--robust]
 
 Prints markdown tables: IAE of ``y - G_d r`` per throttle segment (0-100, 100-200, 200-300 s) for
 each experiment pair and for ``γ`` variants of the adaptive runs, and per segment the time until y
@@ -10,7 +10,8 @@ stays within 10 % of ``G_d r`` with the largest relative error over its last 20 
 ``--plots DIR`` writes ``afrc_throttle.png`` and ``afrc_range.png``: y of both controllers against
 G_d r, u, and the estimates A(k), B(k) with the plant's own values (band 0: the secant y/u of the
 static curve at the present temperature, which is what the loop's static gain needs; bands k >= 1:
-the linearization's response at ω_k).
+the linearization's response at ω_k). ``--robust`` prints only the table of the robust identifier
+(thesis ch. V) on the robust, plain and noisy files; the reproduce entries use the same functions.
 """
 
 from __future__ import annotations
@@ -58,11 +59,12 @@ RECOVERY_BAND = 0.10  # |y - G_d r| within 10 % of G_d r
 LAST = 20.0  # s, the end of a segment whose largest relative error is reported
 
 
-def segment_recovery(res: SimResult) -> list[tuple[float | None, float]]:
+def segment_recovery(res: SimResult, y: np.ndarray | None = None) -> list[tuple[float | None, float]]:
     """Per throttle segment: the time from its start to the first sample from which
     ``|y - G_d r| <= 10 % |G_d r|`` holds to the segment's end (None: not by its end), and the
-    largest ``|y - G_d r|/|G_d r|`` over its last 20 s."""
-    t, y, ym = res.t, res.y, res.outputs["ym"]
+    largest ``|y - G_d r|/|G_d r|`` over its last 20 s. ``y``: another output (the noise-free one)."""
+    t, ym = res.t, res.outputs["ym"]
+    y = res.y if y is None else y
     out: list[tuple[float | None, float]] = []
     for a, b in SEGMENTS:
         m = (t >= a) & (t < b)
@@ -77,6 +79,68 @@ def segment_recovery(res: SimResult) -> list[tuple[float | None, float]]:
         last = tt >= b - LAST
         out.append((settle, float(np.max(err[last] / ref[last]))))
     return out
+
+
+# ---- the robust identifier, noise, probing (thesis ch. V; docs/afrc.md) ----
+
+# the plain identifier on a robust file: the monitor and the dynamic normalization off
+ROBUST_OFF = {"controller.params.excitation_window": 0, "controller.params.normalization": 0.0,
+              "controller.params.prefilter": 0.0}
+PROBE_OFF = {"controller.params.probe_amplitude": 0.0}
+CYCLE_S = 30.0  # s: the end of a segment over which A(0)'s swing is measured
+CYCLE_SLACK = 0.05  # A(0) may swing this much more than the plant's secant without a limit cycle
+
+
+def true_output(res: SimResult, plant_params: dict[str, Any]) -> np.ndarray:
+    """The PT326 model's noise-free output per tick: its sensor curve at the truth's temperature."""
+    from services.algorithms.plants.pt326 import Pt326Plant, sensor_volts
+
+    p = Pt326Plant(ts=0.25, **{k: v for k, v in plant_params.items() if k != "ts"})
+    return np.array([sensor_volts(th, p.sensor_B, p.sensor_zero, p.sensor_full)
+                     for th in res.truth["temperature"]])
+
+
+def segment_ends(res: SimResult) -> list[int]:
+    """The index of each throttle segment's last sample."""
+    return [int(np.flatnonzero(res.t < b)[-1]) for _, b in SEGMENTS]
+
+
+def secant_gap(res: SimResult, y: np.ndarray | None = None) -> list[tuple[float, float]]:
+    """Per segment end: ``A(0)`` (clamped, as designed with) and the plant's secant ``y/u_eq``."""
+    y = res.y if y is None else y
+    u_eq = res.truth["u_eq"]
+    return [(float(res.outputs["A0"][j]), float(y[j] / u_eq[j])) for j in segment_ends(res)]
+
+
+def a0_swing(res: SimResult) -> list[tuple[float, float]]:
+    """Per segment: max - min over its last 30 s, relative to the mean there, of ``A(0)`` and of the
+    plant's secant ``y/u_eq``. A limit cycle swings A(0) far more than the plant's gain moves (1.3
+    against 0.5 on the plain range run); a settled estimate follows the operating point only."""
+    sec = res.y / res.truth["u_eq"]
+    out = []
+    for _, b in SEGMENTS:
+        m = (res.t >= b - CYCLE_S) & (res.t < b)
+        x, g = res.outputs["A0"][m], sec[m]
+        out.append((float((x.max() - x.min()) / abs(x.mean())), float((g.max() - g.min()) / abs(g.mean()))))
+    return out
+
+
+def band_errors(res: SimResult, omega: list[float], ts: float) -> list[np.ndarray]:
+    """Per segment end: ``|Â(k) + jB̂(k) - G(k)|/|G(k)|`` for every band, ``G`` the plant's own
+    (plant_values: the secant for band 0, the small-signal FOPDT at ω_k for k >= 1)."""
+    truth = plant_values(res, omega, ts)
+    o = res.outputs
+    out = []
+    for j in segment_ends(res):
+        est = np.array([o[f"Af{k}"][j] + 1j * o[f"Bf{k}"][j] for k in range(len(omega))])
+        out.append(np.abs(est - truth[j]) / np.abs(truth[j]))
+    return out
+
+
+def tracking_rms(res: SimResult, after: float = 0.0) -> float:
+    """RMS of ``y - G_d r`` from ``after`` seconds on."""
+    e = (res.y - res.outputs["ym"])[res.t >= after]
+    return float(np.sqrt(np.mean(e * e)))
 
 
 def _recovery_cell(settle: float | None, worst: float) -> str:
@@ -217,12 +281,74 @@ def startup(gammas: tuple[float, ...] = (0.1, 0.03, 0.01),
     return "\n".join(lines)
 
 
+ROBUST_RUNS = (  # (label, file, overrides) of docs/afrc.md's robust and noise tables
+    ("range, plain", "experiments/afrc_pt326_range.toml", {}),
+    ("range, robust", "experiments/afrc_pt326_range_robust.toml", {}),
+    ("throttle, plain", "experiments/afrc_pt326_throttle.toml", {}),
+    ("throttle, robust", "experiments/afrc_pt326_throttle_robust.toml", {}),
+    *((f"{run}, σ = 0.{tag} V, {what}", f"experiments/robust_noise{tag}_{run}.toml", over)
+      for tag in ("02", "05") for run in ("range", "throttle")
+      for what, over in (("robust", {}), ("plain", ROBUST_OFF))))
+
+
+def robust_tables() -> str:
+    """The robust identifier's table (thesis ch. V): IAE, the settle time on the noise-free output
+    with the worst relative error over each segment's last 20 s, and A(0) against the secant."""
+    lines = ["| run | IAE (V·s) | settled after (noise-free y; worst over the last 20 s) | "
+             "A(0) / secant at the segment ends |", "|---|---:|---|---|"]
+    for label, path, over in ROBUST_RUNS:
+        exp = load(REPO / path, over)
+        res = simulate(exp)
+        yt = true_output(res, exp.plant_params)
+        cells = " / ".join(_recovery_cell(*c) for c in segment_recovery(res, yt))
+        gap = ", ".join(f"{a:.3f} / {b:.3f}" for a, b in secant_gap(res, yt))
+        lines.append(f"| {label} | {sum(segment_iae(res)):.1f} | {cells} | {gap} |")
+    return "\n".join(lines)
+
+
+def probe_open_loop(n: int = 4000, amps: tuple[float, ...] = (0.3, 0.2, 0.2)) -> str:
+    """The probing files' sines identified in open loop on the PT326 model at a fixed operating
+    point, with and without a 1 V slow sine at the reference's 0.0628 rad/s on top: the relative
+    error of bands 1-3 against the small-signal FOPDT at u0 after n samples (γ = 0.1, the probing
+    files' m0)."""
+    from services.algorithms.identification.frequency import FrequencyIdentifier
+    from services.algorithms.plants.pt326 import Pt326Plant
+
+    ts, om = 0.25, [0.0, 1.0, 5.0, 10.0]
+    zi = np.exp(-1j * np.array(om[1:]) * ts)
+    lines = ["| throttle, u0 | slow sine | bands 1 / 2 / 3 off the small-signal response |", "|---|---|---|"]
+    for th, u0 in ((20.0, 2.5), (40.0, 3.5), (170.0, 4.0)):
+        p = Pt326Plant(ts=ts, throttle=th, u0=u0)
+        ss = p.small_signal(u0)
+        phi, b1, b2, d = fopdt_coefficients(ss.K, ss.T, ss.tau, ts)
+        truth = zi ** (d + 1) * (b1 + b2 * zi) / (1.0 - phi * zi)
+        for slow in (0.0, 1.0):
+            ident = FrequencyIdentifier(ts, om, gamma=0.1, m0=[1.0, 1.0, 0.01, 0.01])
+            s, st = ident.initial_state(at_rest=False), p.initial_state()
+            for k in range(n):
+                u = u0 + slow * math.sin(0.0628 * k * ts) + sum(
+                    a * math.sin(w * ts * k) for a, w in zip(amps, om[1:], strict=True))
+                s = ident.advance(s, u, p.output(st, k))
+                st = p.step(st, u, k)
+            a, b = ident.response(s)
+            err = np.abs((a + 1j * b)[1:] - truth) / np.abs(truth)
+            lines.append(f"| {th:g}°, {u0:g} V | {slow:g} V | " + " / ".join(f"{100 * x:.1f} %" for x in err)
+                         + " |")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m services.offline.afrc_report", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--plots", metavar="DIR", help="write afrc_throttle.png and afrc_range.png there")
     ap.add_argument("--startup", action="store_true", help="also the start-up table (gamma against K)")
+    ap.add_argument("--robust", action="store_true",
+                    help="only the robust identifier's tables (thesis ch. V, docs/afrc.md)")
     args = ap.parse_args(argv)
+    if args.robust:
+        print(robust_tables())
+        print(probe_open_loop())
+        return 0
     print(tables(Path(args.plots) if args.plots else None))
     if args.startup:
         print(startup())
