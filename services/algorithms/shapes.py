@@ -73,6 +73,9 @@ class Controller(Protocol):
 
 class Precompensator(Protocol):
     m: int  # look-ahead: step reads r_{t+m}
+    # joining a running loop, it holds its estimates (``hold_step``) until the controller uses
+    # its rf (services/core/loop.join_state); a chip that starts from its reset does not
+    JOIN_HOLD: bool
 
     def initial_state(self, rf0: float = 0.0) -> Any: ...
 

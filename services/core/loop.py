@@ -309,14 +309,15 @@ def precomp_phase(k: int, join_k: int | None, leave_k: int | None) -> Literal["b
     return "after" if leave_k is not None and k >= leave_k else "serve"
 
 
-def join_state(pre: Precompensator, arith: str, k: int, r_before: float) -> tuple[Any, bool]:
+def join_state(pre: Precompensator, k: int, r_before: float) -> tuple[Any, bool]:
     """A precompensator's state at the first tick it serves, and whether it holds b̂ there.
     From the run's start: from rest. Joining a running loop: from the loop's own set-point
-    (``rf0 = r_{k-1}``), b̂ = b0 held until the controller uses its rf (``adapts``); the 68HC11
-    program makes its own reference and starts from its reset: nothing to hand over."""
+    (``rf0 = r_{k-1}``), b̂ = b0 held until the controller uses its rf (``adapts``), where it
+    hands over (``JOIN_HOLD``; the 68HC11 program makes its own reference and starts from its
+    reset: nothing to hand over)."""
     if k == 0:
         return pre.initial_state(), False
-    return pre.initial_state(rf0=r_before), arith == "float64"
+    return pre.initial_state(rf0=r_before), pre.JOIN_HOLD
 
 
 def adapts(holding: bool, k: int, lag: int, rf_from: int | None) -> bool:

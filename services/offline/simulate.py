@@ -157,7 +157,7 @@ class _Run:
                 self.outs[f"precomp.{f}"].append(math.nan)
             return sp, rf_used
         if k == self.join_k:  # scheduled: the controller uses rf from this very tick
-            self.qs, self.holding = loop.join_state(pre, self.pspec.arith, k, self.rk[k - 1])
+            self.qs, self.holding = loop.join_state(pre, k, self.rk[k - 1])
         if self.holding and loop.adapts(self.holding, k, pre.lag, self.join_k):
             self.holding = False
         self.qs, qout = loop.precomp_step(pre, self.qs, self.rk[k + pre.m], y, self.holding)

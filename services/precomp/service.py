@@ -115,7 +115,7 @@ class PrecompService:
         if r_last is None:
             self.warmup += 1
             return None
-        state, self.handover = loop.join_state(self.pre, self.spec.arith, k, r_last)
+        state, self.handover = loop.join_state(self.pre, k, r_last)
         self.first_served = k
         if self.join_k is not None:  # scheduled: the controller uses rf from that very tick
             self.rf_from = self.join_k

@@ -64,6 +64,7 @@ FIELDS: tuple[Field, ...] = (
 
 @dataclass(frozen=True)
 class Hc11PrecompAlgo(Params):
+    JOIN_HOLD = False  # it starts from its reset: nothing to hand over
     NOT_PARAMS = ("arith",)
 
     gamma_mag: int = 0x0019  # |gamma| in 8.8: $19/256 = 0.0977 (the listing's "0.1")

@@ -33,6 +33,7 @@ class TwinState(NamedTuple):
 
 @dataclass(frozen=True)
 class Hc11PrecompF64(Params):
+    JOIN_HOLD = False  # it starts from its reset: nothing to hand over
     NOT_PARAMS = ("arith",)
 
     gamma_mag: int = 0x0019

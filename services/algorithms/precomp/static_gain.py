@@ -49,6 +49,7 @@ class PrecompState:
 
 @dataclass(frozen=True, slots=True)
 class Precompensator(Params):
+    JOIN_HOLD = True  # a live join holds the estimates until the controller uses rf
     gamma: float = 0.1
     b0: float = 1.0
     bmin: float = 0.1

@@ -67,6 +67,7 @@ def _number(name: str, v: object) -> float:
 
 @dataclass(frozen=True, slots=True)
 class TrackingPrecompensator(Params):
+    JOIN_HOLD = True  # a live join holds the estimates until the controller uses rf
     gamma: float = 0.1
     b0: float = 1.0
     bmin: float = 0.1
