@@ -143,7 +143,7 @@ def tracking_rms(res: SimResult, after: float = 0.0) -> float:
     return float(np.sqrt(np.mean(e * e)))
 
 
-def _recovery_cell(settle: float | None, worst: float) -> str:
+def recovery_cell(settle: float | None, worst: float) -> str:
     return f"{'never' if settle is None else f'{settle:.2f} s'}; {100 * worst:.1f} %"
 
 
@@ -240,7 +240,7 @@ def tables(plots: Path | None) -> str:
               f"{LAST:.0f} s:", "", "| run | " + " | ".join(f"{a:.0f}-{b:.0f} s" for a, b in SEGMENTS)
               + " |", "|---|" + "---|" * len(SEGMENTS)]
     for what, res in recovery:
-        lines.append(f"| {what} | " + " | ".join(_recovery_cell(*c) for c in segment_recovery(res))
+        lines.append(f"| {what} | " + " | ".join(recovery_cell(*c) for c in segment_recovery(res))
                      + " |")
     return "\n".join(lines)
 
@@ -300,7 +300,7 @@ def robust_tables() -> str:
         exp = load(REPO / path, over)
         res = simulate(exp)
         yt = true_output(res, exp.plant_params)
-        cells = " / ".join(_recovery_cell(*c) for c in segment_recovery(res, yt))
+        cells = " / ".join(recovery_cell(*c) for c in segment_recovery(res, yt))
         gap = ", ".join(f"{a:.3f} / {b:.3f}" for a, b in secant_gap(res, yt))
         lines.append(f"| {label} | {sum(segment_iae(res)):.1f} | {cells} | {gap} |")
     return "\n".join(lines)

@@ -916,7 +916,7 @@ def _noisy(file: str) -> tuple[Run, Run]:
 def _settle_rows(label: str, res: SimResult, y: np.ndarray | None = None) -> list[tuple[str, str, str]]:
     from services.offline import afrc_report as ar
 
-    cells = [ar._recovery_cell(*c) for c in ar.segment_recovery(res, y)]
+    cells = [ar.recovery_cell(*c) for c in ar.segment_recovery(res, y)]
     return [(f"{label}: time to stay within 10 % of G_d r; worst over the last 20 s, per segment",
              " | ".join(cells), "within 30 s")]
 
