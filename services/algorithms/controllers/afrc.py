@@ -46,11 +46,11 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
-from operator import mul
 from typing import Any
 
 import numpy as np
 
+from services.algorithms.controllers import fir_law
 from services.algorithms.controllers.lagrange import FIELDS as LAGRANGE_FIELDS
 from services.algorithms.design.lagrange import (
     DEFAULT_GAIN_FLOOR,
@@ -64,6 +64,7 @@ from services.algorithms.identification.frequency import (
     IdentifierState,
     interpolation_taps,
 )
+from services.algorithms.limits import check_limits, clip
 from services.algorithms.shapes import ControllerBase, Field
 
 # what the state message carries besides controller/*/state's own fields (docs/topics.md):
@@ -201,16 +202,8 @@ class AfrcController(ControllerBase):
         if self.stability_model not in STABILITY_MODELS:
             raise ValueError(f"stability_model = {self.stability_model!r}: must be one of "
                              f"{', '.join(STABILITY_MODELS)}")
-        tau = self.bumpless_tau
-        if isinstance(tau, bool) or not isinstance(tau, (int, float)) or not math.isfinite(tau) or tau < 0:
-            raise ValueError(f"bumpless_tau = {tau!r}: must be a finite number of seconds >= 0")
-        for name in ("u_min", "u_max"):
-            v = getattr(self, name)
-            if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))
-                                  or not math.isfinite(v)):
-                raise ValueError(f"{name} = {v!r}: must be a finite number (or absent: unbounded)")
-        if self.u_min is not None and self.u_max is not None and not self.u_min < self.u_max:
-            raise ValueError(f"u_min must be < u_max, got u_min={self.u_min!r}, u_max={self.u_max!r}")
+        decay = fir_law.offset_decay(self.ts, self.bumpless_tau)
+        check_limits(self.u_min, self.u_max)
         ident = FrequencyIdentifier(self.ts, self.omega, self.gamma, self.mu, self.dead_zone,
                                     self.noise_std, self.leakage, self.leak_to,
                                     self.excitation_window, self.excitation_min,
@@ -249,7 +242,7 @@ class AfrcController(ControllerBase):
         object.__setattr__(self, "_key", (*self._ident_key, nominal.den, nominal.delay, desired.num,
                                           desired.den, desired.delay, float(self.gain_floor),
                                           nominal.num, self.stability_model))
-        object.__setattr__(self, "_decay", math.exp(-self.ts / tau) if tau > 0 else 0.0)
+        object.__setattr__(self, "_decay", decay)
         a0 = float(desired.den[0])
         num = (0.0,) * desired.delay + tuple(b / a0 for b in desired.num)
         object.__setattr__(self, "_gd", (num, tuple(a / a0 for a in desired.den[1:])))
@@ -364,43 +357,21 @@ class AfrcController(ControllerBase):
                       infeasible_count=state.infeasible_count + (verdict == INFEASIBLE))
         return new, raw, clamped
 
-    def _window(self, state: AfrcState, e: float) -> tuple[float, ...]:
-        past, need = state.e_past, len(state.taps) - 1
-        if len(past) != need:  # re-designed with another N: hold the oldest error
-            past = past[:need] + (past[-1] if past else 0.0,) * max(0, need - len(past))
-        return (e, *past)
-
-    def _desired_out(self, state: AfrcState, r: float) -> tuple[float, tuple, tuple]:
-        """``ym_k = G_d(q) r_k``: what the loop should give, so summaries compare y with G_d r."""
-        num, den = self._gd
-        rs = (r, *state.r_past)[: len(num)]
-        rs = rs + (0.0,) * (len(num) - len(rs))
-        ys = state.ym_past[: len(den)] + (0.0,) * max(0, len(den) - len(state.ym_past))
-        ym = sum(map(mul, num, rs)) - sum(map(mul, den, ys))
-        return ym, rs, (ym, *ys)[: len(den)]
-
-    def _clip(self, v: float) -> float:
-        if self.u_max is not None and v > self.u_max:
-            return float(self.u_max)
-        if self.u_min is not None and v < self.u_min:
-            return float(self.u_min)
-        return v
-
     def _step(self, state: AfrcState, r: float, y: float,
               active: bool) -> tuple[AfrcState, dict[str, float]]:
         ident = self._identify(state)
         s, raw, clamped = self._adapt(state, ident)
         e = r - y
-        window = self._window(s, e)
-        u_own = sum(map(mul, s.taps, window))
+        window = fir_law.error_window(s.e_past, e, len(s.taps))
+        u_own = fir_law.fir(s.taps, window)
         offset = s.offset if active else 0.0
         probe = self.probe(state.tick) if active else 0.0
         v = u_own + offset
         if probe:
             v += probe
-        u = self._clip(v)
+        u = clip(v, self.u_min, self.u_max)
         sat = u != v
-        ym, r_past, ym_past = self._desired_out(s, r)
+        ym, r_past, ym_past = fir_law.desired(*self._gd, s.r_past, s.ym_past, r)
         # the pair the identifier takes next tick: in standby u is not what the plant got
         s = replace(s, pend=(u, float(y), active), e_past=window[:-1], offset=offset * self._decay,
                     u_own=u_own, sat_count=s.sat_count + int(sat), r_past=r_past, ym_past=ym_past,
@@ -438,11 +409,11 @@ class AfrcController(ControllerBase):
         """Take over bumplessly: the owner's u of the tick before becomes the identifier's applied
         input for that tick, and ``u_owner - u_own`` a decaying offset."""
         u = owner_out.get("u")
-        if isinstance(u, bool) or not isinstance(u, (int, float)) or not math.isfinite(u):
+        if isinstance(u, bool) or not isinstance(u, int | float) or not math.isfinite(u):
             return state
         pend = None if state.pend is None else (float(u), state.pend[1], True)
-        offset = float(u) - state.u_own if self._decay != 0.0 else 0.0
-        return replace(state, pend=pend, offset=offset)
+        offset = fir_law.takeover_offset(owner_out, state.u_own, self._decay)
+        return replace(state, pend=pend, offset=0.0 if offset is None else offset)
 
     def estimates(self, state: AfrcState) -> np.ndarray:
         """The identifier's present ``A(k) + jB(k)`` (unclamped)."""

@@ -25,12 +25,11 @@ An unstable design (closed-loop pole radius >= 1, thesis Corollary 2.1) raises V
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
-from operator import mul
 from typing import Any
 
+from services.algorithms.controllers import fir_law
 from services.algorithms.design.lagrange import (
     DEFAULT_GAIN_FLOOR,
     LagrangeDesign,
@@ -98,9 +97,7 @@ class LagrangeController(ControllerBase):
                 object.__setattr__(self, name, tuple(v))
         if not isinstance(self.allow_unstable, bool):
             raise ValueError(f"allow_unstable = {self.allow_unstable!r}: must be true or false")
-        tau = self.bumpless_tau
-        if isinstance(tau, bool) or not isinstance(tau, (int, float)) or not math.isfinite(tau) or tau < 0:
-            raise ValueError(f"bumpless_tau = {tau!r}: must be a finite number of seconds >= 0")
+        decay = fir_law.offset_decay(self.ts, self.bumpless_tau)
         check_limits(self.u_min, self.u_max)
         des = design_from_params(self.ts, self.plant_num, self.plant_den, self.desired_num,
                                  self.desired_den, self.omega, self.plant_delay, self.desired_delay,
@@ -112,7 +109,7 @@ class LagrangeController(ControllerBase):
                 f"add design frequencies, or set allow_unstable = true to run it anyway")
         object.__setattr__(self, "design", des)
         object.__setattr__(self, "_taps", tuple(float(g) for g in des.controller_num))
-        object.__setattr__(self, "_decay", math.exp(-self.ts / tau) if tau > 0 else 0.0)
+        object.__setattr__(self, "_decay", decay)
         object.__setattr__(self, "_dc", float(sum(self._taps)))
         a0 = float(self.desired_den[0])
         num = (0.0,) * int(self.desired_delay) + tuple(float(b) / a0 for b in self.desired_num)
@@ -137,34 +134,15 @@ class LagrangeController(ControllerBase):
         return LagrangeState(e_past=(0.0,) * (len(self._taps) - 1), r_past=(0.0,) * len(num),
                              ym_past=(0.0,) * len(den))
 
-    def _desired(self, state: LagrangeState, r: float) -> tuple[float, tuple, tuple]:
-        """``ym_k = G_d(q) r_k``: what the loop should give (thesis eq. 2.15's G_d), for y - ym."""
-        num, den = self._gd
-        rs = (r, *state.r_past)[: len(num)]
-        rs = rs + (0.0,) * (len(num) - len(rs))
-        ys = state.ym_past[: len(den)] + (0.0,) * max(0, len(den) - len(state.ym_past))
-        ym = sum(map(mul, num, rs)) - sum(map(mul, den, ys))
-        return ym, rs, (ym, *ys)[: len(den)]
-
-    def _window(self, state: LagrangeState, e: float) -> tuple[float, ...]:
-        past = state.e_past
-        need = len(self._taps) - 1
-        if len(past) != need:  # re-designed with another N while running: hold the oldest error
-            past = past[:need] + (past[-1] if past else 0.0,) * max(0, need - len(past))
-        return (e, *past)
-
-    def _clip(self, v: float) -> float:
-        return clip(v, self.u_min, self.u_max)
-
     def _step(self, state: LagrangeState, r: float, y: float,
               offset: float) -> tuple[LagrangeState, dict[str, float]]:
         e = r - y
-        window = self._window(state, e)
-        u_own = sum(map(mul, self._taps, window))
+        window = fir_law.error_window(state.e_past, e, len(self._taps))
+        u_own = fir_law.fir(self._taps, window)
         v = u_own + offset
-        u = self._clip(v)
+        u = clip(v, self.u_min, self.u_max)
         sat = u != v
-        ym, r_past, ym_past = self._desired(state, r)
+        ym, r_past, ym_past = fir_law.desired(*self._gd, state.r_past, state.ym_past, r)
         nxt = LagrangeState(window[:-1], offset * self._decay, u_own, state.sat_count + int(sat),
                             r_past, ym_past)
         return nxt, {"u": u, "e": e, "ym": ym, "u_own": u_own, "offset": offset,
@@ -180,12 +158,8 @@ class LagrangeController(ControllerBase):
 
     def adopt(self, state: LagrangeState, owner_out: dict[str, Any]) -> LagrangeState:
         """Take over bumplessly: carry ``u_owner - u_own`` of the tick before as a decaying offset."""
-        u = owner_out.get("u")
-        if self._decay == 0.0 or isinstance(u, bool) or not isinstance(u, (int, float)):
-            return state
-        if not math.isfinite(u):
-            return state
-        return replace(state, offset=float(u) - state.u_own)
+        offset = fir_law.takeover_offset(owner_out, state.u_own, self._decay)
+        return state if offset is None else replace(state, offset=offset)
 
     def static_gain(self) -> float:
         """``G_c(1)`` of the realized controller (``C(0)`` exactly when μ = 1), for ``b*`` (eq. 4.4)."""
