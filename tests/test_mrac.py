@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from services.algorithms.controllers import mrac
+from services.algorithms.discretize import zoh_first_order
 from services.algorithms.plants.first_order import FirstOrderPlant
 
 
@@ -77,20 +78,65 @@ def test_continuous_ideal_is_close_to_discrete_by_order_ts():
         assert shrink == pytest.approx(10, rel=0.01)
 
 
+def linearized_rate(p: mrac.MracParams, a: float, b: float, r: np.ndarray) -> float:
+    """Per-tick contraction of the plain MIT rule's gap θ - θ* near the discrete fixed point θ*.
+
+    At θ* the loop equals the model, so y = y_m. To first order in θ̃ = θ - θ* the error is
+    e = Γ/(q - p) (θ̃1 uc - θ̃2 y_m), and with g = 1 - p (the sensitivity filters' ZOH gain)
+    Γ/(q - p) uc = (Γ/g) f1 and Γ/(q - p) y_m = (Γ/g) f2. The update θ̃+ = θ̃ - γT φ e with
+    φ = (f1, -f2), averaged over a period of r (θ̃ moves slowly), is θ̃+ = (I - γT (Γ/g) R) θ̃,
+    R = mean(φ φᵀ): the gap shrinks by exp(-γT (Γ/g) λ_min(R)) a tick along R's slow direction.
+    """
+    _, gam = zoh_first_order(a, b, p.ts)
+    ym = f1 = f2 = 0.0
+    phi = []
+    for rk in r:
+        phi.append((f1, -f2))
+        f1, f2, ym = p.p * f1 + p.g * rk, p.p * f2 + p.g * ym, p.p * ym + p.km * rk
+    phi_a = np.array(phi[len(r) // 2:])  # the second half: past the model's start-up
+    lam = np.linalg.eigvalsh(phi_a.T @ phi_a / len(phi_a))[0]
+    return float(np.exp(-p.gamma * p.ts * (gam / p.g) * lam))
+
+
 @pytest.mark.parametrize("normalized", [False, True])
 def test_theta_converges_to_bm_over_b_and_am_minus_a_over_b(normalized: bool):
-    # plant 2/(s+1), model 2/(s+2): the textbook example (Åström & Wittenmark §5.2)
+    """Plant 0.5/(s+1), model 2/(s+2) (Åström & Wittenmark §5.2), r a ±1 square wave of 20 s,
+    600 s at T = 0.01 s.
+
+    The discrete fixed point θ* = discrete_ideal is exact (the sampled loop equals the sampled
+    model there), so the normalized rule, which gets there within 300 s, must end on it to
+    rounding: measured |θ - θ*| = 5e-15 and 1.2e-14, bound 1e-13 (a few ulps of θ ~ 4, summed
+    over the last ticks' updates; a rule off by any O(T) term misses it by ~1e-2).
+
+    The plain rule (γ = 1) is still on its way after 600 s (the gap halves every 5 periods):
+    each 5-period window must shrink the gap at least by what the rule linearized at θ* and
+    averaged over a period predicts, ρ = exp(-10000 γT (Γ/g) λ_min) = 0.532 (linearized_rate);
+    measured 0.444, 0.485, 0.502, 0.510, 0.513 (faster far from θ*, tending to ρ), final |θ - θ*| = 0.029.
+
+    The continuous targets b_m/b = 4 and (a_m - a)/b = 2 differ from θ* by the ZOH's O(T) error:
+    the series of test_continuous_ideal_is_close_to_discrete_by_order_ts, with a = 1, b = 0.5,
+    a_m = b_m = 2, gives θ*1 - 4 = -(b_m/b)(a_m - a)T/2 + (b_m/b)((a_m - a)²/8 + (a_m² - a²)/24)T²
+    = -0.02 + T² and θ*2 - 2 = -(a_m - a)a_m T/(2b) + c2 T² = -0.02 + T² (c2 = 1), rest ~T³.
+    So θ - c must equal -2T + T² to within 2T³ plus the gap |θ - θ*| bounded above
+    (measured: -0.0199003 against -0.0199 for the normalized rule)."""
     ts = 0.01
     plant = FirstOrderPlant(ts=ts, a=1.0, b=0.5)
     gamma = 5.0 if normalized else 1.0
     p = mrac.MracParams(ts=ts, am=2.0, bm=2.0, gamma=gamma, normalized=normalized, alpha=0.01)
-    _, _, th = run(p, plant, square(60000, ts, 20.0))
-    ideal = mrac.discrete_ideal(1.0, 0.5, p)
-    assert th[-1, 0] == pytest.approx(ideal[0], rel=0.02)
-    assert th[-1, 1] == pytest.approx(ideal[1], rel=0.03)
-    # and the continuous-time targets b_m/b = 4, (a_m - a)/b = 2
-    assert th[-1, 0] == pytest.approx(4.0, rel=0.03)
-    assert th[-1, 1] == pytest.approx(2.0, rel=0.05)
+    r = square(60000, ts, 20.0)
+    _, _, th = run(p, plant, r)
+    ideal = np.array(mrac.discrete_ideal(1.0, 0.5, p))
+    if normalized:
+        gap_bound = 1e-13
+        assert np.max(np.abs(th[-1] - ideal)) < gap_bound
+    else:
+        rho = linearized_rate(p, 1.0, 0.5, r[:4000]) ** 10000
+        gaps = np.linalg.norm(th[9999::10000] - ideal, axis=1)  # after each 5 periods
+        assert rho == pytest.approx(0.532, abs=1e-3)
+        assert np.all(gaps[1:] <= rho * gaps[:-1]), gaps[1:] / gaps[:-1]
+        gap_bound = gaps[-1]
+    zoh_gap = -2 * ts + ts**2  # the same series for both targets here
+    assert th[-1] - np.array([4.0, 2.0]) == pytest.approx([zoh_gap] * 2, abs=2 * ts**3 + gap_bound)
 
 
 def test_sign_of_theta2_update_is_plus_gamma():
