@@ -10,7 +10,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from services.algorithms.plants.pt326 import Pt326Plant, Pt326State, calibrate_heater_gain, small_signal
+from services.algorithms.plants.pt326 import (
+    Pt326Plant,
+    Pt326State,
+    calibrate_heater_gain,
+    relative_flow,
+    small_signal,
+)
 
 THROTTLES = (20.0, 40.0, 60.0, 90.0, 120.0, 170.0)
 
@@ -322,7 +328,13 @@ def test_docs_table_matches_the_model() -> None:
     rows = re.findall(r"^\|\s*(\d+)\s*\|\s*([\d.]+)\s*\|\s*([\d.]+)\s*\|\s*([\d.]+)\s*\|\s*([\d.]+)\s*\|"
                       r"\s*([\d.]+)\s*\|\s*([\d.]+)\s*\|", text, flags=re.M)
     assert len(rows) >= 18
-    for th, u0, y0, K, T, tau, _flow in rows:
+    # the table prints 3 decimals: a correctly rounded entry is within half a unit of its last
+    # digit, 5e-4, of the model's number; the slack is float parsing of the entry (~1e-15).
+    # Measured: the largest gap over the 18 rows is 4.995e-4 (a digit that rounded just so).
+    half_digit = 5e-4 + 1e-12
+    for th, u0, y0, K, T, tau, q in rows:
         ss = small_signal(float(th), float(u0))
-        assert (ss.y0, ss.K, ss.T, ss.tau) == pytest.approx(
-            (float(y0), float(K), float(T), float(tau)), abs=6e-3)
+        plant = Pt326Plant(ts=0.25, throttle=float(th))
+        flow = relative_flow(float(th), plant.leak_deg, plant.flow_knee)
+        assert (ss.y0, ss.K, ss.T, ss.tau, flow) == pytest.approx(
+            (float(y0), float(K), float(T), float(tau), float(q)), abs=half_digit), th
