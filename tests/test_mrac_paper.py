@@ -59,7 +59,16 @@ def test_own_overshoot_matches_second_order_formula() -> None:
     r = np.concatenate([np.ones_like(t), np.zeros_like(t)])
     expected = 100 * math.exp(-math.pi * zeta / math.sqrt(1 - zeta**2))  # 37.2%
     got = sweeps.own_overshoots(y, r)
-    assert got == pytest.approx([expected, expected], abs=0.05)
+    # What sampling the analytic response costs: the peak at t_p = π/ω_d falls within ts/2 of a
+    # sample, where the response is short of its peak by at most ½ |s''(t_p)| (ts/2)², and
+    # s''(t_p) = -ω_n² M_p (M_p = overshoot / 100): 100 ω_n² M_p ts²/8 = 1.9e-5 pp. The window's
+    # end misses the steady value by ε = e^(-ζ ω_n 30)/√(1 - ζ²) = 1.6e-8, which moves the
+    # overshoot of the first step by at most 100 ε (1 + M_p) and the second's, whose start is
+    # that end, by 100 ε M_p more. Measured errors: -7.5e-6 and -7.0e-6 pp; bound 2.1e-5.
+    mp = expected / 100
+    eps = math.exp(-zeta * wn * t[-1]) / math.sqrt(1 - zeta**2)
+    bound = 100 * (wn**2 * mp * ts**2 / 8 + eps * (1 + 2 * mp))
+    assert got == pytest.approx([expected, expected], abs=bound)
 
 
 def test_gamma_slow_good_oscillatory() -> None:
