@@ -8,6 +8,7 @@ B (same loop) is killed with SIGKILL mid-run. Then the pure parts without proces
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import signal
@@ -69,6 +70,19 @@ FORGED = [{"k": 2**62, "t": 1e300, "y": 9.0}, {"k": 2**64 - 1, "t": 0.0, "y": 9.
           {"k": 1.5, "t": 0.015, "y": 9.0}, {"k": 5, "t": 0.05, "y": 1e6}]  # the last: a repeat
 
 
+PROBE = f"{ROOT}/probe/ready"  # an undeclared key without a tick: summary ignores it
+
+
+def _written(path: Path, key: str, pred, n: int = 1) -> bool:
+    """Whether the (open, flushed) MCAP at ``path`` holds at least ``n`` messages on ``key`` for
+    which ``pred`` holds (not before its header is out)."""
+    try:
+        log, _ = scan_mcap(path)
+    except mcap_io.NotALog:  # not even the header written yet
+        return False
+    return sum(1 for m in log.get(key, []) if pred(m)) >= n
+
+
 @dataclass
 class Run:
     exp: Path
@@ -112,10 +126,18 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Run:
     try:
         with client_session(endpoint) as s:
             sub = s.declare_subscriber(f"{ROOT}/plant/y", on_y)
-            # the plant waits for a logger (its token); this test has two, and both must see tick 0
+            # the plant waits for a logger (its token); this test has two, and both must see tick
+            # 0: a probe each has written proves its subscription is at the router, before the
+            # plant even starts (a probe put before that is lost, so each poll puts a new one)
             wait_until(lambda: all("logging adaptlab/mrac/**" in (tmp / f"logger_{n}.log").read_text()
                                    for n in "ab"), 120, "both loggers on the bus")
-            time.sleep(0.5)
+            probes = itertools.count()
+
+            def both_wrote_a_probe() -> bool:
+                s.put(PROBE, msgpack.packb({"probe": next(probes)}), congestion_control=BLOCK)
+                return all(_written(tmp / f"{n}.mcap", PROBE, lambda m: "probe" in m) for n in "ab")
+
+            wait_until(both_wrote_a_probe, 120, "a probe in both loggers' files")
             plant = procs["plant"] = spawn("plant", *common, "--wait-logger", stderr=plant_err)
             wait_past_tick(s, ROOT, KILL_AT, 120)
             wait_until(lambda: time.monotonic() - seen[0][0] >= KILL_AFTER_S, 60, "the run's age")
@@ -140,7 +162,10 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Run:
                 procs[name].wait(30)
             for m in FORGED:
                 s.put(f"{ROOT}/plant/y", msgpack.packb(m), congestion_control=BLOCK)
-            time.sleep(0.5)
+            # A stops only once it has them all: every forgery (no owner, unlike the plant's y)
+            # in its file, flushed within its FLUSH_S
+            wait_until(lambda: _written(tmp / "a.mcap", f"{ROOT}/plant/y", lambda m: "owner" not in m,
+                                        len(FORGED)), 120, "the forged ticks in logger A's file")
         assert procs["a"].poll() is None, "logger A died"
         procs["a"].terminate()
         rc_a = procs["a"].wait(60)
