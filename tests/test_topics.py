@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import signal
 import subprocess
+import time
 from pathlib import Path
 
 import jsonschema
@@ -269,16 +270,26 @@ def test_a_simulate_file_spans_the_run_in_a_viewer(tmp_path: Path) -> None:
 
 @pytest.mark.bus
 def test_a_lockstep_log_spans_the_run_and_keeps_the_wall_clock(tmp_path: Path) -> None:
-    """In lockstep the loop runs faster than real time: log_time spans the loop's 20 s (plus the
-    reference's look-ahead), publish_time the wall clock of the run, which is shorter."""
+    """In lockstep log_time is the loop's time: it spans the loop's 20 s (plus the reference's
+    look-ahead) and puts tick k at k ts after tick 0, however fast the loop ran; publish_time is
+    the wall clock: every message's lies within the `up` call. (How fast lockstep runs is
+    bench/loop_rate.py's, docs/benchmarks.md.)"""
     exp = load(EXPERIMENTS / "mrac_demo.toml", {"loop.duration": 20.0})
     out = tmp_path / "ls.mcap"
+    before = time.time_ns()
     adaptlab("up", str(EXPERIMENTS / "mrac_demo.toml"), "--set", "loop.duration=20.0", "--port", "0",
              "--out", str(out))
-    span, wall = _span_s(out)
+    after = time.time_ns()
+    span, _ = _span_s(out)
     ahead = 40 * exp.ts  # the reference publishes up to window + every ticks ahead
     assert exp.duration - exp.ts <= span <= exp.duration + ahead
-    assert wall < span  # 2000 ticks at ~1-2 k ticks/s: a few seconds of wall clock
+    with out.open("rb") as f:
+        msgs = [(c.topic, m.log_time, m.publish_time, json.loads(m.data))
+                for _, c, m in make_reader(f).iter_messages()]
+    assert all(before <= pub <= after for _, _, pub, _ in msgs)  # the wall clock of the run
+    y_log = {d["k"]: log for topic, log, _, d in msgs if topic == "adaptlab/mrac/plant/y"}
+    assert sorted(y_log) == list(range(exp.ticks))
+    assert all(y_log[k] - y_log[0] == round(k * exp.ts * 1e9) for k in y_log)  # the loop's time
     # and the summary counts the run's ticks and steps, not the reference's look-ahead
     sim = tmp_path / "sim.mcap"
     simulate_to_mcap(exp, sim)
