@@ -16,7 +16,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import EXPERIMENTS, _dump, adaptlab, client_session, set_live, spawn, wait_past_tick
+from conftest import (
+    EXPERIMENTS,
+    _dump,
+    adaptlab,
+    client_session,
+    set_live,
+    spawn,
+    wait_for_message,
+    wait_past_tick,
+)
 
 from services.core.experiment import load
 from services.logger.mcap_io import read_mcap
@@ -25,7 +34,7 @@ from services.offline.simulate import simulate
 pytestmark = pytest.mark.bus
 ROOT = "adaptlab/pt326_swap"
 K_SWAP = 280  # 70 s / 0.25 s
-SWITCH_AFTER, SWITCH_BY = 30, 46  # the live set: asked past tick 30, in effect by tick 46
+SWITCH_AFTER = 30  # the live set: asked past tick 30
 
 
 def test_mrac_to_lagrange_on_the_pt326_equals_simulate_and_is_bumpless(tmp_path: Path):
@@ -72,11 +81,14 @@ def test_a_design_unstable_for_the_plant_is_refused_at_load(tmp_path: Path):
 
 def test_live_swap_mrac_to_lagrange_on_the_running_pt326_in_realtime(tmp_path: Path, router: str):
     """`adaptlab set pt326_swap plant owner=lagrange` while a realtime run goes (4 Hz: the
-    thesis's Ts); stopped by Ctrl-C once the switch is done. The step in u at the switch is a
-    fraction of the gap between the two controllers' own u, which the adopted offset closes.
+    thesis's Ts); stopped by Ctrl-C once the switch is on the bus. Wherever it lands, the first
+    u of the Lagrange controller continues the MRAC's: it adopts the gap between the MRAC's last
+    u and its own as an offset, so the step in u at the switch is only its own law's
+    tick-to-tick change, not the gap between the two controllers.
 
     The two u cross near ticks 8, 22 and 50 (`simulate` of this experiment); the switch is asked
-    for past tick 30 so that it lands where they are over 2 V apart (ticks 26-46)."""
+    for past tick 30, so that it lands where they are apart (over 2 V at ticks 26-46), but no
+    tick is asserted: how soon a request lands is a speed."""
     doc = tomllib.loads((EXPERIMENTS / "pt326_swap.toml").read_text())
     doc["loop"].update(timing="realtime", duration=600.0)
     doc["plant"].pop("events")
@@ -89,7 +101,9 @@ def test_live_swap_mrac_to_lagrange_on_the_running_pt326_in_realtime(tmp_path: P
         with client_session(router) as s:
             wait_past_tick(s, ROOT, SWITCH_AFTER, 120)
             set_live(s, "pt326_swap", "plant", owner="lagrange")
-            wait_past_tick(s, ROOT, SWITCH_AFTER + 4, 120)  # a few ticks past the switch
+            switched = wait_for_message(s, f"{ROOT}/plant/applied",
+                                        lambda m: m.get("source") == "lagrange", 120, "the switch")
+            wait_past_tick(s, ROOT, switched["k"] + 1, 120)  # its state is out too
     finally:
         up.send_signal(signal.SIGINT)
         _, err = up.communicate(timeout=60)
@@ -98,11 +112,14 @@ def test_live_swap_mrac_to_lagrange_on_the_running_pt326_in_realtime(tmp_path: P
     applied = {m["k"]: m for m in log[f"{ROOT}/plant/applied"]}
     ks = sorted(applied)
     first = next(k for k in ks if applied[k]["source"] == "lagrange")
-    assert SWITCH_AFTER < first <= SWITCH_BY, f"the set took effect at tick {first}"
+    assert first > SWITCH_AFTER, f"the set took effect at tick {first}, before it was asked"
     assert {applied[k]["source"] for k in ks if k < first} == {"mrac"}
     assert {applied[k]["source"] for k in ks if k >= first} == {"lagrange"}
     lag = {m["k"]: m for m in log[f"{ROOT}/controller/lagrange/state"]}
-    bump = abs(applied[first]["u"] - applied[first - 1]["u"])
-    gap = abs(applied[first - 1]["u"] - lag[first - 1]["u_own"])
+    bump = applied[first]["u"] - applied[first - 1]["u"]
+    gap = applied[first - 1]["u"] - lag[first - 1]["u_own"]
     print(f"live switch at tick {first}: bump {bump:.4f} V, controllers' gap {gap:.4f} V")
-    assert gap > 0.5 and bump < 0.1 * gap
+    assert lag[first - 1]["offset"] == 0.0  # in standby: its own u, no offset
+    assert lag[first]["offset"] == gap  # the adopted gap, exactly (it decays from the next tick)
+    assert applied[first]["u"] == lag[first]["u_own"] + gap  # u continues the MRAC's
+    assert bump == pytest.approx(lag[first]["u_own"] - lag[first - 1]["u_own"], abs=1e-12)
