@@ -6,6 +6,7 @@ numbers are the benchmark's business (bench/kernels.py)."""
 from __future__ import annotations
 
 import math
+import sys
 import threading
 import time
 
@@ -86,27 +87,56 @@ def test_spin_mode_and_batch_run() -> None:
     assert t.skipped == skipped + s_next
 
 
-def test_wait_releases_the_gil() -> None:
+def gil_released_by(block, max_calls: int) -> int:
+    """Calls of ``block`` until another Python thread has run during one (at most ``max_calls``);
+    returns how many it took, or 0 if it never ran.
+
+    The switch interval is set far beyond the test, so the interpreter never takes the GIL from
+    a running thread: the other thread, each time it wakes from a short sleep, waits for the GIL
+    until this one gives it up, which here only ``block`` can do. A count, not a speed: with the
+    GIL held in ``block`` it stays 0 however long it runs; released, it moves within a few calls
+    (bounded only by a hang)."""
     count = 0
     stop = threading.Event()
 
-    def spin() -> None:
+    def other() -> None:
         nonlocal count
         while not stop.is_set():
             count += 1
+            time.sleep(1e-4)  # gives the GIL back; to run again it needs the main thread's
 
-    th = threading.Thread(target=spin)
-    th.start()
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(1e6)
+    th = threading.Thread(target=other)
     try:
-        t = CycleTimer(0.01)
+        th.start()
         c0 = count
-        for _ in range(10):
-            t.wait()
-        progressed = count - c0
+        for i in range(1, max_calls + 1):
+            block()
+            if count != c0:
+                return i
+        return 0
     finally:
         stop.set()
         th.join()
-    assert progressed > 1000  # the other thread ran while the main one slept in C
+        sys.setswitchinterval(old)
+
+
+def test_wait_releases_the_gil() -> None:
+    t = CycleTimer(0.01)
+    assert gil_released_by(t.wait, max_calls=6000) > 0  # 60 s of waits: only a hang reaches it
+
+
+def test_a_wait_that_holds_the_gil_is_caught() -> None:
+    """The check above can fail: a busy wait in Python (the GIL held) lets the other thread run
+    during none of its calls."""
+
+    def busy(period: float = 0.01) -> None:
+        end = time.monotonic() + period
+        while time.monotonic() < end:
+            pass
+
+    assert gil_released_by(busy, max_calls=50) == 0
 
 
 def test_bad_arguments() -> None:
