@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 from conftest import EXPERIMENTS, REPO, adaptlab
 
@@ -71,10 +72,35 @@ def test_up_mode_is_zenohs_and_the_timing_has_its_own_flag() -> None:
     assert "--timing" in adaptlab("up", "--help").stdout
 
 
-def test_simulate_plot_without_out_still_plots(tmp_path: Path) -> None:
+def test_simulate_plot_without_out_still_plots(tmp_path: Path, monkeypatch) -> None:
+    """The CLI draws the run from a log it writes beside the figure; its PNG is, pixel for pixel,
+    plot_run's figure of that log, whose panels, labels and lines are the run's own arrays."""
+    from matplotlib.image import imread
+
+    from services.core.experiment import load
+    from services.offline import plot
+    from services.offline.simulate import simulate
+
     png = tmp_path / "fig.png"
     adaptlab("simulate", DEMO, "--set", "loop.duration=2.0", "--plot", str(png))
-    assert png.stat().st_size > 10_000
+    figs = []
+    save = plot._save
+    monkeypatch.setattr(plot, "_save", lambda fig, out: (figs.append(fig), save(fig, out))[1])
+    again = plot.plot_run(png.with_suffix(".mcap"), tmp_path / "again.png", title="mrac_demo")
+    (fig,) = figs
+    assert np.array_equal(imread(png), imread(again))  # what the CLI wrote is this figure
+    assert imread(png).shape[:2] == (round(fig.get_figheight() * 120), round(fig.get_figwidth() * 120))
+    assert fig.get_suptitle() == "mrac_demo"
+    assert [ax.get_ylabel() for ax in fig.axes] == ["output [V]", "control $u$ [V]",
+                                                    r"parameters $\theta$ [-]"]  # no b̂: no 4th
+    assert fig.axes[-1].get_xlabel() == "time $t$ [s]"
+    sim = simulate(load(EXPERIMENTS / "mrac_demo.toml", {"loop.duration": 2.0}))
+    lines = {ln.get_label(): ln for ax in fig.axes for ln in ax.get_lines()}
+    for label, data in (("reference $r$", sim.r), ("reference model $y_m$", sim.outputs["ym"]),
+                        ("plant output $y$", sim.y), ("commanded $u$", sim.u),
+                        (r"$\theta_1$", sim.outputs["theta1"]), (r"$\theta_2$", sim.outputs["theta2"])):
+        assert np.array_equal(lines[label].get_xdata(), sim.t), label
+        assert np.array_equal(lines[label].get_ydata(), data), label
 
 
 def test_export_wide_is_one_time_aligned_table(tmp_path: Path) -> None:
