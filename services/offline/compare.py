@@ -15,13 +15,16 @@ from __future__ import annotations
 import argparse
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from services.algorithms.registry import PRECOMPS, controller_twin, emulated_paths, precomp_twin
 from services.core.experiment import Experiment
 from services.offline.simulate import SimResult, simulate
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 COMPARED = ("u", "theta1", "theta2", "ym", "bhat", "rf")
 PRECOMP_COMPARED = ("rf", "bhat", "u")  # rf and bhat are the precompensator's (precomp.<field>)
@@ -69,7 +72,9 @@ def compare(exp: Experiment, progress: Callable[[int, int], None] | None = None
     return emu, ref, stats
 
 
-def plot(emu: SimResult, ref: SimResult, arith: str, out: Path, title: str) -> None:
+def plot(emu: SimResult, ref: SimResult, arith: str, out: Path, title: str) -> Figure:
+    """The three panels (y, u, the parameters' difference) written to ``out``; returns the
+    figure (the tests read what it plots)."""
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=(9, 8), layout="constrained")
@@ -92,6 +97,7 @@ def plot(emu: SimResult, ref: SimResult, arith: str, out: Path, title: str) -> N
         ax.legend(loc="best", fontsize="small")
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=100)
+    return fig
 
 
 def main(exp: Experiment, args: argparse.Namespace) -> int:
