@@ -16,6 +16,42 @@ from services.logger.mcap_io import read_mcap
 from services.offline.simulate import simulate
 
 
+def compare_figure_shows(png: Path, exp_path: Path, fields: tuple[str, ...]) -> dict[str, float]:
+    """What `compare --plot` drew: the PNG is, pixel for pixel, compare.plot's figure of the
+    experiment, three panels whose lines are y and u of both runs (the emulated one is
+    `simulate`'s) and the difference of each field in ``fields``; returns each difference line's
+    max |value| (what the printed table's max |diff| says)."""
+    from matplotlib.image import imread
+
+    from services.offline.compare import compare, emulated, plot
+
+    exp = load(exp_path)
+    emu, ref, _ = compare(exp)
+    arith = emulated(exp)[1]
+    again = png.with_name("again.png")
+    fig = plot(emu, ref, arith, again, f"{exp.path.stem}: {arith} vs float64")
+    assert np.array_equal(imread(png), imread(again))  # what the CLI wrote is this figure
+    assert imread(png).shape[:2] == (800, 900)  # 9 x 8 in at 100 dpi
+    assert fig.get_suptitle() == f"{exp.path.stem}: {arith} vs float64"
+    axes = fig.axes
+    assert [ax.get_ylabel() for ax in axes] == ["output [V]", "control [V]",
+                                                "parameter difference [-]"]
+    assert axes[2].get_xlabel() == "time t [s]"
+    sim = simulate(exp)
+    (y_ref, y_emu), (u_ref, u_emu) = axes[0].get_lines(), axes[1].get_lines()
+    for line, t, data in ((y_ref, ref.t, ref.y), (y_emu, sim.t, sim.y), (u_ref, ref.t, ref.u),
+                          (u_emu, sim.t, sim.u)):
+        assert np.array_equal(line.get_xdata(), t) and np.array_equal(line.get_ydata(), data)
+    assert [ln.get_label() for ln in (y_ref, y_emu)] == ["y, float64", f"y, {arith}"]
+    diffs = axes[2].get_lines()
+    assert [ln.get_label() for ln in diffs] == [f"{f.removeprefix('precomp.')}: {arith} − float64"
+                                                for f in fields]
+    for line, f in zip(diffs, fields, strict=True):
+        assert np.array_equal(line.get_ydata(), sim.outputs[f] - ref.outputs[f]), f
+    return {f.removeprefix("precomp."): float(np.max(np.abs(ln.get_ydata())))
+            for ln, f in zip(diffs, fields, strict=True)}
+
+
 def test_c31_step_is_pure_and_reports_its_cycle_budget():
     c = build_controller("mrac", 1e-4, {"gama": 3e-14}, "c31")
     s0 = c.initial_state()
@@ -59,7 +95,9 @@ def test_compare_prints_the_drift_and_refuses_a_float_experiment(tmp_path: Path,
             if ln.strip().split(" ")[0] in ("u", "theta1", "theta2")}
     assert set(rows) == {"u", "theta1", "theta2"}
     assert 0 < rows["theta1"][0] < 0.01  # truncation drifts θ, by little
-    assert (tmp_path / "cmp.png").stat().st_size > 10_000
+    shown = compare_figure_shows(tmp_path / "cmp.png", exp_path, ("theta1", "theta2"))
+    for name in ("theta1", "theta2"):  # the plotted drift is the printed one (4 digits)
+        assert shown[name] == pytest.approx(rows[name][0], rel=5e-4), name
     bad = adaptlab("compare", str(EXPERIMENTS / "mrac_demo.toml"), check=False)
     assert bad.returncode == 2 and "emulated path" in bad.stderr
     # --json: the same numbers, one JSON object on stdout (progress stays on stderr)
