@@ -84,7 +84,8 @@ def test_live_swap_mrac_to_lagrange_on_the_running_pt326_in_realtime(tmp_path: P
     thesis's Ts); stopped by Ctrl-C once the switch is on the bus. Wherever it lands, the first
     u of the Lagrange controller continues the MRAC's: it adopts the gap between the MRAC's last
     u and its own as an offset, so the step in u at the switch is only its own law's
-    tick-to-tick change, not the gap between the two controllers.
+    tick-to-tick change (when the MRAC's u it adopts is that of the tick before, as the run
+    prints), not the gap between the two controllers.
 
     The two u cross near ticks 8, 22 and 50 (`simulate` of this experiment); the switch is asked
     for past tick 30, so that it lands where they are apart (over 2 V at ticks 26-46), but no
@@ -118,8 +119,15 @@ def test_live_swap_mrac_to_lagrange_on_the_running_pt326_in_realtime(tmp_path: P
     lag = {m["k"]: m for m in log[f"{ROOT}/controller/lagrange/state"]}
     bump = applied[first]["u"] - applied[first - 1]["u"]
     gap = applied[first - 1]["u"] - lag[first - 1]["u_own"]
+    own_step = lag[first]["u_own"] - lag[first - 1]["u_own"]
     print(f"live switch at tick {first}: bump {bump:.4f} V, controllers' gap {gap:.4f} V")
     assert lag[first - 1]["offset"] == 0.0  # in standby: its own u, no offset
-    assert lag[first]["offset"] == gap  # the adopted gap, exactly (it decays from the next tick)
-    assert applied[first]["u"] == lag[first]["u_own"] + gap  # u continues the MRAC's
-    assert bump == pytest.approx(lag[first]["u_own"] - lag[first - 1]["u_own"], abs=1e-12)
+    # the adopted offset is, to the bit, the MRAC's u less its own of the tick before: that of
+    # tick first - 1 (realtime takes the newest MRAC state it has, so an older one is allowed)
+    mrac_u = {m["k"]: m["u"] for m in log[f"{ROOT}/controller/mrac/state"]}
+    offset = lag[first]["offset"]
+    adopted = [j for j in range(first - 1, -1, -1)
+               if j in mrac_u and offset == mrac_u[j] - lag[first - 1]["u_own"]]
+    assert adopted, (offset, gap)
+    print(f"adopted the MRAC's u of tick {adopted[0]}; own step {own_step:.4f} V")
+    assert applied[first]["u"] == lag[first]["u_own"] + offset  # u = its law + the offset
