@@ -114,7 +114,7 @@ def test_lagrange_2_3_5_summary_has_the_documented_step(tmp_path: Path) -> None:
     overshoot = 100 * (win.max() - win[-1]) / (win[-1] - 0.0)
     outside = np.flatnonzero(np.abs(win - win[-1]) > 0.02 * win[-1])
     settling = (outside[-1] + 1) * TS
-    p = params["desired_den"][1] * -1
+    p = -params["desired_den"][1]  # G_d's pole
     settling_gd = (params["desired_delay"] - 1 + math.ceil(math.log(0.02) / math.log(p))) * TS
     assert overshoot == pytest.approx(13.0, abs=0.05)  # docs/lagrange.md prints 13.0 %
     assert (settling, settling_gd) == (4.75, 5.0)  # as docs/lagrange.md prints them
