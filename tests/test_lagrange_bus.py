@@ -89,7 +89,8 @@ def test_live_swap_mrac_to_lagrange_on_the_running_pt326_in_realtime(tmp_path: P
 
     The two u cross near ticks 8, 22 and 50 (`simulate` of this experiment); the switch is asked
     for past tick 30, so that it lands where they are apart (over 2 V at ticks 26-46), but no
-    tick is asserted: how soon a request lands is a speed."""
+    tick is asserted: how soon a request lands is a speed, measured by bench/handover.py
+    (docs/reliability.md, "Handover numbers": 1 tick at 100 Hz)."""
     doc = tomllib.loads((EXPERIMENTS / "pt326_swap.toml").read_text())
     doc["loop"].update(timing="realtime", duration=600.0)
     doc["plant"].pop("events")
