@@ -38,6 +38,11 @@ class PlantModel(Protocol):
     def truth(self, state: Any) -> dict[str, float]:
         """True parameters at this state, for plots and summaries only."""
 
+    @property
+    def input_range(self) -> tuple[float | None, float | None]:
+        """The physical input range of what it models (None: unbounded, or for the experiment
+        file to say): the actuator never applies beyond it unless [plant] u_min/u_max widen it."""
+
     def with_params(self, **changes: Any) -> PlantModel: ...
 
     def params(self) -> dict[str, Any]: ...
@@ -68,6 +73,9 @@ class Controller(Protocol):
 
 class Precompensator(Protocol):
     m: int  # look-ahead: step reads r_{t+m}
+    # joining a running loop, it holds its estimates (``hold_step``) until the controller uses
+    # its rf (services/core/loop.join_state); a chip that starts from its reset does not
+    JOIN_HOLD: bool
 
     def initial_state(self, rf0: float = 0.0) -> Any: ...
 

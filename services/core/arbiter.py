@@ -1,64 +1,27 @@
-"""The actuator arbiter: who drives, whose u is applied, what happens when nobody does. Pure.
+"""The loop kernel's one helper (services/core/loop.py): the actuator's limits and the small
+pure decisions it sequences. Nothing else calls these but the kernel and the experiment loader.
 
 The plant owns the actuator (as a hardware interface does): it applies the ``u`` of the current
-owner and epoch only. A controller that does not own it still steps on every tick (shadow),
-with its algorithm's ``standby_step`` (MRAC: adaptation frozen); at the tick it takes over it
-``adopt``s the previous owner's outputs of the tick before, so u does not jump. When the owner
-leaves, the fallback policy decides: the first standby controller, hold the last u, or a safe
-value; when controllers come back, ``returning_owner`` gives the actuator back. The plant
-service, the controller service and ``simulate`` all decide through these functions
+owner and epoch only (``reject_u``). When the owner leaves, the fallback policy decides: the
+first standby controller, hold the last u, or a safe value (``fallback_owner``, ``idle_u``,
+``applied_u``); when controllers come back, ``returning_owner`` gives the actuator back
 (docs/architecture.md, docs/topics.md "owner/epoch").
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
-from typing import Any
 
-from services.algorithms.shapes import Controller
+from services.algorithms.limits import LIMIT_KEYS, Limits
 
 FALLBACKS = ("standby", "hold", "safe")
-ACTUATOR_KEYS = ("u_min", "u_max")
+ACTUATOR_KEYS = LIMIT_KEYS
 
 
-@dataclass(frozen=True, slots=True)
-class Actuator:
-    """The actuator's limits (``[plant] u_min``, ``u_max``): whatever a controller asks, the plant
-    applies at most these, as a real drive does, and counts it. None: unbounded."""
-
-    u_min: float | None = None
-    u_max: float | None = None
-
-    def __post_init__(self) -> None:
-        for name in ACTUATOR_KEYS:
-            v = getattr(self, name)
-            if v is not None and (isinstance(v, bool) or not isinstance(v, int | float)
-                                  or not math.isfinite(v)):
-                raise ValueError(f"{name}: expected a finite number, got {v!r}")
-        if self.u_min is not None and self.u_max is not None and not self.u_min < self.u_max:
-            raise ValueError(f"u_min must be < u_max, got {self.u_min!r} and {self.u_max!r}")
-
-    def apply(self, u: float) -> tuple[float, bool]:
-        """The u the plant integrates, and whether the limits cut it."""
-        if self.u_max is not None and u > self.u_max:
-            return float(self.u_max), True
-        if self.u_min is not None and u < self.u_min:
-            return float(self.u_min), True
-        return u, False
-
-    def with_changes(self, changes: dict[str, Any]) -> Actuator:
-        return Actuator(**{k: changes.get(k, getattr(self, k)) for k in ACTUATOR_KEYS})
-
-
-def shadow_step(ctrl: Controller, state: Any, r: float, y: float, active: bool) -> tuple[Any, dict]:
-    """One controller's step on a tick: a normal step when it drives, else its standby step."""
-    return ctrl.step(state, r, y) if active else ctrl.standby_step(state, r, y)
-
-
-def take_over(ctrl: Controller, state: Any, previous_owner_out: dict[str, Any] | None) -> Any:
-    """The state a new owner starts from: adopted from the previous owner's last outputs."""
-    return state if previous_owner_out is None else ctrl.adopt(state, previous_owner_out)
+# The plant's drive: whatever a controller asks, the plant applies at most these limits
+# ([plant] u_min, u_max), as a real drive does, and counts it; the same type a controller's
+# own saturation uses.
+Actuator = Limits
 
 
 def fallback_owner(policy: str, alive: set[str], leaving: str | None) -> str | None:

@@ -289,3 +289,11 @@ def mesh_retry(conf: zenoh.Config) -> None:
     conf.insert_json5("connect/timeout_ms", "0")
     conf.insert_json5("connect/exit_on_failure", "false")
     conf.insert_json5("connect/retry", json.dumps(MESH_RETRY))
+
+
+def check_loop(s: zenoh.Session, exp: Experiment, timing: str, logger: bool) -> None:
+    """The plant's check before tick 0: every controller, the reference and (``logger``) the
+    logger run the plant's experiment, with the plant's ``timing``."""
+    needed = {f"controller/{c.name}" for c in exp.controllers} | {"reference"} | (
+        {"logger"} if logger else set())
+    check_experiment(s, exp, needed, exp.digest(timing))

@@ -46,11 +46,11 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
-from operator import mul
 from typing import Any
 
 import numpy as np
 
+from services.algorithms.controllers import fir_law
 from services.algorithms.controllers.lagrange import FIELDS as LAGRANGE_FIELDS
 from services.algorithms.design.lagrange import (
     DEFAULT_GAIN_FLOOR,
@@ -64,6 +64,7 @@ from services.algorithms.identification.frequency import (
     IdentifierState,
     interpolation_taps,
 )
+from services.algorithms.limits import check_limits, clip
 from services.algorithms.shapes import ControllerBase, Field
 
 # what the state message carries besides controller/*/state's own fields (docs/topics.md):
@@ -85,6 +86,8 @@ FIELDS: tuple[Field, ...] = (
 
 _LISTS = ("plant_num", "plant_den", "desired_num", "desired_den", "omega")
 _BOUNDS = ("A_min", "A_max", "B_min", "B_max")
+_ROBUST_LISTS = ("gamma", "dead_zone", "excitation_min", "excitation_share", "normalization",
+                 "m0", "probe_amplitude")
 OK, UNSTABLE, INFEASIBLE = 0, 1, 2  # verdicts of a redesign
 STABILITY_MODELS = ("nominal", "identified")
 
@@ -108,6 +111,7 @@ class AfrcState:
     infeasible_count: int = 0  # samples whose redesign was refused (|A + jB| < gain_floor, ...)
     r_past: tuple[float, ...] = ()
     ym_past: tuple[float, ...] = ()
+    tick: int = 0  # samples stepped, the probing sines' time base
 
 
 def _bound_list(v: Any, name: str, n: int, what: str) -> tuple[float, ...] | None:
@@ -135,6 +139,10 @@ class AfrcController(ControllerBase):
     ``desired_*``, ``omega``, ``mu``, ``gain_floor``: the chapter II design; ``gamma``: γ(k), one
     number or one per band; ``A_min``/``A_max`` (L + 1 values, k = 0..L) and ``B_min``/``B_max``
     (L values, k = 1..L; B(0) = 0): the a-priori bounds of eq. 3.29, each pair optional.
+    ``dead_zone``, ``noise_std``, ``leakage``, ``leak_to``, ``excitation_window``, ``excitation_min``,
+    ``excitation_share``, ``normalization``, ``m0``, ``prefilter``: the identifier's robust options
+    (thesis ch. V; FrequencyIdentifier, docs/afrc.md), all off by default; ``probe_amplitude``: V of
+    a sine at each ``omega[k]``, k >= 1 (one number or L), added to u while active (0: none).
     ``with_params`` re-validates; the state carries over (other bands restart the estimates).
     """
 
@@ -159,6 +167,18 @@ class AfrcController(ControllerBase):
     bumpless_tau: float = 1.0  # s, decay time of the take-over offset
     u_min: float | None = None
     u_max: float | None = None
+    # robust identification (thesis ch. V; identification/frequency.py, docs/afrc.md), off by default
+    dead_zone: float | Sequence[float] = 0.0
+    noise_std: float = 0.0
+    leakage: float = 0.0
+    leak_to: str = "initial"
+    excitation_window: int = 0
+    excitation_min: float | Sequence[float] = 0.0
+    excitation_share: float | Sequence[float] = 0.0
+    normalization: float | Sequence[float] = 0.0
+    m0: float | Sequence[float] = 1.0
+    prefilter: float = 0.0
+    probe_amplitude: float | Sequence[float] = 0.0  # V, a sine at each omega[k], k >= 1, added to u
     algorithm: str = "afrc"
     identifier: FrequencyIdentifier = field(init=False, repr=False, compare=False)
     initial_design: LagrangeDesign = field(init=False, repr=False, compare=False)
@@ -172,27 +192,30 @@ class AfrcController(ControllerBase):
     _ident_key: tuple = field(init=False, repr=False, compare=False)
     _decay: float = field(init=False, repr=False, compare=False)
     _gd: tuple[tuple[float, ...], tuple[float, ...]] = field(init=False, repr=False, compare=False)
+    _probe: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        for name in (*_LISTS, *_BOUNDS, "gamma"):  # TOML and msgpack give lists; store tuples
+        for name in (*_LISTS, *_BOUNDS, *_ROBUST_LISTS):  # TOML and msgpack give lists; store tuples
             v = getattr(self, name)
             if isinstance(v, list):
                 object.__setattr__(self, name, tuple(v))
         if self.stability_model not in STABILITY_MODELS:
             raise ValueError(f"stability_model = {self.stability_model!r}: must be one of "
                              f"{', '.join(STABILITY_MODELS)}")
-        tau = self.bumpless_tau
-        if isinstance(tau, bool) or not isinstance(tau, (int, float)) or not math.isfinite(tau) or tau < 0:
-            raise ValueError(f"bumpless_tau = {tau!r}: must be a finite number of seconds >= 0")
-        for name in ("u_min", "u_max"):
-            v = getattr(self, name)
-            if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))
-                                  or not math.isfinite(v)):
-                raise ValueError(f"{name} = {v!r}: must be a finite number (or absent: unbounded)")
-        if self.u_min is not None and self.u_max is not None and not self.u_min < self.u_max:
-            raise ValueError(f"u_min must be < u_max, got u_min={self.u_min!r}, u_max={self.u_max!r}")
-        ident = FrequencyIdentifier(self.ts, self.omega, self.gamma, self.mu)
+        decay = fir_law.offset_decay(self.ts, self.bumpless_tau)
+        check_limits(self.u_min, self.u_max)
+        ident = FrequencyIdentifier(self.ts, self.omega, self.gamma, self.mu, self.dead_zone,
+                                    self.noise_std, self.leakage, self.leak_to,
+                                    self.excitation_window, self.excitation_min,
+                                    self.excitation_share, self.normalization, self.m0,
+                                    self.prefilter)
         n_b = ident.n_bands
+        probe = _bound_list(self.probe_amplitude if isinstance(self.probe_amplitude, tuple)
+                            else (self.probe_amplitude,) * (n_b - 1), "probe_amplitude", n_b - 1,
+                            "one amplitude in V per band k = 1..L, or one number for all")
+        if any(a < 0 for a in probe):
+            raise ValueError(f"probe_amplitude = {self.probe_amplitude!r}: amplitudes must be >= 0 V")
+        object.__setattr__(self, "_probe", np.array(probe))
         nominal = DiscreteTF(self.plant_num, self.plant_den, self.plant_delay, "plant")
         if len(nominal.den) > 1 and float(np.max(np.abs(np.roots(nominal.den)))) >= 1.0:
             raise ValueError(f"plant_den = {list(nominal.den)}: the nominal plant must be asymptotically "
@@ -219,7 +242,7 @@ class AfrcController(ControllerBase):
         object.__setattr__(self, "_key", (*self._ident_key, nominal.den, nominal.delay, desired.num,
                                           desired.den, desired.delay, float(self.gain_floor),
                                           nominal.num, self.stability_model))
-        object.__setattr__(self, "_decay", math.exp(-self.ts / tau) if tau > 0 else 0.0)
+        object.__setattr__(self, "_decay", decay)
         a0 = float(desired.den[0])
         num = (0.0,) * desired.delay + tuple(b / a0 for b in desired.num)
         object.__setattr__(self, "_gd", (num, tuple(a / a0 for a in desired.den[1:])))
@@ -334,43 +357,25 @@ class AfrcController(ControllerBase):
                       infeasible_count=state.infeasible_count + (verdict == INFEASIBLE))
         return new, raw, clamped
 
-    def _window(self, state: AfrcState, e: float) -> tuple[float, ...]:
-        past, need = state.e_past, len(state.taps) - 1
-        if len(past) != need:  # re-designed with another N: hold the oldest error
-            past = past[:need] + (past[-1] if past else 0.0,) * max(0, need - len(past))
-        return (e, *past)
-
-    def _desired_out(self, state: AfrcState, r: float) -> tuple[float, tuple, tuple]:
-        """``ym_k = G_d(q) r_k``: what the loop should give, so summaries compare y with G_d r."""
-        num, den = self._gd
-        rs = (r, *state.r_past)[: len(num)]
-        rs = rs + (0.0,) * (len(num) - len(rs))
-        ys = state.ym_past[: len(den)] + (0.0,) * max(0, len(den) - len(state.ym_past))
-        ym = sum(map(mul, num, rs)) - sum(map(mul, den, ys))
-        return ym, rs, (ym, *ys)[: len(den)]
-
-    def _clip(self, v: float) -> float:
-        if self.u_max is not None and v > self.u_max:
-            return float(self.u_max)
-        if self.u_min is not None and v < self.u_min:
-            return float(self.u_min)
-        return v
-
     def _step(self, state: AfrcState, r: float, y: float,
               active: bool) -> tuple[AfrcState, dict[str, float]]:
         ident = self._identify(state)
         s, raw, clamped = self._adapt(state, ident)
         e = r - y
-        window = self._window(s, e)
-        u_own = sum(map(mul, s.taps, window))
+        window = fir_law.error_window(s.e_past, e, len(s.taps))
+        u_own = fir_law.fir(s.taps, window)
         offset = s.offset if active else 0.0
+        probe = self.probe(state.tick) if active else 0.0
         v = u_own + offset
-        u = self._clip(v)
+        if probe:
+            v += probe
+        u = clip(v, self.u_min, self.u_max)
         sat = u != v
-        ym, r_past, ym_past = self._desired_out(s, r)
+        ym, r_past, ym_past = fir_law.desired(*self._gd, s.r_past, s.ym_past, r)
         # the pair the identifier takes next tick: in standby u is not what the plant got
         s = replace(s, pend=(u, float(y), active), e_past=window[:-1], offset=offset * self._decay,
-                    u_own=u_own, sat_count=s.sat_count + int(sat), r_past=r_past, ym_past=ym_past)
+                    u_own=u_own, sat_count=s.sat_count + int(sat), r_past=r_past, ym_past=ym_past,
+                    tick=state.tick + 1)
         out: dict[str, float] = {
             "u": u, "e": e, "ym": ym, "u_own": u_own, "offset": offset, "saturated": float(sat),
             "sat_count": float(s.sat_count), "dc_gain": float(sum(s.taps)), "pole_radius": s.radius,
@@ -385,6 +390,13 @@ class AfrcController(ControllerBase):
             out[f"c{k}"], out[f"d{k}"] = ident.c[k], ident.d[k] + 0.0
         return s, out
 
+    def probe(self, tick: int) -> float:
+        """The probing excitation at a tick: ``Σ_{k>=1} a_k sin(ω_k Ts tick)`` (V; 0 when off)."""
+        if not self._probe.any():
+            return 0.0
+        th = self.identifier.filters.theta[1:]
+        return float(np.dot(self._probe, np.sin(th * tick)))
+
     def step(self, state: AfrcState, r: float, y: float) -> tuple[AfrcState, dict[str, float]]:
         return self._step(state, r, y, True)
 
@@ -397,11 +409,11 @@ class AfrcController(ControllerBase):
         """Take over bumplessly: the owner's u of the tick before becomes the identifier's applied
         input for that tick, and ``u_owner - u_own`` a decaying offset."""
         u = owner_out.get("u")
-        if isinstance(u, bool) or not isinstance(u, (int, float)) or not math.isfinite(u):
+        if isinstance(u, bool) or not isinstance(u, int | float) or not math.isfinite(u):
             return state
         pend = None if state.pend is None else (float(u), state.pend[1], True)
-        offset = float(u) - state.u_own if self._decay != 0.0 else 0.0
-        return replace(state, pend=pend, offset=offset)
+        offset = fir_law.takeover_offset(owner_out, state.u_own, self._decay)
+        return replace(state, pend=pend, offset=0.0 if offset is None else offset)
 
     def estimates(self, state: AfrcState) -> np.ndarray:
         """The identifier's present ``A(k) + jB(k)`` (unclamped)."""

@@ -33,13 +33,59 @@ into band k by O(1 - μ), and eq. 3.5 is applied as printed.
 Samples whose input is not the one the plant received (a controller in standby does not see the
 owner's u) are pushed with ``u_known=False``: they fill the windows but stop the updates until
 the regressor window of ``N + 1`` inputs holds only applied ones again.
+
+Robust options (thesis ch. V, first item; all off by default, and off the update above is the
+same bits). Following Ioannou and Sun, *Robust Adaptive Control*, ch. 8 (robust adaptive laws:
+dynamic normalization, leakage, dead zone, persistent excitation) and Åström and Wittenmark,
+*Adaptive Control* (the thesis's ref. [1]: estimator windup under poor excitation), per band k::
+
+    m_t(k)²  = m0(k) + φ_t(k)ᵀ φ_t(k) + κ(k) P_off,t(k)                 (dynamic normalization)
+    g_t(k)   = dead_zone(k) m_t(k) + 3 noise_std ||H'_k||₂              (the dead zone, in V of ε)
+    ε_dz     = 0 if |ε| <= g, else ε - g sign(ε)                        (continuous dead zone)
+    ζ_{t+1}  = ζ_t + γ (φ ε_dz / m² - σ (ζ_t - ζ°))   if band k is excited, else ζ_t
+
+with the excitation monitor (Definition 3.1 measured online), λ = 1 - 1/excitation_window::
+
+    z1_t(k)  = λ z1_{t-1}(k) + (1 - λ) u_t e^{-jθ_k t},  z2_t(k) = λ z2_{t-1}(k) + (1 - λ) z1_t(k)
+    a_t(k)   = |z2_t(k)| (times 2 for k >= 1)            u's amplitude at ω_k (band 0: its mean)
+    P_t      = u_t² through the same two windows         u's power
+    P_off(k) = P_t - a_t(k)² (band 0) or P_t - a_t(k)²/2  u's power away from ω_k
+    excited  = a_t(k) >= excitation_min(k)  and  a_t(k)² >= share(k) P_t (x2 for k >= 1)
+
+``m0 = 1``, ``κ = 0`` is eq. 3.21's normalization. ``κ P_off`` is the normalizing signal Ioannou
+and Sun add against unmodelled dynamics: band k's regression ``H'_k y = (c + d q^-1) H_k u`` holds
+for the plant only at ω_k, and the N-tap model misses the PT326's delay and lag, so whatever u
+does away from ω_k (a transient, an oscillation of the loop) is error the estimate must not chase;
+normalizing by that power slows the update exactly then and leaves it at γ while u sits at the
+band. ``dead_zone`` acts on the normalized error (a relative dead zone for errors that grow with
+the signals); ``3 noise_std ||H'_k||₂`` is three standard deviations of white sensor noise through
+the target's filter, the part of ε the noise alone makes whatever the signals' size, so on pure
+noise below it the estimate does not move. ``ζ°`` is the initial (nominal) estimate (``leak_to =
+"initial"``) or the last trusted one (``"trusted"``: the estimate at the last sample whose error was
+inside the dead zone, i.e. that the data did not contradict). With ``φ = 0`` the leakage alone
+makes ``ζ - ζ°`` decay as ``(1 - γσ)^t``; with bounded data ``|ζ - ζ°|`` stays below
+``sup |ε°| |φ| / (σ m²)``, ``ε°`` the error of ``ζ°`` (bounded drift; both tested).
+
+``prefilter = p`` passes u and y both through the same unit-gain low-pass ``F = (1 - p)/(1 - p
+q^-1)`` before the band filters: both sides of the regression are multiplied by ``F(z_k)`` at every
+design frequency, so the identity (and the limit on sines at Ω) is unchanged, while sensor noise,
+which the loop's controller puts on u as well, is cut on both sides; that noise, correlated
+between ``H_0 u`` and ``H'_0 y`` through the feedback, is what biases A(0) in closed loop.
+
+The monitor measures the input's amplitude at ω_k (a demodulation over two first-order windows in
+cascade, so that the input's mean and the slow reference leak into the bands at -40 dB/decade,
+not -20), in volts. A regressor power would not do: the band filters pass other frequencies
+(``|H_1|`` is 1.7 at the reference's 0.0628 rad/s, 25 at its own 1 rad/s), so a band's regressor
+carries energy the band cannot identify from. A frozen band keeps its estimate bit for bit (a
+constant input leaves every band k >= 1 without energy, ``H_k(1) = 0``). The monitor starts as if
+u had been at its first value for ever.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -65,6 +111,27 @@ def _gammas(gamma: Any, n_bands: int) -> tuple[float, ...]:
                              f"normalized gradient converges only for 0 < γ(k) < 2)")
         out.append(g)
     return tuple(out * n_bands) if not many else tuple(out)
+
+
+def _per_band(value: Any, name: str, n_bands: int) -> tuple[float, ...]:
+    """One finite number >= 0 for every band, from one number or a list of one per band."""
+    many = isinstance(value, (list, tuple, np.ndarray))
+    values = list(value) if many else [value]
+    if many and len(values) != n_bands:
+        raise ValueError(f"{name} has {len(values)} values but omega has {n_bands} bands (k = 0.."
+                         f"{n_bands - 1}): give one per band or a single number")
+    out = []
+    for i, v in enumerate(values):
+        label = f"{name}[{i}]" if many else name
+        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+            raise ValueError(f"{label} = {v!r}: must be a number >= 0")
+        if not (math.isfinite(float(v)) and float(v) >= 0.0):
+            raise ValueError(f"{label} = {v!r}: must be a finite number >= 0")
+        out.append(float(v))
+    return tuple(out) if many else tuple(out * n_bands)
+
+
+LEAK_TO = ("initial", "trusted")
 
 
 @dataclass(frozen=True, eq=False)
@@ -153,17 +220,49 @@ class IdentifierState:
     y_win: tuple[float, ...]  # (y_t, ..., y_{t-N+1}): N outputs
     known: int  # how many of the newest samples are applied inputs (saturates at N + 1)
     updates: int = 0  # samples at which ζ was updated
+    monitor: tuple[float, ...] = ()  # (P1_t, P2_t, z1_t(0..L), z2_t(0..L)), (re, im) pairs; robust
+    anchor: tuple[tuple[float, ...], tuple[float, ...]] | None = None  # ζ° = (c°, d°); None: initial
+    frozen: int = 0  # samples at which at least one band was frozen by the excitation monitor
+    pre: tuple[float, float] | None = None  # the prefilter's last (u, y) (robust option only)
 
 
 @dataclass(frozen=True, slots=True)
 class FrequencyIdentifier:
     """Parameters: ``ts`` (s), ``omega`` (rad/s, 0 first, increasing, below π/ts), ``gamma``
-    (one number or one per band, each in (0, 2)), ``mu`` (filter radius, (0, 1], default 1)."""
+    (one number or one per band, each in (0, 2)), ``mu`` (filter radius, (0, 1], default 1).
+
+    Robust options (module docstring; all off by default): ``dead_zone`` (V, one or per band,
+    on the normalized error), ``noise_std`` (V, the sensor noise the dead zone is sized from),
+    ``leakage`` (σ >= 0, with γσ < 1), ``leak_to`` (``"initial"`` or ``"trusted"``),
+    ``normalization`` (κ >= 0, one or per band: ``m² = 1 + φᵀφ + κ P_off(k)``, P_off the power of u
+    away from ω_k over the monitor's window; needs the monitor), ``m0`` (> 0, one or per band,
+    the constant of ``m²``; eq. 3.21 has 1), ``prefilter`` (p in [0, 1): u and y both through
+    ``(1 - p)/(1 - p q^-1)`` before the band filters),
+    ``excitation_window`` (samples, 0: no monitor), ``excitation_min`` (V, one or per band: the
+    least amplitude of u at ω_k) and ``excitation_share`` (0..1, one or per band: the least share
+    of u's power at ω_k).
+    """
 
     ts: float
     omega: Sequence[float]
     gamma: float | Sequence[float] = 0.1
     mu: float = 1.0
+    dead_zone: float | Sequence[float] = 0.0
+    noise_std: float = 0.0
+    leakage: float = 0.0
+    leak_to: str = "initial"
+    excitation_window: int = 0
+    excitation_min: float | Sequence[float] = 0.0
+    excitation_share: float | Sequence[float] = 0.0
+    normalization: float | Sequence[float] = 0.0
+    m0: float | Sequence[float] = 1.0
+    prefilter: float = 0.0
+    thresholds: np.ndarray = field(init=False, repr=False, compare=False)  # g(k), on |ε|/m
+    noise_thresholds: np.ndarray = field(init=False, repr=False, compare=False)  # 3σ||H'_k||₂, on |ε|
+    _amin: np.ndarray = field(init=False, repr=False, compare=False)
+    _kappa: np.ndarray = field(init=False, repr=False, compare=False)
+    _m0: np.ndarray = field(init=False, repr=False, compare=False)
+    _share: np.ndarray = field(init=False, repr=False, compare=False)
     filters: BandFilters = field(init=False, repr=False, compare=False)
     gammas: np.ndarray = field(init=False, repr=False, compare=False)
     _f0: np.ndarray = field(init=False, repr=False, compare=False)
@@ -193,6 +292,69 @@ class FrequencyIdentifier:
         for name, v in (("filters", fl), ("gammas", gam), ("_f0", f0), ("_f1", f1), ("_g", g),
                         ("_m", response_matrix(fl.weights, fl.theta))):
             object.__setattr__(self, name, v)
+        self._check_robust(n_b)
+
+    def _check_robust(self, n_b: int) -> None:
+        for name in ("dead_zone", "excitation_min", "excitation_share"):
+            if isinstance(getattr(self, name), (list, np.ndarray)):
+                object.__setattr__(self, name, tuple(getattr(self, name)))
+        dz = np.array(_per_band(self.dead_zone, "dead_zone", n_b))
+        noise = _per_band(self.noise_std, "noise_std", 1)[0] if not isinstance(
+            self.noise_std, (list, tuple, np.ndarray)) else None
+        if noise is None:
+            raise ValueError(f"noise_std = {self.noise_std!r}: must be one number >= 0 (V)")
+        sigma = _per_band(self.leakage, "leakage", 1)[0] if not isinstance(
+            self.leakage, (list, tuple, np.ndarray)) else None
+        if sigma is None or float(np.max(self.gammas)) * sigma >= 1.0:
+            raise ValueError(f"leakage = {self.leakage!r}: must be one number >= 0 with gamma * "
+                             f"leakage < 1 (the σ-modification must contract, not overshoot)")
+        w = self.excitation_window
+        if isinstance(self.normalization, (list, np.ndarray)):
+            object.__setattr__(self, "normalization", tuple(self.normalization))
+        kappa = np.array(_per_band(self.normalization, "normalization", n_b))
+        if np.any(kappa > 0.0) and w == 0:
+            raise ValueError("normalization > 0 needs excitation_window > 0 (the window over which "
+                             "the input's power away from each band is measured)")
+        object.__setattr__(self, "_kappa", kappa)
+        if isinstance(self.m0, (list, np.ndarray)):
+            object.__setattr__(self, "m0", tuple(self.m0))
+        m0 = np.array(_per_band(self.m0, "m0", n_b))
+        if not np.all(m0 > 0.0):
+            raise ValueError(f"m0 = {self.m0!r}: the normalization's constant must be > 0 (eq. "
+                             f"3.21 has 1: m² = m0 + φᵀφ)")
+        object.__setattr__(self, "_m0", m0)
+        pf = self.prefilter
+        if isinstance(pf, bool) or not isinstance(pf, (int, float)) or not (math.isfinite(pf)
+                                                                          and 0.0 <= pf < 1.0):
+            raise ValueError(f"prefilter = {pf!r}: the pole of the unit-gain low-pass on u and y, "
+                             f"in [0, 1) (0: none)")
+        object.__setattr__(self, "prefilter", float(pf))
+        if self.leak_to not in LEAK_TO:
+            raise ValueError(f"leak_to = {self.leak_to!r}: must be one of {', '.join(LEAK_TO)}")
+        w = self.excitation_window
+        if isinstance(w, bool) or not isinstance(w, (int, np.integer)) or w < 0:
+            raise ValueError(f"excitation_window = {w!r}: must be a whole number of samples >= 0 "
+                             f"(0: no excitation monitor)")
+        amin = np.array(_per_band(self.excitation_min, "excitation_min", n_b))
+        share = np.array(_per_band(self.excitation_share, "excitation_share", n_b))
+        if np.any(share > 1.0):
+            raise ValueError(f"excitation_share = {self.excitation_share!r}: a share of the input's "
+                             f"power, each in [0, 1]")
+        norms = np.sqrt(np.sum(self._g ** 2, axis=1))  # ||H'_k||₂: white noise's gain through it
+        object.__setattr__(self, "noise_std", float(noise))
+        object.__setattr__(self, "leakage", float(sigma))
+        object.__setattr__(self, "thresholds", dz)
+        object.__setattr__(self, "noise_thresholds", 3.0 * noise * norms)
+        object.__setattr__(self, "_amin", amin)
+        object.__setattr__(self, "_share", share * np.where(np.arange(n_b) == 0, 1.0, 2.0))
+
+    @property
+    def robust(self) -> bool:
+        """Whether any robust option is on (off: the plain update of eq. 3.21, bit for bit)."""
+        return bool(np.any(self.thresholds > 0.0) or self.noise_std > 0.0 or self.leakage > 0.0
+                    or self.excitation_window > 0
+                    or bool(np.any(self._kappa > 0.0)) or bool(np.any(self._m0 != 1.0))
+                    or self.prefilter > 0.0)
 
     @property
     def n_bands(self) -> int:
@@ -224,28 +386,114 @@ class FrequencyIdentifier:
         else:
             c, d = self.coefficients(response)
         W = self.window
-        return IdentifierState(tuple(float(v) for v in c), tuple(float(v) for v in d), (0.0,) * W,
-                               (0.0,) * (W - 1), W if at_rest else 0)
+        cs, ds = tuple(float(v) for v in c), tuple(float(v) for v in d)
+        return IdentifierState(cs, ds, (0.0,) * W, (0.0,) * (W - 1), W if at_rest else 0,
+                               anchor=(cs, ds) if self.robust else None)
 
     def advance(self, state: IdentifierState, u: float, y: float,
                 u_known: bool = True) -> IdentifierState:
         """Push the pair ``(u_t, y_t)`` (``y_t`` the output with ``u_t`` held, i.e. ``y = G_p(q) u``)
         and update ζ by eq. 3.21 when the regressor window holds only applied inputs."""
-        uw = (float(u), *state.u_win[:-1])
-        yw = (float(y), *state.y_win[:-1])
+        u, y, pre = float(u), float(y), state.pre
+        if self.prefilter > 0.0:  # the same unit-gain low-pass on both: eq. 3.21's identity holds
+            p = self.prefilter
+            pre = (u, y) if pre is None else (p * pre[0] + (1.0 - p) * u, p * pre[1] + (1.0 - p) * y)
+            u, y = pre
+        uw = (u, *state.u_win[:-1])
+        yw = (y, *state.y_win[:-1])
         W = len(uw)
         known = min(state.known + 1, W) if u_known else 0
         if known < W:
-            return IdentifierState(state.c, state.d, uw, yw, known, state.updates)
+            return replace(state, u_win=uw, y_win=yw, known=known, pre=pre)
         ua = np.array(uw)
         p0 = self._f0 @ ua  # u_t(k)
         p1 = self._f1 @ ua  # u_{t-1}(k), 0 for band 0
         c, d = np.array(state.c), np.array(state.d)
         eps = self._g @ np.array(yw) - (p0 * c + p1 * d)  # ε_t(k), eq. 3.23
+        if self.robust:
+            return replace(self._robust_update(state, uw, yw, known, p0, p1, c, d, eps), pre=pre)
         gain = self.gammas * eps / (1.0 + p0 * p0 + p1 * p1)
         c += gain * p0
         d += gain * p1
         return IdentifierState(tuple(c.tolist()), tuple(d.tolist()), uw, yw, known, state.updates + 1)
+
+    def _robust_update(self, state: IdentifierState, uw: tuple[float, ...], yw: tuple[float, ...],
+                       known: int, p0: np.ndarray, p1: np.ndarray, c: np.ndarray, d: np.ndarray,
+                       eps: np.ndarray) -> IdentifierState:
+        """Eq. 3.21 with the dead zone, σ-modification and excitation monitor (module docstring)."""
+        monitor = self._monitor(state, uw[0])
+        excited = self._excited(monitor)
+        m = np.sqrt(self._m0 + p0 * p0 + p1 * p1 + self._kappa * self.off_band(monitor))
+        thr = self.thresholds * m + self.noise_thresholds  # in volts of ε
+        inside = np.abs(eps) <= thr
+        e_dz = np.where(inside, 0.0, eps - thr * np.sign(eps))
+        c_a, d_a = (np.array(x) for x in (state.anchor or (state.c, state.d)))
+        if self.leak_to == "trusted":  # the data did not contradict ζ_t: it is the anchor from now
+            trust = inside & excited
+            c_a, d_a = np.where(trust, c, c_a), np.where(trust, d, d_a)
+        g = self.gammas
+        nc = c + g * (e_dz * p0 / (m * m) - self.leakage * (c - c_a))
+        nd = d + g * (e_dz * p1 / (m * m) - self.leakage * (d - d_a))
+        nc, nd = np.where(excited, nc, c), np.where(excited, nd, d)
+        return IdentifierState(tuple(nc.tolist()), tuple(nd.tolist()), uw, yw, known,
+                               state.updates + 1, monitor,
+                               (tuple(c_a.tolist()), tuple(d_a.tolist())),
+                               state.frozen + int(not bool(np.all(excited))))
+
+    def _monitor(self, state: IdentifierState, u: float) -> tuple[float, ...]:
+        """The excitation monitor's next ``(P1, P2, z1(0..L), z2(0..L))`` (re, im pairs): two
+        exponential windows in cascade on ``u e^{-jθ_k t}`` (module docstring); () when off."""
+        if self.excitation_window == 0:
+            return ()
+        n = self.n_bands
+        if len(state.monitor) != 2 + 4 * n:  # the first sample: as if u had been here for ever
+            z = np.where(np.arange(n) == 0, u, 0.0)
+            pairs = np.column_stack([z, np.zeros(n)]).ravel().tolist()
+            return (u * u, u * u, *pairs, *pairs)
+        lam = 1.0 - 1.0 / self.excitation_window
+        mon = np.array(state.monitor)
+        z1 = mon[2:2 + 2 * n:2] + 1j * mon[3:3 + 2 * n:2]
+        z2 = mon[2 + 2 * n::2] + 1j * mon[3 + 2 * n::2]
+        z1 = lam * z1 + (1.0 - lam) * u * np.exp(-1j * self.filters.theta * state.updates)
+        z2 = lam * z2 + (1.0 - lam) * z1
+        p1 = lam * mon[0] + (1.0 - lam) * u * u
+        p2 = lam * mon[1] + (1.0 - lam) * p1  # the same two windows: P2 >= |z2(0)|² (Cauchy-Schwarz)
+        out = [float(p1), float(p2)]
+        for z in (z1, z2):
+            out += np.column_stack([z.real, z.imag]).ravel().tolist()
+        return tuple(out)
+
+    def amplitudes(self, state: IdentifierState) -> np.ndarray:
+        """The monitor's amplitude of u at each ω_k (V; band 0: its mean); zeros without one."""
+        return self._amplitudes(state.monitor)
+
+    def _amplitudes(self, monitor: tuple[float, ...]) -> np.ndarray:
+        n = self.n_bands
+        if len(monitor) != 2 + 4 * n:
+            return np.zeros(n)
+        mon = np.array(monitor)
+        z2 = mon[2 + 2 * n::2] + 1j * mon[3 + 2 * n::2]
+        return np.abs(z2) * np.where(np.arange(n) == 0, 1.0, 2.0)
+
+    def _excited(self, monitor: tuple[float, ...]) -> np.ndarray:
+        n = self.n_bands
+        if len(monitor) != 2 + 4 * n:
+            return np.ones(n, dtype=bool)
+        a = self._amplitudes(monitor)
+        return (a >= self._amin) & (a * a >= self._share * monitor[1])
+
+    def off_band(self, monitor: tuple[float, ...]) -> np.ndarray:
+        """Per band: the power of u away from ω_k over the monitor's window, ``P - a(k)²`` (band
+        0) or ``P - a(k)²/2``: what the band's regression cannot explain (zeros without one)."""
+        n = self.n_bands
+        if len(monitor) != 2 + 4 * n:
+            return np.zeros(n)
+        a = self._amplitudes(monitor)
+        return np.maximum(monitor[1] - a * a * np.where(np.arange(n) == 0, 1.0, 0.5), 0.0)
+
+    def excited(self, state: IdentifierState) -> np.ndarray:
+        """Per band: whether the monitor lets it update (all True without a monitor)."""
+        return self._excited(state.monitor)
 
     def response(self, state: IdentifierState) -> tuple[np.ndarray, np.ndarray]:
         """``(A(k), B(k))`` by eq. 3.5."""
