@@ -261,7 +261,7 @@ def test_a_killed_precompensator_is_restarted_and_joins_the_running_loop(tmp_pat
         wait_until(lambda: plant_log.exists() and "running" in plant_log.read_text(), 120, "plant")
         with client_session(f"tcp/127.0.0.1:{port}") as s:
             wait_past_tick(s, ROOT, 400, 120)
-            (pid,) = pids_matching(str(exp_path), "services precomp")
+            (pid,) = pids_matching(str(out.with_suffix(".logs")), "services precomp")  # the run's file
             os.kill(pid, signal.SIGKILL)
             back = wait_for_message(s, f"{ROOT}/controller/p/state",
                                     lambda m: m.get("rf_used") == 0, 120)  # it noticed the death
