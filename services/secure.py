@@ -14,9 +14,10 @@ from typing import Any
 from services.core import bus
 from services.core.acl import acl_for, identities_of
 from services.core.certs import CA, OPERATOR, ROUTER, SUPERVISOR, identity, lab_certs, write_certs
-from services.core.experiment import Experiment
+from services.core.experiment import Experiment, ExperimentError
 
 ROUTER_CONFIG = "router.json5"
+SECOND_ROUTER_CONFIG = "router2.json5"
 DEFAULT_SERVICES = ("plant", "reference", "logger")
 
 
@@ -76,9 +77,18 @@ def add_args(p: argparse.ArgumentParser) -> None:
                         "certificate's SAN; default 127.0.0.1 and localhost)")
     p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
                    help=f"the router's endpoint in {ROUTER_CONFIG} (default tls/<first --host>:7447)")
+    p.add_argument("--second-router", metavar="ENDPOINT",
+                   help=f"also write {SECOND_ROUTER_CONFIG}: a second router listening there and "
+                        "meshed with the first over mTLS (docs/deploy.md, two routers; list its "
+                        "address in --host too)")
 
 
 def main(args: argparse.Namespace, exp: Experiment | None) -> int:
+    if args.second_router:  # before any file is written
+        if exp is None:
+            raise ExperimentError("certs --second-router goes with --experiment (the routers' "
+                                  "access control comes from it)")
+        bus.check_endpoints([args.second_router], "certs --second-router")
     hosts = args.host or ["127.0.0.1", "localhost"]
     if exp is not None:
         idents = identities_of(exp)
@@ -92,4 +102,7 @@ def main(args: argparse.Namespace, exp: Experiment | None) -> int:
     if exp is not None:
         listen = args.listen or [f"tls/{hosts[0]}:7447"]
         print(write_router_config(out / ROUTER_CONFIG, exp, out, listen))
+        if args.second_router:
+            print(write_router_config(out / SECOND_ROUTER_CONFIG, exp, out, [args.second_router],
+                                      listen))
     return 0

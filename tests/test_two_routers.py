@@ -130,3 +130,33 @@ def test_the_deploy_configs_of_two_routers_mesh(tmp_path: Path) -> None:
 def test_two_routers_bad_flags_are_one_line(flags: list[str], needle: str) -> None:
     r = adaptlab("up", "experiments/mrac_demo.toml", *flags, check=False, timeout=60)
     assert r.returncode == 2 and needle in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
+def test_certs_writes_two_secure_routers_that_mesh(tmp_path: Path) -> None:
+    """`adaptlab certs --experiment EXP --second-router ENDPOINT` (a hand-run secure lab with two
+    routers): the second router's config dials the first over mTLS, and what the plant's identity
+    puts through router 1 reaches a subscriber of router 2 through the access control of both."""
+    from conftest import EXPERIMENTS, free_port, terminate_all, wait_until
+
+    ep1, ep2 = f"tls/127.0.0.1:{free_port()}", f"tls/127.0.0.1:{free_port()}"
+    certs = tmp_path / "certs"
+    adaptlab("certs", str(certs), "--experiment", str(EXPERIMENTS / "mrac_demo.toml"),
+             "--host", "127.0.0.1", "--listen", ep1, "--second-router", ep2)
+    routers = []
+    try:
+        for name in ("router.json5", "router2.json5"):
+            r = spawn("router", "-c", str(certs / name), stdout=subprocess.PIPE, text=True)
+            routers.append(r)
+            assert r.stdout is not None and r.stdout.readline().startswith("READY")
+
+        def open_as(ep: str, ident: str):
+            return bus.open_session(bus.make_config(connect=[ep], tls=tls_of(certs, ident)), ident, 30)
+
+        with open_as(ep1, "plant") as plant, open_as(ep2, "operator") as op:
+            got: list[bytes] = []
+            sub = op.declare_subscriber("adaptlab/mrac/plant/y", lambda smp: got.append(b"y"))
+            pub = plant.declare_publisher("adaptlab/mrac/plant/y")
+            wait_until(lambda: (pub.put(b"\x80"), bool(got))[1], 30, "plant/y through both routers")
+            sub.undeclare()
+    finally:
+        terminate_all(routers)
