@@ -24,6 +24,7 @@ from typing import Any
 
 import msgpack
 import pytest
+import viewer_rules
 from conftest import EXPERIMENTS, REPO, adaptlab, client_session, free_port, spawn, wait_past_tick
 from websockets.asyncio.client import ClientConnection, connect
 
@@ -252,7 +253,9 @@ def test_live_view_over_the_foxglove_protocol(router: str, tmp_path: Path) -> No
     assert ch["encoding"] == "json" and ch["schemaEncoding"] == "jsonschema"
     schema = json.loads(ch["schema"])
     assert {"k", "t", "y"} <= set(schema["required"])
-    assert schema["properties"]["y"]["type"] == ["number", "null"]
+    assert schema["properties"]["y"]["type"] == "number"  # one type: the viewers' rule
+    # every channel advertised passes Lichtblick's parseJsonSchema rules (tests/viewer_rules.py)
+    assert viewer_rules.refusals({t: c["schema"] for t, c in out["channels"].items()}) == {}
     assert {f"{ROOT}/plant/applied", f"{ROOT}/controller/slow/state", f"{ROOT}/reference/r"} \
         <= set(out["channels"])
 

@@ -72,11 +72,12 @@ def test_file_opens_with_mcap_reader_and_schema_matches_fields(tmp_path: Path) -
             schema = summary.schemas[c.schema_id]
             assert schema.encoding == "jsonschema"
         sch = json.loads(summary.schemas[chans[U].schema_id].data)
-        # the declared fields of plant/u (services/core/topics.py), required, numbers nullable
-        # (non-finite values are written as null), then the undeclared ones of the first message
+        # the declared fields of plant/u (services/core/topics.py), required, each one type
+        # (the viewers' rule; non-finite values are written as null), then the undeclared ones
+        # of the first message
         assert sch["required"] == ["k", "t", "u", "controller", "epoch"]
         assert {k: v.get("type") for k, v in sch["properties"].items()} == {
-            "k": "integer", "t": ["number", "null"], "u": ["number", "null"], "controller": "string",
+            "k": "integer", "t": "number", "u": "number", "controller": "string",
             "epoch": "integer", "flag": "boolean", "d": "object", "l": "array",
         }
         recs = [(c.topic, m) for _, c, m in reader.iter_messages(log_time_order=True)]

@@ -11,6 +11,7 @@ from pathlib import Path
 import jsonschema
 import msgpack
 import pytest
+import viewer_rules
 from conftest import EXPERIMENTS, adaptlab, client_session, spawn, wait_past_tick
 from mcap.reader import make_reader
 
@@ -134,9 +135,10 @@ def test_the_payload_builders_match_the_closed_topics() -> None:
         assert set(msg) == {f.name for f in t.fields + t.optional}, key
 
 
-def test_mcap_schemas_list_required_fields_and_nullable_numbers(tmp_path: Path) -> None:
+def test_mcap_schemas_list_required_fields_and_type_numbers_once(tmp_path: Path) -> None:
     """Read with the mcap reader (not ours): every channel's schema names its required fields,
-    every message has them, and numbers may be null (non-finite values are written as null)."""
+    every message has them, and a number is typed "number" alone (the viewers refuse a type list
+    such as ["number", "null"]; a non-finite value is written as null all the same)."""
     out = tmp_path / "s.mcap"
     simulate_to_mcap(load(EXPERIMENTS / "mrac_demo.toml", {"loop.duration": 2.0}), out)
     seen = set()
@@ -153,7 +155,7 @@ def test_mcap_schemas_list_required_fields_and_nullable_numbers(tmp_path: Path) 
             assert set(sch["required"]) <= set(msg), channel.topic
             for name, prop in sch["properties"].items():
                 if name in msg and isinstance(msg[name], float):
-                    assert "number" in prop["type"] and "null" in prop["type"], (channel.topic, name)
+                    assert prop["type"] == "number", (channel.topic, name)
             seen.add(t.key)
     assert {"plant/y", "plant/u", "reference/r", "controller/*/state", "run/status"} <= seen
 
@@ -191,7 +193,7 @@ def test_mcap_schemas_require_the_algorithms_fields(tmp_path: Path, name: str, d
             declared = entry.fields_of(entry.bands_in(msg))
             assert sch["required"] == [fd.name for fd in t.fields + declared], channel.topic
             for fd in declared:
-                want = {"int": "integer", "num": ["number", "null"], "str": "string"}[fd.kind]
+                want = {"int": "integer", "num": "number", "str": "string"}[fd.kind]
                 assert sch["properties"][fd.name]["type"] == want, (channel.topic, fd.name)
                 assert sch["properties"][fd.name]["description"] == fd.doc
     assert n > 0
@@ -276,6 +278,10 @@ def test_a_lockstep_log_spans_the_run_and_keeps_the_wall_clock(tmp_path: Path) -
     adaptlab("up", str(EXPERIMENTS / "mrac_demo.toml"), "--set", "loop.duration=20.0", "--port", "0",
              "--out", str(out))
     span, wall = _span_s(out)
+    # and every channel of the bus run's log passes the viewers' rules (tests/viewer_rules.py)
+    from test_viewer_schemas import channel_schemas
+    chans = channel_schemas(out)
+    assert len(chans) >= 7 and viewer_rules.refusals(chans) == {}
     ahead = 40 * exp.ts  # the reference publishes up to window + every ticks ahead
     assert exp.duration - exp.ts <= span <= exp.duration + ahead
     assert wall < span  # 2000 ticks at ~1-2 k ticks/s: a few seconds of wall clock
@@ -304,7 +310,7 @@ def test_schemas_name_the_fields_that_come_later() -> None:
     for name, v in done.items():
         assert name in sch["properties"], name
         t = sch["properties"][name]["type"]
-        assert isinstance(v, kinds[t if isinstance(t, str) else t[0]]), (name, v, t)
+        assert isinstance(v, kinds[t]), (name, v, t)
     rej = json_schema("rejects/plant", {"k": 1, "t": 0.01, "adaptlab/l/plant/u:stale_tick": 2})
     assert rej["additionalProperties"] == {"type": "integer"}
     assert rej["required"] == ["k", "t"]

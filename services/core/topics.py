@@ -123,20 +123,29 @@ _JSON = {"int": "integer", "num": "number", "str": "string", "bool": "boolean"}
 
 
 def json_schema(rest: str, first: dict[str, Any], declared: tuple[Field, ...] = ()) -> dict[str, Any]:
-    """The MCAP channel schema of a key: its declared fields (``required`` ones listed), numbers
-    nullable (JSON has no NaN: non-finite values are written as null), for an open topic the
-    fields ``declared`` by the algorithm that publishes on it (required as well), and the other
-    fields of its first message (typed as they come: an unknown algorithm's, an undeclared key's)."""
+    """The MCAP and live-bridge channel schema of a key: its declared fields (``required`` ones
+    listed), for an open topic the fields ``declared`` by the algorithm that publishes on it
+    (required as well), and the other fields of its first message (typed as they come: an unknown
+    algorithm's, an undeclared key's).
+
+    Shaped for the viewers' parser (Lichtblick ``packages/mcap-support/src/parseJsonSchema.ts``,
+    the same in Foxglove): root ``"type": "object"`` and every property ONE type string
+    (boolean, string, number, integer, object, or array of one of those); a type list such as
+    ``["number", "null"]`` or ``"null"`` makes it refuse the whole channel. So a number is
+    ``"number"`` although non-finite values go out as JSON null (a viewer shows a gap there), and
+    a first-message field whose type the parser has no word for (nil, a list of lists or of mixed
+    kinds) is left out of the schema (the message still carries it)."""
     t = topic_of(rest)
     props: dict[str, Any] = {}
-    required: list[str] = []
     own = (t.fields + t.optional) if t is not None else ()
     for f in own + declared:
         props[f.name] = _prop(f.kind, f.doc)
     required = list(dict.fromkeys(f.name for f in (t.fields if t is not None else ()) + declared))
     for name, v in first.items():
         if str(name) not in props:
-            props[str(name)] = _prop(t.extra if t is not None and t.extra else _kind_of(v), "")
+            p = _prop(t.extra, "") if t is not None and t.extra else _prop_of(v)
+            if p is not None:
+                props[str(name)] = p
     out = {"type": "object", "properties": props, "required": required,
            "description": (f"adaptlab {t.key}: published by {t.publisher}, {t.when}"
                            if t else "adaptlab message") + "; non-finite numbers are null"}
@@ -145,17 +154,14 @@ def json_schema(rest: str, first: dict[str, Any], declared: tuple[Field, ...] = 
     return out
 
 
-def _prop(kind: str | None, doc: str) -> dict[str, Any]:
-    if kind is None:
-        return {}
-    jt = _JSON.get(kind, kind)
-    p: dict[str, Any] = {"type": [jt, "null"] if jt == "number" else jt}
+def _prop(kind: str, doc: str) -> dict[str, Any]:
+    p: dict[str, Any] = {"type": _JSON.get(kind, kind)}
     if doc:
         p["description"] = doc
     return p
 
 
-def _kind_of(v: Any) -> str | None:
+def _scalar_kind(v: Any) -> str | None:
     if isinstance(v, bool):
         return "bool"
     if isinstance(v, int):
@@ -164,10 +170,25 @@ def _kind_of(v: Any) -> str | None:
         return "num"
     if isinstance(v, str | bytes):
         return "str"
+    return None
+
+
+def _prop_of(v: Any) -> dict[str, Any] | None:
+    """The schema of an undeclared field from its first value, or None when the viewers' parser
+    has no type for it (nil, an empty list, a list of lists or of mixed kinds)."""
+    kind = _scalar_kind(v)
+    if kind is not None:
+        return _prop(kind, "")
     if isinstance(v, dict):
-        return "object"
-    if isinstance(v, list | tuple):
-        return "array"
+        return {"type": "object"}  # its fields are not listed: the parser reads it as empty
+    if isinstance(v, list | tuple) and v:
+        if all(isinstance(x, dict) for x in v):
+            return {"type": "array", "items": {"type": "object"}}
+        kinds = {_scalar_kind(x) for x in v}
+        if kinds == {"int", "num"}:
+            kinds = {"num"}
+        if len(kinds) == 1 and None not in kinds:
+            return {"type": "array", "items": _prop(kinds.pop(), "")}
     return None
 
 

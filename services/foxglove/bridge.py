@@ -5,7 +5,8 @@ A Foxglove WebSocket server (the official ``foxglove-sdk``) that bridges every
 
 * one channel per key, the key as its topic (as in the logger's MCAP files, so one layout serves a
   live loop and a recorded run), JSON message encoding and the key's JSON schema
-  (``services.core.topics.json_schema``: declared fields, ``required``, numbers nullable);
+  (``services.core.topics.json_schema``: declared fields, ``required``, one type each as the
+  viewers' parser wants);
   non-finite numbers are sent as null, as the logger writes them;
 * the loop's time as the message time: ``t`` after a fixed base (``LoopTime``, the logger's
   log_time), and the same clock sent with the ``time`` capability, so a client that stamps

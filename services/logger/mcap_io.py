@@ -3,7 +3,8 @@
 Encoding contract (what readers of our files can rely on):
 
 * every channel has ``message_encoding="json"`` and a ``jsonschema`` schema: the topic's
-  declared fields (services/core/topics.py, ``required`` listed, numbers nullable); for a topic
+  declared fields (services/core/topics.py, ``required`` listed, each one type string as the
+  viewers' parseJsonSchema.ts requires: a number is "number" and its non-finite values null); for a topic
   open to algorithm-specific fields, the fields its algorithm declares (required too) when the
   writer was told which algorithm publishes on the key (``publishers``: the logger and
   ``simulate`` know the experiment), and the other fields of its first message as they come (at
