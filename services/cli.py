@@ -1,12 +1,19 @@
-"""The ``adaptlab`` command: services, launcher, simulation and log tools in one entry point."""
+"""The ``adaptlab`` command: services, launcher, simulation and log tools in one entry point.
+
+One table, ``COMMANDS``: each command's name, help, how its arguments are declared and what
+runs it. A command with its own parser (``own``: sweep, design, ...) gets the rest of the line
+as it is, so its heavy imports (scipy, plotly) happen only when it runs."""
 
 from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Callable
+from dataclasses import dataclass
+from importlib import import_module
 from pathlib import Path
-from typing import Any
 
+from services import __version__
 from services.cliutil import parse_assignments
 from services.core.errors import NotALog
 from services.core.experiment import Experiment, ExperimentError, load
@@ -20,11 +27,24 @@ Each service is its own process; `up` starts a router and all of them for one ex
   adaptlab plot runs/demo.mcap -o demo.png          plant vs model, u and the adapted θ
 Run `adaptlab COMMAND --help` for the options of each command."""
 
+SERVICES = ("plant", "reference", "controller", "logger", "precomp")
+
+
+@dataclass(frozen=True)
+class Command:
+    name: str
+    help: str
+    add: Callable[[argparse.ArgumentParser], None] | None = None  # declares its arguments
+    run: Callable[[argparse.Namespace], int] | None = None
+    own: str = ""  # a module whose main(argv) parses the rest of the line itself
+    description: str = ""
+
 
 def load_experiment(args: argparse.Namespace) -> Experiment:
     return load(args.experiment, parse_assignments(args.set or [], "--set"))
 
 
+# ---------------------------------------------------------------- arguments
 def _exp_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("experiment", metavar="EXP.toml", help="experiment file (see docs/experiments.md)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE",
@@ -32,89 +52,64 @@ def _exp_args(p: argparse.ArgumentParser) -> None:
                         "(dotted TOML path; repeatable)")
 
 
-def _service_parser(sub: Any, name: str, helptext: str, add: Any) -> None:
-    from services.core import bus
+def _service_args(name: str) -> Callable[[argparse.ArgumentParser], None]:
+    def add(p: argparse.ArgumentParser) -> None:
+        from services.core import bus
 
-    p = sub.add_parser(name, help=helptext, description=helptext)
+        _exp_args(p)
+        bus.add_bus_flags(p)
+        p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+        import_module(f"services.{name}.service").add_args(p)
+
+    return add
+
+
+def _module_args(module: str) -> Callable[[argparse.ArgumentParser], None]:
+    return lambda p: import_module(module).add_args(p)
+
+
+def _up_args(p: argparse.ArgumentParser) -> None:
     _exp_args(p)
-    bus.add_bus_flags(p)
-    p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
-    add(p)
+    import_module("services.launcher").add_args(p)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    from services import launcher, router
-    from services.controller import service as controller
-    from services.logger import service as logger
-    from services.plant import service as plant
-    from services.precomp import service as precomp
-    from services.reference import service as reference
-
-    ap = argparse.ArgumentParser(prog="adaptlab", description=DESCRIPTION,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
-
-    p = sub.add_parser("router", help="run the embedded Zenoh router")
-    router.add_args(p)
-
-    _service_parser(sub, "plant", "the plant emulator (the loop's timekeeper)", plant.add_args)
-    _service_parser(sub, "reference", "the reference generator", reference.add_args)
-    _service_parser(sub, "controller", "a controller (MRAC, ...)", controller.add_args)
-    _service_parser(sub, "logger", "the MCAP logger", logger.add_args)
-    _service_parser(sub, "precomp", "the adaptive static-gain precompensator (thesis ch. IV)",
-                    precomp.add_args)
-
-    p = sub.add_parser("up", help="start a router and every service; run the experiment",
-                       description="Start the router (unless --router) and every service as child "
-                                   "processes, show progress, stop all of them at the end or on "
-                                   "Ctrl-C, and print a summary.")
-    _exp_args(p)
-    launcher.add_args(p)
-
-    from services import secure
-    p = sub.add_parser("certs", help="a lab CA and one certificate per service and the operator "
-                                     "(secure mode, docs/deploy.md)",
-                       description="Write a lab CA and an mTLS certificate per identity into DIR; "
-                                   "with --experiment also the router's config with the access control.")
-    secure.add_args(p)
-
-    p = sub.add_parser("simulate", help="run the experiment in one process, no bus")
+def _simulate_args(p: argparse.ArgumentParser) -> None:
     _exp_args(p)
     p.add_argument("--out", metavar="RUN.mcap", help="write the same log the bus run would")
     p.add_argument("--plot", metavar="FIG.png", help="plot the run")
 
-    p = sub.add_parser("compare", help="an emulated chip path (arith = c31 | hc11) against the same "
-                                        "program in float64", description="Run the experiment's "
-                       "emulated-arithmetic controller and its float64 twin side by side (no bus); "
-                       "print max and RMS differences of u and of the adapted parameters.")
+
+def _compare_args(p: argparse.ArgumentParser) -> None:
     _exp_args(p)
     p.add_argument("--json", action="store_true", help="print the differences as one JSON object")
     p.add_argument("--plot", metavar="FIG.png", help="plot both runs and their difference")
 
-    for name, helptext in (("set", "change parameters of a running service"),
-                           ("get", "read the parameters of a running service")):
-        p = sub.add_parser(name, help=helptext, description=helptext +
-                           ". SERVICE is plant, reference, controller/<name> or precomp/<name>.")
+
+def _config_args(setting: bool) -> Callable[[argparse.ArgumentParser], None]:
+    def add(p: argparse.ArgumentParser) -> None:
+        from services.core import bus
+
         p.add_argument("loop", help="loop name ([loop].name of the experiment)")
         p.add_argument("service", help="plant | reference | controller/<name> | precomp/<name>")
-        if name == "set":
+        if setting:
             p.add_argument("assign", nargs="+", metavar="KEY=VALUE")
         else:
             p.add_argument("--json", action="store_true",
                            help="print {key: parameters} as JSON (numbers stay numbers)")
-        from services.core import bus
         bus.add_bus_flags(p)
 
-    p = sub.add_parser("export", help="CSV of an MCAP log: one file per topic (--csv DIR) or one "
-                                       "time-aligned table of a loop (--wide FILE.csv)")
+    return add
+
+
+def _export_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("mcap", metavar="RUN.mcap")
     g = p.add_mutually_exclusive_group(required=True)
     g.add_argument("--csv", metavar="DIR", help="one CSV per topic in DIR")
     g.add_argument("--wide", metavar="FILE.csv", help="one row per tick: k, t, y, u, r, ym, θ, ...")
     p.add_argument("--loop", help="with --wide: which loop of the log (default the first)")
 
-    p = sub.add_parser("plot", help="plot a run like the paper's Figs. 12-15, or a sweep table "
-                                     "(SWEEP.csv) as a map or curves")
+
+def _plot_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("mcap", metavar="RUN.mcap|SWEEP.csv", nargs="+")
     p.add_argument("-o", "--out", required=True, metavar="FIG.png")
     p.add_argument("--title")
@@ -123,69 +118,177 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--z", help="sweep: the metric coloured or drawn (default overshoot_pct; "
                                "diverged: the fraction of samples that diverged)")
 
-    p = sub.add_parser("sweep", help="sweeps and Monte Carlo over any field, on every core or a "
-                                      "Dask cluster; adaptlab sweep --help", add_help=False)
-    p.add_argument("rest", nargs=argparse.REMAINDER)
 
-    p = sub.add_parser("summary", help="IAE, overshoot, final θ and per-topic counts of a log")
+def _summary_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("mcap", metavar="RUN.mcap")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
 
-    # its own parser, like sweep: the design library needs scipy, which every other command
+
+# ---------------------------------------------------------------- what runs
+def _run_service(args: argparse.Namespace) -> int:
+    from services.core.runtime import Stop, install_stop_handlers
+
+    exp = load_experiment(args)
+    install_stop_handlers()
+    try:
+        return import_module(f"services.{args.command}.service").main(exp, args)
+    except Stop:
+        return 0
+
+
+def _run_router(args: argparse.Namespace) -> int:
+    return import_module("services.router").main(args)
+
+
+def _run_up(args: argparse.Namespace) -> int:
+    return import_module("services.launcher").main(load_experiment(args), args)
+
+
+def _run_certs(args: argparse.Namespace) -> int:
+    return import_module("services.secure").main(args, load(args.experiment) if args.experiment else None)
+
+
+def _run_simulate(args: argparse.Namespace) -> int:
+    from services import tools
+    return tools.simulate_cmd(load_experiment(args), args)
+
+
+def _run_compare(args: argparse.Namespace) -> int:
+    from services.offline import compare
+    try:
+        return compare.main(load_experiment(args), args)
+    except ValueError as exc:
+        print(f"adaptlab: {exc}", file=sys.stderr)
+        return 2
+
+
+def _run_config(args: argparse.Namespace) -> int:
+    from services import tools
+    return tools.config_cmd(args)
+
+
+def _run_export(args: argparse.Namespace) -> int:
+    if args.wide:
+        from services.offline.runs import write_wide_csv
+        print(write_wide_csv(Path(args.mcap), Path(args.wide), args.loop))
+        return 0
+    from services.logger.export import export_csv
+    for path in export_csv(Path(args.mcap), Path(args.csv)):
+        print(path)
+    return 0
+
+
+def _run_plot(args: argparse.Namespace) -> int:
+    from services.offline.plot import plot_compare, plot_run
+    if len(args.mcap) == 1 and args.mcap[0].endswith(".csv"):
+        from services.offline.sweep_plot import PlotError, plot_table
+        try:
+            drawn = plot_table(Path(args.mcap[0]), Path(args.out), args.x, args.y, args.z, args.title)
+        except (PlotError, OSError) as exc:
+            print(f"adaptlab plot: {exc}", file=sys.stderr)
+            return 2
+        print(f"{args.out}: {drawn}")
+        return 0
+    if len(args.mcap) == 1:
+        plot_run(Path(args.mcap[0]), Path(args.out), title=args.title)
+    else:
+        plot_compare([Path(m) for m in args.mcap], [Path(m).stem for m in args.mcap], Path(args.out),
+                     title=args.title)
+    print(args.out)
+    return 0
+
+
+def _run_summary(args: argparse.Namespace) -> int:
+    from services import tools
+    return tools.summary_cmd(Path(args.mcap), args.json)
+
+
+_UP = ("Start the router (unless --router) and every service as child processes, show progress, "
+       "stop all of them at the end or on Ctrl-C, and print a summary.")
+_COMPARE = ("Run the experiment's emulated-arithmetic controller and its float64 twin side by side "
+            "(no bus); print max and RMS differences of u and of the adapted parameters.")
+_CONFIG = ". SERVICE is plant, reference, controller/<name> or precomp/<name>."
+
+COMMANDS: tuple[Command, ...] = (
+    Command("router", "run the embedded Zenoh router", _module_args("services.router"), _run_router),
+    Command("plant", "the plant emulator (the loop's timekeeper)", _service_args("plant"), _run_service),
+    Command("reference", "the reference generator", _service_args("reference"), _run_service),
+    Command("controller", "a controller (MRAC, ...)", _service_args("controller"), _run_service),
+    Command("logger", "the MCAP logger", _service_args("logger"), _run_service),
+    Command("precomp", "the adaptive static-gain precompensator (thesis ch. IV)",
+            _service_args("precomp"), _run_service),
+    Command("up", "start a router and every service; run the experiment", _up_args, _run_up,
+            description=_UP),
+    Command("certs", "a lab CA and one certificate per service and the operator (secure mode, "
+            "docs/deploy.md)", _module_args("services.secure"), _run_certs,
+            description="Write a lab CA and an mTLS certificate per identity into DIR; with "
+                        "--experiment also the router's config with the access control."),
+    Command("simulate", "run the experiment in one process, no bus", _simulate_args, _run_simulate),
+    Command("compare", "an emulated chip path (arith = c31 | hc11) against the same program in "
+            "float64", _compare_args, _run_compare, description=_COMPARE),
+    Command("set", "change parameters of a running service", _config_args(True), _run_config,
+            description="change parameters of a running service" + _CONFIG),
+    Command("get", "read the parameters of a running service", _config_args(False), _run_config,
+            description="read the parameters of a running service" + _CONFIG),
+    Command("export", "CSV of an MCAP log: one file per topic (--csv DIR) or one time-aligned table "
+            "of a loop (--wide FILE.csv)", _export_args, _run_export),
+    Command("plot", "plot a run like the paper's Figs. 12-15, or a sweep table (SWEEP.csv) as a map "
+            "or curves", _plot_args, _run_plot),
+    Command("sweep", "sweeps and Monte Carlo over any field, on every core or a Dask cluster; "
+            "adaptlab sweep --help", own="services.offline.sweeps"),
+    Command("summary", "IAE, overshoot, final θ and per-topic counts of a log", _summary_args, _run_summary),
+    # own parsers: the design library needs scipy, the reports plotly, which every other command
     # (and every service process) would otherwise import at start-up
-    p = sub.add_parser("design", help="controller design: the Lagrange interpolation controller "
-                                      "(thesis ch. II); adaptlab design lagrange --help", add_help=False)
-    p.add_argument("rest", nargs=argparse.REMAINDER)
+    Command("design", "controller design: the Lagrange interpolation controller (thesis ch. II); "
+            "adaptlab design lagrange --help", own="services.offline.design"),
+    Command("recover", "a complete copy of a log its logger could not close: adaptlab recover "
+            "RUN.mcap -o OUT.mcap", own="services.logger.recover"),
+    Command("identify", "frequency-response identification (thesis ch. III) of a plant or a logged "
+            "run; adaptlab identify --help", own="services.offline.identify"),
+    Command("reproduce", "run every experiment that reproduces a seed figure or table; one "
+            "self-contained HTML page (adaptlab reproduce --help)", own="services.offline.reproduce"),
+    Command("report", "one self-contained HTML report of a logged run: adaptlab report RUN.mcap -o "
+            "R.html", own="services.offline.report"),
+    Command("foxglove", "live view: bridge a running loop to Foxglove / Lichtblick (WebSocket); "
+            "adaptlab foxglove --help", own="services.foxglove.bridge"),
+)
+BY_NAME = {c.name: c for c in COMMANDS}
 
-    p = sub.add_parser("recover", help="a complete copy of a log its logger could not close: adaptlab "
-                                       "recover RUN.mcap -o OUT.mcap", add_help=False)
-    p.add_argument("rest", nargs=argparse.REMAINDER)
 
-    p = sub.add_parser("identify", help="frequency-response identification (thesis ch. III) of a "
-                                        "plant or a logged run; adaptlab identify --help", add_help=False)
-    p.add_argument("rest", nargs=argparse.REMAINDER)
-
-    for name, helptext in (("reproduce", "run every experiment that reproduces a seed figure or table; one "
-                                         "self-contained HTML page (adaptlab reproduce --help)"),
-                           ("report", "one self-contained HTML report of a logged run: adaptlab report "
-                                      "RUN.mcap -o R.html")):
-        p = sub.add_parser(name, help=helptext, add_help=False)  # their own parsers (plotly on demand)
-        p.add_argument("rest", nargs=argparse.REMAINDER)
-
-    p = sub.add_parser("foxglove", help="live view: bridge a running loop to Foxglove / Lichtblick "
-                                        "(WebSocket); adaptlab foxglove --help", add_help=False)
-    p.add_argument("rest", nargs=argparse.REMAINDER)
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="adaptlab", description=DESCRIPTION,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("-V", "--version", action="version", version=f"adaptlab {__version__}")
+    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for c in COMMANDS:
+        if c.own:  # listed in --help; the rest of the line goes to its own parser
+            p = sub.add_parser(c.name, help=c.help, add_help=False)
+            p.add_argument("rest", nargs=argparse.REMAINDER)
+            continue
+        p = sub.add_parser(c.name, help=c.help, description=c.description or c.help)
+        assert c.add is not None
+        c.add(p)
     return ap
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    if argv[:1] == ["sweep"]:  # its own parser, with its own --help
-        from services.offline import sweeps
-        return sweeps.main(argv[1:])
-    if argv[:1] == ["design"]:
-        from services.offline import design
-        return design.main(argv[1:])
-    if argv[:1] == ["recover"]:
-        from services.logger import recover
-        return recover.main(argv[1:])
-    if argv[:1] == ["identify"]:
-        from services.offline import identify
-        return identify.main(argv[1:])
-    if argv[:1] == ["reproduce"]:
-        from services.offline import reproduce
-        return reproduce.main(argv[1:])
-    if argv[:1] == ["report"]:
-        from services.offline import report
-        return report.main(argv[1:])
-    if argv[:1] == ["foxglove"]:
-        from services.foxglove import bridge
-        return bridge.main(argv[1:])
+    own = BY_NAME[argv[0]].own if argv and argv[0] in BY_NAME else ""
+    if own:
+        return import_module(own).main(argv[1:])
     args = build_parser().parse_args(argv)
+    run = BY_NAME[args.command].run
+    assert run is not None
+    return _guarded(run, args)
+
+
+def _guarded(run: Callable[[argparse.Namespace], int], args: argparse.Namespace) -> int:
+    """Run a command; what the user can fix is one line on stderr and an exit status (2: bad
+    input, 3: the bus unreachable), never a traceback."""
     from services.core.bus import BusFlagError, SecureModeError
     try:
-        return _dispatch(args)
-    except ExperimentError as exc:
+        return run(args)
+    except (ExperimentError, SecureModeError, BusFlagError, NotALog) as exc:
         print(f"adaptlab: {exc}", file=sys.stderr)
         return 2
     except BrokenPipeError:  # `summary X | head`: the reader left; quiet (before ConnectionError)
@@ -196,86 +299,12 @@ def main(argv: list[str] | None = None) -> int:
     except ConnectionError as exc:
         print(f"adaptlab: {exc}", file=sys.stderr)
         return 3
-    except (SecureModeError, BusFlagError) as exc:
-        print(f"adaptlab: {exc}", file=sys.stderr)
-        return 2
-    except NotALog as exc:
-        print(f"adaptlab: {exc}", file=sys.stderr)
-        return 2
     except OSError as exc:  # an output the user named cannot be written (after ConnectionError)
         where = f"{exc.filename}: " if exc.filename else ""
         print(f"adaptlab: {where}{exc.strerror or exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         return 130
-
-
-def _dispatch(args: argparse.Namespace) -> int:
-    cmd = args.command
-    if cmd == "router":
-        from services import router
-        return router.main(args)
-    if cmd in ("plant", "reference", "controller", "logger", "precomp"):
-        from importlib import import_module
-
-        from services.core.runtime import Stop, install_stop_handlers
-        exp = load_experiment(args)
-        install_stop_handlers()
-        try:
-            return import_module(f"services.{cmd}.service").main(exp, args)
-        except Stop:
-            return 0
-    if cmd == "up":
-        from services import launcher
-        return launcher.main(load_experiment(args), args)
-    if cmd == "certs":
-        from services import secure
-        return secure.main(args, load(args.experiment) if args.experiment else None)
-    if cmd == "simulate":
-        from services import tools
-        return tools.simulate_cmd(load_experiment(args), args)
-    if cmd == "compare":
-        from services.offline import compare
-        try:
-            return compare.main(load_experiment(args), args)
-        except ValueError as exc:
-            print(f"adaptlab: {exc}", file=sys.stderr)
-            return 2
-    if cmd in ("set", "get"):
-        from services import tools
-        return tools.config_cmd(args)
-    if cmd == "export":
-        if args.wide:
-            from services.offline.runs import write_wide_csv
-            print(write_wide_csv(Path(args.mcap), Path(args.wide), args.loop))
-            return 0
-        from services.logger.export import export_csv
-        for path in export_csv(Path(args.mcap), Path(args.csv)):
-            print(path)
-        return 0
-    if cmd == "plot":
-        from services.offline.plot import plot_compare, plot_run
-        if len(args.mcap) == 1 and args.mcap[0].endswith(".csv"):
-            from services.offline.sweep_plot import PlotError, plot_table
-            try:
-                drawn = plot_table(Path(args.mcap[0]), Path(args.out), args.x, args.y, args.z,
-                                   args.title)
-            except (PlotError, OSError) as exc:
-                print(f"adaptlab plot: {exc}", file=sys.stderr)
-                return 2
-            print(f"{args.out}: {drawn}")
-            return 0
-        if len(args.mcap) == 1:
-            plot_run(Path(args.mcap[0]), Path(args.out), title=args.title)
-        else:
-            plot_compare([Path(m) for m in args.mcap], [Path(m).stem for m in args.mcap], Path(args.out),
-                         title=args.title)
-        print(args.out)
-        return 0
-    if cmd == "summary":
-        from services import tools
-        return tools.summary_cmd(Path(args.mcap), args.json)
-    raise AssertionError(cmd)
 
 
 if __name__ == "__main__":

@@ -15,12 +15,18 @@ def parse_value(text: str) -> Any:
         return text
 
 
+def usage_error(message: str) -> SystemExit:
+    """A bad argument: its one line on stderr and exit status 2, as argparse does (no traceback)."""
+    print(f"adaptlab: {message}", file=sys.stderr)
+    return SystemExit(2)
+
+
 def parse_assignments(items: list[str], what: str) -> dict[str, Any]:
     out = {}
     for item in items:
         key, sep, value = item.partition("=")
-        if not sep or not key:
-            raise SystemExit(f"adaptlab: {what}: expected KEY=VALUE, got {item!r}")
+        if not sep or not key.strip():
+            raise usage_error(f"{what}: expected KEY=VALUE, got {item!r}")
         out[key.strip()] = parse_value(value.strip())
     return out
 

@@ -1,0 +1,49 @@
+"""CLI conventions (issue 21, item 4; issue 22): --version, bad arguments exit 2 in one line with
+no traceback, and the command line is one table whose functions stay short."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+from conftest import EXPERIMENTS, REPO, adaptlab
+
+import services
+from services import cli
+
+
+@pytest.mark.parametrize("flag", ["--version", "-V"])
+def test_version_prints_the_version_and_exits_0(flag: str) -> None:
+    p = adaptlab(flag, check=False)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.strip() == f"adaptlab {services.__version__}"
+
+
+@pytest.mark.parametrize("args", [
+    ["simulate", str(EXPERIMENTS / "mrac_demo.toml"), "--set", "loop.duration"],
+    ["simulate", str(EXPERIMENTS / "mrac_demo.toml"), "--set", "=5"],
+    ["set", "mrac", "plant", "b"],  # refused before any bus is asked
+    ["simulate"],
+    ["no-such-command"],
+    ["summary"],
+])
+def test_every_bad_argument_exits_2_in_one_line(args: list[str]) -> None:
+    p = adaptlab(*args, check=False)
+    assert p.returncode == 2, (args, p.returncode, p.stderr)
+    assert "Traceback" not in p.stderr
+    last = p.stderr.strip().splitlines()[-1]  # argparse prints its usage first, then the line
+    assert last.startswith("adaptlab"), p.stderr
+
+
+def test_the_commands_are_one_table_of_short_functions() -> None:
+    """Every command the parser knows is in COMMANDS, runs through it, and no function of the
+    CLI is over 60 lines (issue 22)."""
+    names = {c.name for c in cli.COMMANDS}
+    sub = next(a for a in cli.build_parser()._actions if a.dest == "command")  # noqa: SLF001
+    assert set(sub.choices) == names
+    assert all((c.run is None) != (not c.own) for c in cli.COMMANDS)
+    tree = ast.parse(Path(REPO / "services" / "cli.py").read_text())
+    long = [(f.name, f.end_lineno - f.lineno + 1) for f in ast.walk(tree)
+            if isinstance(f, ast.FunctionDef) and f.end_lineno - f.lineno + 1 > 60]
+    assert long == []
