@@ -70,7 +70,7 @@ class ControllerService:
         self.ramp_n = ramp_ticks(ramp_s, exp.ts)
         self.ramp = Ramp()  # the set-point's way back from rf to r (transitions.py)
         self.config = ConfigEndpoint(s, k.config(f"controller/{spec.name}"),
-                                     self.ctrl.params, self._validate, self.log)
+                                     lambda: self.ctrl.params(), self._validate, self.log)
         # other controllers' states: a handover adopts the previous owner's (handover.py)
         self.peers = StateBuffer(spec.name, {c.name for c in exp.controllers}, self.rejects)
         self.sub_peers = s.declare_subscriber(f"{k.root}/controller/*/state", self.peers.on_sample,
@@ -154,6 +154,7 @@ class ControllerService:
                     r, rf_used = self._setpoint(k, r)
                 for ch in self.config.take():
                     self.ctrl = self.ctrl.with_params(**ch)
+                    self.config.applied(k)
                     self.log.info("tick %d: parameters changed: %s", k, ch)
                 before, owner_before = state, prev_owner
                 state, out = shadow_step(self.ctrl, state, r, msg["y"], active)

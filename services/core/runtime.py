@@ -82,7 +82,14 @@ class ConfigEndpoint:
     """Queryable ``<service>/config``: a get returns the parameters; a get with a msgpack map as
     payload asks to change them. ``validate(changes) -> params`` runs in Zenoh's thread and raises
     on bad input (the reply is then an error naming it); accepted changes wait in ``pending`` until
-    the main loop applies them at a tick boundary."""
+    the main loop applies them at a tick boundary.
+
+    Read-back is the truth: ``current`` is called at every get, so it must read what the loop
+    applies now (pass ``lambda: self.ctrl.params()``, not the bound method of the object built at
+    start). A whole number sent for a float parameter is stored as that float. The service calls
+    ``applied(k)`` after it changed a parameter (a set, an event, a handover); the parameters are
+    then published on ``<service>/params`` (docs/topics.md), as they are at the first ``take``
+    (a start or a restart), so a viewer learns of every change without asking."""
 
     def __init__(self, s: zenoh.Session, key: str, current: Callable[[], dict[str, Any]],
                  validate: Callable[[dict[str, Any]], dict[str, Any]], log: logging.Logger,
@@ -96,6 +103,11 @@ class ConfigEndpoint:
         self.rejected = 0
         self._key = key
         self._q = s.declare_queryable(key, self._on_query)
+        self.service = key.split("/", 2)[-1].removesuffix("/config")  # plant, controller/<name>
+        # what the loop applies, announced: not express, it may share a batch (core/topics.py)
+        self._pub = s.declare_publisher(key.removesuffix("/config") + "/params",
+                                        encoding=zenoh.Encoding(codec.ENCODING))
+        self._announced: dict[str, Any] | None = None
 
     def _on_query(self, query: zenoh.Query) -> None:
         try:
@@ -108,7 +120,9 @@ class ConfigEndpoint:
             for name in self._fixed:
                 if name in changes:
                     raise ValueError(f"{name}: cannot change while running (restart the service)")
-            check_changes(self._current(), changes)
+            current = self._current()
+            check_changes(current, changes)
+            changes = as_floats(changes, current)
             new = self._validate(changes)
             with self._lock:
                 self._pending.append(changes)
@@ -121,8 +135,25 @@ class ConfigEndpoint:
             query.reply_err(codec.encode({"error": str(exc), "key": self._key}),
                             encoding=zenoh.Encoding(codec.ENCODING))
 
+    def applied(self, k: int | None = None) -> None:
+        """The loop changed a parameter at tick ``k``: publish the parameters now in force (once
+        per change: a call that changes nothing sends nothing)."""
+        now = plain(self._current())
+        if now == self._announced:
+            return
+        self._announced = now
+        msg = {**now, "service": self.service}
+        if k is not None:
+            msg["k"] = k
+        try:
+            self._pub.put(codec.encode(msg))
+        except Exception as exc:  # a parameter msgpack cannot carry must not stop the loop
+            self._log.warning("parameters not announced: %s", exc)
+
     def take(self) -> list[dict[str, Any]]:
         if not self._pending:  # cheap check on the hot path; the lock guards the swap
+            if self._announced is None:  # the first tick: what this process starts with
+                self.applied()
             return []
         with self._lock:
             out, self._pending = self._pending, []
@@ -130,6 +161,7 @@ class ConfigEndpoint:
 
     def undeclare(self) -> None:
         self._q.undeclare()
+        self._pub.undeclare()
 
 
 def _kind(v: Any) -> str:
@@ -160,6 +192,24 @@ def check_changes(current: dict[str, Any], changes: dict[str, Any]) -> None:
                     raise ValueError(f"{key}: {x} does not fit (|value| < 2^{limit.bit_length() - 1})")
         if current[key] is not None and _kind(v) != _kind(current[key]):
             raise ValueError(f"{key}: expected a {_kind(current[key])}, got {v!r}")
+
+
+def as_floats(changes: dict[str, Any], current: dict[str, Any]) -> dict[str, Any]:
+    """A whole number sent for a float parameter (or into a list of floats) is that float: a set of
+    ``gamma=3`` stores 3.0, and a get reads back the type the parameter has."""
+    def conv(v: Any, was: Any) -> Any:
+        if isinstance(v, int) and not isinstance(v, bool) and isinstance(was, float):
+            return float(v)
+        return v
+
+    out = {}
+    for key, v in changes.items():
+        was = current.get(key)
+        if isinstance(v, list) and isinstance(was, list | tuple):
+            floats = any(isinstance(x, float) for x in was)
+            v = [float(x) if floats and isinstance(x, int) and not isinstance(x, bool) else x for x in v]
+        out[key] = conv(v, was)
+    return out
 
 
 def plain(d: dict[str, Any]) -> dict[str, Any]:

@@ -100,6 +100,15 @@ TOPICS: tuple[Topic, ...] = (
           "(a lockstep plant keeps at most 400 ticks ahead of it, docs/reliability.md)", express=True),
     Topic("rejects/*", "each service", (K, T), "periodically while there are any, and at the end",
           open="one int per `<key>:<reason>` counted", extra="int"),
+    # what each service applies now (core/runtime.ConfigEndpoint): the bridge pushes it to viewers
+    *(Topic(f"{svc}/params", name,
+            (Field("service", "str", "whose parameters: plant, controller/<name>, ..."),),
+            "at its first tick (a start or a restart) and whenever the loop applies a change (a set, "
+            "an event, a handover)",
+            optional=(Field("k", "int", "the tick it took effect; absent: at start"),),
+            open="every parameter, as `get` returns it")
+      for svc, name in (("plant", "plant"), ("reference", "reference"),
+                        ("controller/*", "controller <name>"), ("precomp/*", "precompensator <name>"))),
 )
 
 BY_KEY = {t.key: t for t in TOPICS}

@@ -243,6 +243,7 @@ class Bridge(ServerListener):
         self.counts: Counter[str] = Counter()
         self.sent_time = 0
         self.sub: Any = None
+        self.param_subs: set[str] = set()  # parameter names some client subscribed to
 
     # ---- set-up
     def start(self, host: str, port: int) -> WebSocketServer:
@@ -290,11 +291,13 @@ class Bridge(ServerListener):
             self.rejects.add(key, r.reason)
             return
         ns = self.clocks[loop].of(rest, msg)
+        if rest.endswith("/params"):  # a service applied a change (or started): tell the viewers
+            self._push(loop, msg)
         thin = self.thin.get(loop)
         if thin is not None and rest == "plant/y":
             lt = self.clocks[loop].time
             thin.tick(lt.ts if lt is not None else math.nan)
-        keep = thin is None or not is_per_tick(rest) or thin.keeps(msg)
+        keep = thin is None or not is_per_tick(rest) or rest.endswith("/params") or thin.keeps(msg)
         if keep and rest == "plant/y" and loop == self.loops[0] and ns > self.sent_time:
             assert self.server is not None
             self.server.broadcast_time(ns)
@@ -450,6 +453,24 @@ class Bridge(ServerListener):
         self.log.info("%s/%s: set %s", loop, service, changes)
         return [to_parameter(self._name(loop, service, n), params.get(n, v))
                 for n, v in changes.items()]
+
+    # ---- parameter updates: what the loop applies now, whoever changed it
+    def on_parameters_subscribe(self, param_names: list[str]) -> None:
+        self.param_subs.update(param_names)
+
+    def on_parameters_unsubscribe(self, param_names: list[str]) -> None:
+        self.param_subs.difference_update(param_names)
+
+    def _push(self, loop: str, msg: dict[str, Any]) -> None:
+        """A ``<service>/params`` message (core/runtime.ConfigEndpoint.applied): its values go to
+        the clients subscribed to them, within the tick the change reached the bus."""
+        service = msg.get("service")
+        if not isinstance(service, str) or self.server is None or not self.param_subs:
+            return
+        values = [to_parameter(self._name(loop, service, str(p)), v) for p, v in msg.items()
+                  if p not in ("service", "k") and self._name(loop, service, str(p)) in self.param_subs]
+        if values:
+            self.server.publish_parameter_values(values)
 
     def _status(self, message: str) -> None:
         self.log.warning("%s", message)

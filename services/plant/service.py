@@ -244,6 +244,7 @@ class PlantService:
         self.epoch += 1
         self.silence = arbiter.Silence()  # the new owner is judged from its first u
         self._status("switch", k, owner=owner or "", epoch=self.epoch, why=why, **{"from": previous or ""})
+        self.config.applied(k)
 
     def _replace_silent(self, k: int) -> None:
         """Frozen (its token stays until the lease ends): a standby drives, if one is left that
@@ -298,6 +299,7 @@ class PlantService:
             if ch:
                 self.model = self.model.with_params(**ch)
                 self.log.info("tick %d: plant parameters changed: %s", k, ch)
+            self.config.applied(k)
 
     # ---- receiving u ----
     def _decode_u(self, sample: zenoh.Sample) -> dict[str, Any] | None:

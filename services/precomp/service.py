@@ -58,7 +58,7 @@ class PrecompService:
         self.refs = ReferenceBuffer(k, self.rejects, run_tick_limit(exp.ticks))
         self.sub_r = s.declare_subscriber(k.r, self.refs.on_sample)
         self.sub_y = s.declare_subscriber(k.y)
-        self.config = ConfigEndpoint(s, k.config(f"precomp/{spec.name}"), self.pre.params,
+        self.config = ConfigEndpoint(s, k.config(f"precomp/{spec.name}"), lambda: self.pre.params(),
                                      self._validate, self.log)
         self.token: zenoh.LivelinessToken | None = None
         self.handover = False  # holding b̂ = b0 after a live join, until the controller uses rf
@@ -164,6 +164,7 @@ class PrecompService:
                     continue
                 for ch in self.config.take():
                     self.pre = self.pre.with_params(**ch)
+                    self.config.applied(k)
                     self.log.info("tick %d: parameters changed: %s", k, ch)
                 # adapt once the regressor rf_{k-lag} is an rf the controller used (y_k answers it)
                 if self.handover and self.rf_from is not None and k - self.pre.lag >= self.rf_from:

@@ -109,6 +109,7 @@ class ReferenceService:
                     with self.lock:
                         self.ref.replace_from(self.next_k, ch["signal"])
                     self.log.info("signal replaced from tick %d", self.next_k)
+                    self.config.applied(self.next_k)
                 while self.next_k <= min(clock["k"] + self.window + clock["every"], last):
                     j = self.next_k
                     self.pub_r.put(codec.encode(messages.r_msg(j, j * self.exp.ts, self.ref.at(j))))
