@@ -7,6 +7,7 @@ as it is, so its heavy imports (scipy, plotly) happen only when it runs."""
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -14,7 +15,7 @@ from importlib import import_module
 from pathlib import Path
 
 from services import __version__
-from services.cliutil import parse_assignments
+from services.cliutil import parse_assignments, quiet_numpy
 from services.core.errors import NotALog
 from services.core.experiment import Experiment, ExperimentError, load
 
@@ -38,6 +39,7 @@ class Command:
     run: Callable[[argparse.Namespace], int] | None = None
     own: str = ""  # a module whose main(argv) parses the rest of the line itself
     description: str = ""
+    quiet: bool = False  # an analysis: numpy's RuntimeWarnings stay off the terminal
 
 
 def load_experiment(args: argparse.Namespace) -> Experiment:
@@ -223,20 +225,23 @@ COMMANDS: tuple[Command, ...] = (
             "docs/deploy.md)", _module_args("services.secure"), _run_certs,
             description="Write a lab CA and an mTLS certificate per identity into DIR; with "
                         "--experiment also the router's config with the access control."),
-    Command("simulate", "run the experiment in one process, no bus", _simulate_args, _run_simulate),
+    Command("simulate", "run the experiment in one process, no bus", _simulate_args, _run_simulate,
+            quiet=True),
     Command("compare", "an emulated chip path (arith = c31 | hc11) against the same program in "
-            "float64", _compare_args, _run_compare, description=_COMPARE),
+            "float64", _compare_args, _run_compare, description=_COMPARE,
+            quiet=True),
     Command("set", "change parameters of a running service", _config_args(True), _run_config,
             description="change parameters of a running service" + _CONFIG),
     Command("get", "read the parameters of a running service", _config_args(False), _run_config,
             description="read the parameters of a running service" + _CONFIG),
     Command("export", "CSV of an MCAP log: one file per topic (--csv DIR) or one time-aligned table "
-            "of a loop (--wide FILE.csv)", _export_args, _run_export),
+            "of a loop (--wide FILE.csv)", _export_args, _run_export, quiet=True),
     Command("plot", "plot a run like the paper's Figs. 12-15, or a sweep table (SWEEP.csv) as a map "
-            "or curves", _plot_args, _run_plot),
+            "or curves", _plot_args, _run_plot, quiet=True),
     Command("sweep", "sweeps and Monte Carlo over any field, on every core or a Dask cluster; "
-            "adaptlab sweep --help", own="services.offline.sweeps"),
-    Command("summary", "IAE, overshoot, final θ and per-topic counts of a log", _summary_args, _run_summary),
+            "adaptlab sweep --help", own="services.offline.sweeps", quiet=True),
+    Command("summary", "IAE, overshoot, final θ and per-topic counts of a log", _summary_args, _run_summary,
+            quiet=True),
     # own parsers: the design library needs scipy, the reports plotly, which every other command
     # (and every service process) would otherwise import at start-up
     Command("design", "controller design: the Lagrange interpolation controller (thesis ch. II); "
@@ -244,11 +249,12 @@ COMMANDS: tuple[Command, ...] = (
     Command("recover", "a complete copy of a log its logger could not close: adaptlab recover "
             "RUN.mcap -o OUT.mcap", own="services.logger.recover"),
     Command("identify", "frequency-response identification (thesis ch. III) of a plant or a logged "
-            "run; adaptlab identify --help", own="services.offline.identify"),
+            "run; adaptlab identify --help", own="services.offline.identify", quiet=True),
     Command("reproduce", "run every experiment that reproduces a seed figure or table; one "
-            "self-contained HTML page (adaptlab reproduce --help)", own="services.offline.reproduce"),
+            "self-contained HTML page (adaptlab reproduce --help)", own="services.offline.reproduce",
+            quiet=True),
     Command("report", "one self-contained HTML report of a logged run: adaptlab report RUN.mcap -o "
-            "R.html", own="services.offline.report"),
+            "R.html", own="services.offline.report", quiet=True),
     Command("foxglove", "live view: bridge a running loop to Foxglove / Lichtblick (WebSocket); "
             "adaptlab foxglove --help", own="services.foxglove.bridge"),
 )
@@ -273,13 +279,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    own = BY_NAME[argv[0]].own if argv and argv[0] in BY_NAME else ""
-    if own:
-        return import_module(own).main(argv[1:])
+    c = BY_NAME.get(argv[0]) if argv else None
+    if c is not None and c.own:
+        with quiet_numpy() if c.quiet else contextlib.nullcontext():
+            return import_module(c.own).main(argv[1:])
     args = build_parser().parse_args(argv)
-    run = BY_NAME[args.command].run
-    assert run is not None
-    return _guarded(run, args)
+    c = BY_NAME[args.command]
+    assert c.run is not None
+    with quiet_numpy() if c.quiet else contextlib.nullcontext():
+        return _guarded(c.run, args)
 
 
 def _guarded(run: Callable[[argparse.Namespace], int], args: argparse.Namespace) -> int:

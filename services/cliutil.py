@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import sys
 import tomllib
+import warnings
+from collections.abc import Iterator
 from typing import Any
 
 
@@ -47,3 +50,14 @@ def progress_printer(label: str):
             print(file=sys.stderr)
 
     return show
+
+
+@contextlib.contextmanager
+def quiet_numpy() -> Iterator[None]:
+    """numpy's RuntimeWarnings (overflow in a diverged run, the mean of an empty slice) stay off
+    the user's terminal: the analysis says what went wrong itself (``diverged at tick k``)."""
+    import numpy as np
+
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        yield

@@ -8,6 +8,7 @@ die with the launcher if it is killed (PR_SET_PDEATHSIG). Their logs go to ``<ou
 from __future__ import annotations
 
 import argparse
+import collections
 import ctypes
 import json
 import os
@@ -17,7 +18,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import IO
+from typing import IO, Any
 
 import zenoh
 
@@ -193,14 +194,21 @@ class Children:
             f.close()
 
 
-def _progress(done: int, total: int, t0: float, last: list[float]) -> None:
+def _progress(done: int, total: int, t0: float, last: list[Any]) -> None:
     now = time.monotonic()
+    if len(last) < 3:
+        last.append(collections.deque())  # (time, tick) of the last second: the current rate
+    hist = last[2]
+    hist.append((now, done))
+    while now - hist[0][0] > 1.0:
+        hist.popleft()
     if now - last[0] < 0.2 and done < total:
         return
     last[0] = now
     frac = done / max(total, 1)
     bar = "#" * int(30 * frac)
-    rate = done / max(now - t0, 1e-9)
+    t_a, d_a = hist[0]
+    rate = (done - d_a) / (now - t_a) if now > t_a else done / max(now - t0, 1e-9)
     end = "\n" if done >= total else ""
     if sys.stderr.isatty() or done >= total or int(frac * 10) != int(last[1] * 10):
         print(f"\r[{bar:<30}] {100 * frac:5.1f}%  tick {done}/{total}  {rate:8.0f} ticks/s",
@@ -320,12 +328,16 @@ def main(exp: Experiment, args: argparse.Namespace) -> int:
         from services.offline.summary import summarize
         from services.tools import format_summary
 
-        print(format_summary(summarize(out)))
+        summ = summarize(out)
+        print(format_summary(summ))
         print(f"log: {out}")
         if args.plot:
             from services.offline.plot import plot_run
             plot_run(out, Path(args.plot), title=exp.path.stem)
             print(f"plot: {args.plot}")
+        if summ.get("diverged"):  # said last too: what a glance at the terminal must not miss
+            from services.offline.diverged import headline
+            print(headline(summ["diverged"]))
     return rc
 
 

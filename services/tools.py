@@ -114,8 +114,12 @@ def format_summary(s: dict[str, Any]) -> str:
         return f"{v:.4g}{unit}" if ok else "n/a" if v is None else repr(v)[:20]
 
     root = f"adaptlab/{s.get('loop')}/"
+    from services.offline.diverged import headline
+
     cut = s.get("truncated")
     lines = [f"log {cut['note']}"] if cut else []
+    if s.get("diverged"):
+        lines.insert(0, headline(s["diverged"]))
     lines += [f"loop {s.get('loop')}: {s.get('n_ticks')} ticks over {num(s.get('duration_s'), ' s')}",
              f"  IAE of y - y_m      {num(s.get('iae'), ' V·s')}",
              f"  overshoot y / y_m   {num(s.get('overshoot_y_pct'), ' %')} / "

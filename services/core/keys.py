@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 # keys (after ``adaptlab/<loop>/``) that carry k but are not published once per tick: tick-gap
-# counts (logger, summary) skip them, and every ``rejects/...`` key
+# counts (logger, summary) skip them, and every ``rejects/...`` and ``<service>/params`` key
 SPARSE = ("plant/truth", "plant/clock", "plant/timing", "run/status", "run/supervisor",
           "logger/written")
 
@@ -26,7 +26,8 @@ def run_tick_limit(ticks: int) -> int:
 
 def is_per_tick(rest: str) -> bool:
     """Whether the key ``adaptlab/<loop>/<rest>`` is published once per tick."""
-    return rest not in SPARSE and not rest.startswith("rejects/")
+    # ``<service>/params``: at start and at a change only (core/runtime.ConfigEndpoint.applied)
+    return rest not in SPARSE and not rest.startswith("rejects/") and not rest.endswith("/params")
 
 
 @dataclass(frozen=True)

@@ -297,7 +297,7 @@ class Bridge(ServerListener):
         if thin is not None and rest == "plant/y":
             lt = self.clocks[loop].time
             thin.tick(lt.ts if lt is not None else math.nan)
-        keep = thin is None or not is_per_tick(rest) or rest.endswith("/params") or thin.keeps(msg)
+        keep = thin is None or not is_per_tick(rest) or thin.keeps(msg)
         if keep and rest == "plant/y" and loop == self.loops[0] and ns > self.sent_time:
             assert self.server is not None
             self.server.broadcast_time(ns)

@@ -19,6 +19,7 @@ import datetime as _dt
 import html
 import json
 import math
+import re
 import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -27,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from services.offline.diverged import headline
 from services.offline.metrics import StepMetrics, forward_fill, iae, ise, step_metrics
 
 REPRODUCED, PARTLY, NOT_REPRODUCED = "reproduced", "partly reproduced", "not reproduced"
@@ -247,16 +249,40 @@ def figure_spec(plot: Plot) -> dict[str, Any]:
 
 # ---------------------------------------------------------------------------------------- tables
 
-def fmt(x: Any, digits: int = 3) -> str:
-    """Numbers for people: fixed decimals, '—' for None / nan."""
+SIG = 4  # significant digits of every number in a table of report and reproduce
+
+
+def fmt(x: Any, digits: int = SIG) -> str:
+    """Numbers for people: ``digits`` significant digits (a diverged run's 1e224 is ``1e+224``,
+    not 226 digits), ints exact, '—' for None / nan."""
     if x is None:
         return "—"
     if isinstance(x, bool) or not isinstance(x, (int, float, np.floating, np.integer)):
         return str(x)
+    if isinstance(x, (int, np.integer)):
+        return str(int(x))
     v = float(x)
     if not math.isfinite(v):
         return "—"
-    return f"{v:.{digits}f}"
+    return f"{v:.{digits}g}"
+
+
+# a decimal number standing alone (not a part of "3.4.3", a name or a version)
+_NUMBER = re.compile(r"(?<![\w.])[-+]?(?:\d+\.\d*|\.\d+|\d+)(?:[eE][-+]?\d+)?(?![\w.])")
+
+
+def sig_text(text: str, digits: int = SIG) -> str:
+    """``text`` with every decimal number of more than ``digits`` significant digits rounded to
+    ``digits`` (integers stay exact): the cells reproduce.py writes with f-strings get the same
+    precision as ``fmt``'s."""
+    def one(m: re.Match[str]) -> str:
+        tok = m.group(0)
+        if not any(c in tok for c in ".eE"):
+            return tok
+        mant = tok.lstrip("+-").split("e")[0].split("E")[0].replace(".", "").lstrip("0")
+        return tok if len(mant) <= digits else f"{float(tok):.{digits}g}"
+
+    return _NUMBER.sub(one, text)
 
 
 def step_table(label: str, a: Mapping[str, np.ndarray], initial_from: float | None = 0.0) -> StepTable:
@@ -276,10 +302,10 @@ def _step_html(tab: StepTable) -> str:
             f"[s]</th><th>settling 2 % [s]</th><th>overshoot [%]</th><th>IAE of {_esc(tab.error)} "
             f"[V·s]</th><th>ISE of {_esc(tab.error)} [V²·s]</th></tr>")
     rows = "".join(
-        f"<tr><td>{fmt(s['t'], 2)}</td><td>{fmt(s['r_from'])} → {fmt(s['r_to'])}</td>"
+        f"<tr><td>{fmt(s['t'])}</td><td>{fmt(s['r_from'])} → {fmt(s['r_to'])}</td>"
         f"<td>{fmt(s['y_from'])} → {fmt(s['y_to'])}</td><td>{fmt(s['rise_s'])}</td>"
-        f"<td>{fmt(s['settling_s'])}</td><td>{fmt(s['overshoot_pct'], 1)}</td>"
-        f"<td>{fmt(s['iae'], 4)}</td><td>{fmt(s['ise'], 5)}</td></tr>" for s in tab.steps)
+        f"<td>{fmt(s['settling_s'])}</td><td>{fmt(s['overshoot_pct'])}</td>"
+        f"<td>{fmt(s['iae'])}</td><td>{fmt(s['ise'])}</td></tr>" for s in tab.steps)
     if not tab.steps:
         rows = "<tr><td colspan='8'>no held reference step in this run</td></tr>"
     n = len(tab.steps)
@@ -369,7 +395,7 @@ def _section_html(s: Section, fig_id: str | None) -> str:
     if s.measure:
         parts.append(f"<p class='why'><b>How it is measured:</b> {_esc(s.measure)}</p>")
     if s.measured:
-        rows = "".join(f"<tr><td>{_esc(q)}</td><td>{_esc(m)}</td><td>{_esc(e)}</td></tr>"
+        rows = "".join(f"<tr><td>{_esc(q)}</td><td>{_esc(sig_text(m))}</td><td>{_esc(sig_text(e))}</td></tr>"
                        for q, m, e in s.measured)
         parts.append("<table class='num'><tr><th>quantity</th><th>measured</th><th>seed says / "
                      f"ideal</th></tr>{rows}</table>")
@@ -388,7 +414,7 @@ def _section_html(s: Section, fig_id: str | None) -> str:
 def _summary_html(sections: Sequence[Section]) -> str:
     rows = "".join(
         f"<tr><td><a href='#{_esc(s.anchor)}'>{_esc(s.seed.split(' ')[0])} {_esc(s.figure)}</a></td>"
-        f"<td>{_esc(s.title)}</td><td>{_esc(s.headline)}</td><td>{_badge(s.verdict)}</td></tr>"
+        f"<td>{_esc(s.title)}</td><td>{_esc(sig_text(s.headline))}</td><td>{_badge(s.verdict)}</td></tr>"
         for s in sections)
     counts = {v: sum(1 for s in sections if s.verdict == v) for v in VERDICTS}
     tally = ", ".join(f"{n} {v}" for v, n in counts.items() if n)
@@ -543,30 +569,32 @@ def run_sections(path: Path, log: Mapping[str, list[dict[str, Any]]] | None = No
         summ = summarize(path, loop=loop)
         log_theta_star(log, loop, a)
         rows: list[tuple[str, str, str]] = [("ticks", str(summ["n_ticks"]), ""),
-                                            ("duration [s]", fmt(summ["duration_s"], 2), "")]
+                                            ("duration [s]", fmt(summ["duration_s"]), "")]
         err = "y - y_m"
         if "y" in a and "ym" in a:
-            rows += [("IAE of y - y_m [V·s]", fmt(iae(a["t"], a["y"], a["ym"]), 4), ""),
-                     ("ISE of y - y_m [V²·s]", fmt(ise(a["t"], a["y"], a["ym"]), 5), "")]
+            rows += [("IAE of y - y_m [V·s]", fmt(iae(a["t"], a["y"], a["ym"])), ""),
+                     ("ISE of y - y_m [V²·s]", fmt(ise(a["t"], a["y"], a["ym"])), "")]
         elif "y" in a and "r" in a:
             err = "r - y"
-            rows += [("IAE of r - y [V·s]", fmt(iae(a["t"], a["y"], forward_fill(a["r"])), 4), ""),
-                     ("ISE of r - y [V²·s]", fmt(ise(a["t"], a["y"], forward_fill(a["r"])), 5), "")]
-        rows += [("max overshoot of y [%]", fmt(summ["overshoot_y_pct"], 1), ""),
-                 ("max 2 % settling time of y [s]", fmt(summ["settling_y_s"], 2), "")]
+            rows += [("IAE of r - y [V·s]", fmt(iae(a["t"], a["y"], forward_fill(a["r"]))), ""),
+                     ("ISE of r - y [V²·s]", fmt(ise(a["t"], a["y"], forward_fill(a["r"]))), "")]
+        rows += [("max overshoot of y [%]", fmt(summ["overshoot_y_pct"]), ""),
+                 ("max 2 % settling time of y [s]", fmt(summ["settling_y_s"]), "")]
         for name, (val) in summ["final"].items():
             ideal = ""
             star = a.get(f"{name}_star")
             if star is not None:
                 fin = star[np.isfinite(star)]
                 ideal = f"{fmt(fin[-1] if fin.size else None)} (θ* of eq. 8)"
-            rows.append((f"final {name}", fmt(val, 4), ideal))
+            rows.append((f"final {name}", fmt(val), ideal))
         if "_am_bm" in a:
             am, bm = a.pop("_am_bm")
             rows.append(("reference model (fitted from r, y_m)", f"a_m = {am:.6g}, b_m = {bm:.6g}", ""))
         for p in summ["plateaus"] if "bhat" in a else []:
-            rows.append((f"plateau {fmt(p['t_start'], 2)}-{fmt(p['t_end'], 2)} s, r = {fmt(p['r'])}: mean r "
-                         "- y over its tail", fmt(p["e_ss"], 4), ""))
+            rows.append((f"plateau {fmt(p['t_start'])}-{fmt(p['t_end'])} s, r = {fmt(p['r'])}: mean r "
+                         "- y over its tail", fmt(p["e_ss"]), ""))
+        if summ.get("diverged"):
+            rows.insert(0, ("diverged", headline(summ["diverged"]).removeprefix("diverged "), ""))
         missing = {k: g["missing"] for k, g in summ["gaps"].items() if g.get("missing")}
         rows.append(("topics / messages", f"{len(summ['counts'])} / {sum(summ['counts'].values())}", ""))
         rows.append(("ticks missing", ", ".join(f"{k}: {v}" for k, v in missing.items()) or "none", ""))
@@ -576,7 +604,8 @@ def run_sections(path: Path, log: Mapping[str, list[dict[str, Any]]] | None = No
             steps[0].error, steps[0].open = err, True
         out.append(Section(anchor=f"loop-{loop}", seed="run", figure=f"loop {loop}",
                            title=f"{path.name}", measured=rows,
-                           headline=f"IAE {rows[2][1]}" if len(rows) > 2 else "",
+                           headline=(headline(summ["diverged"]) if summ.get("diverged") else
+                                     next((f"IAE {m}" for q, m, _ in rows if q.startswith("IAE")), "")),
                            verdict=MEASURED, reason="a logged run: no seed claim is attached to it",
                            experiments=[str(path)], plot=loop_plot(a), steps=steps))
     return out
@@ -613,9 +642,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"adaptlab report: {path} has no loop {args.loop!r} (it has {', '.join(names)})",
               file=sys.stderr)
         return 2
+    from services.offline.diverged import divergence
+
     warnings = [] if chk.complete else [truncation_note(path, chk)]
+    bad = [f"loop {lp}: {headline(d)}" for lp in ([args.loop] if args.loop else names)
+           if (d := divergence(log, lp)) is not None]
     text = page(f"adaptlab run report: {path.name}", run_sections(path, log, args.loop),
-                warnings=warnings)
+                warnings=bad + warnings)
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(text, encoding="utf-8")
@@ -623,6 +656,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"adaptlab report: cannot write {out}: {exc.strerror or exc}", file=sys.stderr)
         return 2
     print(out)
+    for line in bad:
+        print(f"adaptlab report: {line}", file=sys.stderr)
     if warnings:  # the page is written and says where the data ends; the input was still damaged
         print(f"adaptlab report: {warnings[0]}; wrote {out} from the complete part", file=sys.stderr)
         return 2

@@ -880,7 +880,7 @@ def _afrc_entries() -> tuple[list[Reproduction], list[Section]]:
             continue
         run = Run(f.name)
         first = re.split(r"\.\s", text.split(":", 1)[-1].strip(), maxsplit=1)[0]
-        title = first if len(first) <= 110 else first[:first.rfind(" ", 0, 107)] + " ..."
+        title = first  # the whole first sentence: a heading is not cut mid-sentence
         entries.append(Reproduction(
             name=f"thesis-{f.stem.replace('_', '-')}", seed=THESIS, figure=figure, title=title or f.stem,
             claim=ILUSTR_15 if second else ILUSTR_10, source="section 3.4.3",

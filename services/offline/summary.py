@@ -15,6 +15,7 @@ import numpy as np
 from services.core.keys import MAX_TICK, is_per_tick
 from services.core.topics import topic_of
 from services.logger.mcap_io import scan_mcap
+from services.offline.diverged import divergence
 from services.offline.handovers import handovers
 from services.offline.metrics import Step, iae, ise, max_overshoot, plateaus, step_metrics, step_overshoots
 from services.offline.runs import loop_arrays, loops, split_key, tick_limit, tick_problem
@@ -88,7 +89,8 @@ def summarize(path: str | Path, loop: str | None = None) -> dict[str, Any]:
     steps), steps (per step: t, r_from, r_to, overshoot_y_pct, overshoot_ym_pct, settling_y_s,
     settling_ym_s, rise_y_s (10-90 %), iae and ise over the step's window, of y - ym, else of
     r - y: ``metrics.step_metrics``), final (theta1,
-    theta2, bhat, static_gain), handovers (services/offline/handovers.py), supervisor (the
+    theta2, bhat, static_gain), diverged (None, or the first tick that left every sane range:
+    {k, t, why}, services/offline/diverged.py), handovers (services/offline/handovers.py), supervisor (the
     run/supervisor events of `up`: deaths and restarts), counts (messages per topic, whole file),
     gaps (tick_gaps per tick-keyed topic, over the ticks of the run), ignored (per tick-keyed topic,
     the messages whose tick is no tick of the run, by ``runs.tick_problem`` reason, and
@@ -163,6 +165,7 @@ def summarize(path: str | Path, loop: str | None = None) -> dict[str, Any]:
                 bad["duplicate_tick"] = g["duplicates"]
         if bad:
             out["ignored"][key] = dict(bad)
+    out["diverged"] = divergence(log, out["loop"]) if out["loop"] else None
     out["truncated"] = None if end.complete else {
         "last_k": end.last_k, "last_t": end.last_t, "messages": end.messages,
         "end_byte": end.end_byte, "size": end.size, "note": end.note()}
