@@ -64,7 +64,7 @@ def simulate(exp: Experiment | str | Path, out: str | Path | None = None) -> Sim
 
     >>> run = simulate(load_experiment("experiments/mrac_demo.toml", {"loop.duration": 1.0}))
     >>> run.y.shape, sorted(run.outputs)[:3]
-    ((100,), ['active', 'clamps', 'e'])
+    ((100,), ['clamps', 'e', 'theta1'])
     """
     from services.offline import simulate as sim
 
@@ -94,6 +94,7 @@ def read_log(path: str | Path, loop: str | None = None) -> dict[str, np.ndarray]
 def read_topics(path: str | Path) -> dict[str, list[dict[str, Any]]]:
     """Every message of a log, per topic (the bus key), as the dicts that were published.
 
+    >>> _ = simulate("experiments/lagrange_2_3_5.toml", out="runs/api_lagrange.mcap")
     >>> msgs = read_topics("runs/api_lagrange.mcap")
     >>> msgs["adaptlab/lagrange/plant/y"][0]["k"]
     0
@@ -107,6 +108,7 @@ def summary(path: str | Path, loop: str | None = None) -> dict[str, Any]:
     """What ``adaptlab summary --json`` prints: IAE, overshoot, settling, final θ, counts, gaps,
     and ``diverged`` (None, or where the run left every sane range).
 
+    >>> _ = simulate("experiments/lagrange_2_3_5.toml", out="runs/api_lagrange.mcap")
     >>> s = summary("runs/api_lagrange.mcap")
     >>> s["n_ticks"], s["diverged"]
     (160, None)
@@ -119,6 +121,7 @@ def summary(path: str | Path, loop: str | None = None) -> dict[str, Any]:
 def plot(path: str | Path, out: str | Path, title: str | None = None) -> Path:
     """A figure of a run like the paper's Figs. 12-15 (y against y_m, u, the adapted θ), as PNG.
 
+    >>> _ = simulate("experiments/lagrange_2_3_5.toml", out="runs/api_lagrange.mcap")
     >>> plot("runs/api_lagrange.mcap", "runs/api_lagrange.png").suffix
     '.png'
     """

@@ -188,8 +188,9 @@ def test_run_report_has_step_metrics_and_theta_star(mrac_log: Path, tmp_path: Pa
     [sec] = report.run_sections(mrac_log)
     th1, th2 = continuous_ideal(1 / 1.4, 1.01, 1 / 1.4, 1.01)
     rows = {q: (m, e) for q, m, e in sec.measured}
-    assert rows["final theta1"][1].startswith(f"{th1:.3f}")
-    assert rows["final theta2"][1].startswith(f"{th2:.3f}")
+    # the ideal values, to the table's 4 significant digits (θ2* = 0 comes out as ~1e-14)
+    assert float(rows["final theta1"][1].split()[0]) == pytest.approx(th1, rel=1e-3, abs=1e-6)
+    assert float(rows["final theta2"][1].split()[0]) == pytest.approx(th2, rel=1e-3, abs=1e-6)
     assert len(sec.steps[0].steps) == 4  # the start from rest and three edges of the 0/1 square in 40 s
 
 

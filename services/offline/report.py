@@ -264,7 +264,13 @@ def fmt(x: Any, digits: int = SIG) -> str:
     v = float(x)
     if not math.isfinite(v):
         return "—"
-    return f"{v:.{digits}g}"
+    return _sig(v, digits)
+
+
+def _sig(v: float, digits: int) -> str:
+    """``digits`` significant digits, trailing zeros kept (1.000: four of them)."""
+    out = f"{v:#.{digits}g}"
+    return out.replace(".e", "e").rstrip(".") if "e" in out or out.endswith(".") else out
 
 
 # a decimal number standing alone (not a part of "3.4.3", a name or a version)
@@ -280,7 +286,7 @@ def sig_text(text: str, digits: int = SIG) -> str:
         if not any(c in tok for c in ".eE"):
             return tok
         mant = tok.lstrip("+-").split("e")[0].split("E")[0].replace(".", "").lstrip("0")
-        return tok if len(mant) <= digits else f"{float(tok):.{digits}g}"
+        return tok if len(mant) <= digits else _sig(float(tok), digits)
 
     return _NUMBER.sub(one, text)
 

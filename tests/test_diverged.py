@@ -1,0 +1,79 @@
+"""Say what went wrong in a run (issue 21, item 5): a diverged run is flagged in summary, summary
+--json and report; numbers in tables keep a fixed number of significant digits; numpy's
+RuntimeWarnings stay off the terminal."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from conftest import EXPERIMENTS, adaptlab
+
+from services.core.experiment import load
+from services.offline.report import fmt, sig_text
+from services.offline.simulate import simulate_to_mcap
+from services.offline.summary import summarize
+
+SETS = {"controller.params.gamma": 1e5, "loop.duration": 3.0}  # the MIT rule at γ = 1e5 runs away
+
+
+@pytest.fixture(scope="module")
+def diverged_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("div") / "div.mcap"
+    simulate_to_mcap(load(EXPERIMENTS / "mrac_demo.toml", SETS), out)
+    return out
+
+
+def _first_bad_tick(path: Path) -> int:
+    """Where y, u or θ first leaves [-1e6, 1e6] or goes non-finite, read from the log directly."""
+    from services.logger.mcap_io import read_mcap
+
+    log = read_mcap(path)
+    ks = []
+    for key, fields in (("plant/y", ("y",)), ("plant/applied", ("u",)),
+                        ("controller/mrac/state", ("theta1", "theta2"))):
+        for m in log[f"adaptlab/mrac/{key}"]:
+            if any(m.get(f) is None or abs(m[f]) > 1e6 for f in fields):
+                ks.append(m["k"])
+                break
+    return min(ks)
+
+
+def test_a_diverged_run_is_flagged_where_it_left_the_range(diverged_log: Path) -> None:
+    d = summarize(diverged_log)["diverged"]
+    assert d is not None and d["k"] == _first_bad_tick(diverged_log)
+    assert d["t"] == pytest.approx(d["k"] * 0.01)
+    p = adaptlab("summary", str(diverged_log))
+    assert p.stdout.splitlines()[0].startswith(f"diverged at tick {d['k']} (t = ")
+    assert "RuntimeWarning" not in p.stderr and p.stderr == ""
+    js = json.loads(adaptlab("summary", str(diverged_log), "--json").stdout)
+    assert js["diverged"]["k"] == d["k"]
+
+
+def test_the_report_says_it_on_top_and_keeps_cells_short(diverged_log: Path, tmp_path: Path) -> None:
+    out = tmp_path / "r.html"
+    p = adaptlab("report", str(diverged_log), "-o", str(out))
+    assert "RuntimeWarning" not in p.stderr and "diverged at tick" in p.stderr
+    html = out.read_text()
+    warn = html.index("<div class='warn'>loop mrac: diverged at tick")
+    assert warn < html.index("<table")  # above every table
+    cells = [c.split("</td>")[0] for c in html.split("<td>")[1:]]
+    assert max(len(c) for c in cells) < 200 and not any(c[:1].isdigit() and len(c) > 12 and "e+" not in c
+                                                       and " " not in c for c in cells)
+
+
+def test_a_sane_run_is_not_flagged(tmp_path: Path) -> None:
+    out = tmp_path / "ok.mcap"
+    simulate_to_mcap(load(EXPERIMENTS / "mrac_demo.toml", {"loop.duration": 3.0}), out)
+    assert summarize(out)["diverged"] is None
+
+
+def test_numbers_keep_four_significant_digits() -> None:
+    assert fmt(6.748e281) == "6.748e+281" and fmt(12.3456) == "12.35" and fmt(200000) == "200000"
+    assert fmt(None) == "—" and fmt(float("nan")) == "—"
+    huge = f"{1e224:.2f}"  # what an f-string cell of a diverged run printed: 227 characters
+    assert len(huge) > 200 and sig_text(huge) == "1.000e+224"
+    assert fmt(1.0) == "1.000" and fmt(1234.5) == "1234" and fmt(0.5) == "0.5000"
+    assert sig_text("θ → (1.00012, -0.000123456) vs (1, 0); eq. 3.4.3, 6000 ticks, 1.5 V") == \
+        "θ → (1.000, -0.0001235) vs (1, 0); eq. 3.4.3, 6000 ticks, 1.5 V"
