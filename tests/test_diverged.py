@@ -77,3 +77,18 @@ def test_numbers_keep_four_significant_digits() -> None:
     assert fmt(1.0) == "1.000" and fmt(1234.5) == "1234" and fmt(0.5) == "0.5000"
     assert sig_text("θ → (1.00012, -0.000123456) vs (1, 0); eq. 3.4.3, 6000 ticks, 1.5 V") == \
         "θ → (1.000, -0.0001235) vs (1, 0); eq. 3.4.3, 6000 ticks, 1.5 V"
+
+
+def test_summary_lists_a_rejects_topic_only_when_it_counts_something(tmp_path: Path) -> None:
+    """rejects/* is a heartbeat for the plant (docs/topics.md): an empty one is no message."""
+    from services.logger.mcap_io import McapLog
+
+    out = tmp_path / "r.mcap"
+    with McapLog(out) as m:
+        for k in range(3):
+            m.write("adaptlab/l/plant/y", {"k": k, "t": k * 0.01, "y": 0.0}, k * 10_000_000)
+        m.write("adaptlab/l/rejects/plant", {"k": 1, "t": 0.01}, 10_000_000)
+        m.write("adaptlab/l/rejects/reference", {"k": 2, "t": 0.02, "adaptlab/l/plant/clock:malformed": 2},
+                20_000_000)
+    counts = summarize(out)["counts"]
+    assert "adaptlab/l/rejects/reference" in counts and "adaptlab/l/rejects/plant" not in counts

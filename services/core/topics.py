@@ -98,7 +98,10 @@ TOPICS: tuple[Topic, ...] = (
     Topic("logger/written", "logger", (Field("k", "int", "the last plant/applied tick it wrote"), T),
           "every 50 ticks of plant/applied written and at the run's last; not in the log itself "
           "(a lockstep plant keeps at most 400 ticks ahead of it, docs/reliability.md)", express=True),
-    Topic("rejects/*", "each service", (K, T), "periodically while there are any, and at the end",
+    Topic("rejects/*", "each service", (K, T),
+          "the plant's every 0.5 s (a heartbeat: `k`, `t` alone while it rejected nothing), the others' "
+          "while new ones come (at most every 2 s); each service's once at the end with its totals. "
+          "`summary` does not list a rejects topic that counts nothing",
           open="one int per `<key>:<reason>` counted", extra="int"),
     # what each service applies now (core/runtime.ConfigEndpoint): the bridge pushes it to viewers
     *(Topic(f"{svc}/params", name,

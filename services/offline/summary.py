@@ -56,6 +56,15 @@ def tick_gaps(ks: Sequence[int]) -> dict[str, Any]:
     return res
 
 
+def _empty_rejects(key: str, msgs: Sequence[dict[str, Any]]) -> bool:
+    """A ``rejects/*`` key (docs/topics.md) all of whose messages count no rejection."""
+    s = split_key(key)
+    if s is None or not s[1].startswith("rejects/"):
+        return False
+    return not any(isinstance(v, int) and not isinstance(v, bool) and v > 0
+                   for m in msgs for n, v in m.items() if n not in ("k", "t"))
+
+
 def _last_finite(a: np.ndarray | None) -> float | None:
     if a is None:
         return None
@@ -91,7 +100,8 @@ def summarize(path: str | Path, loop: str | None = None) -> dict[str, Any]:
     r - y: ``metrics.step_metrics``), final (theta1,
     theta2, bhat, static_gain), diverged (None, or the first tick that left every sane range:
     {k, t, why}, services/offline/diverged.py), handovers (services/offline/handovers.py), supervisor (the
-    run/supervisor events of `up`: deaths and restarts), counts (messages per topic, whole file),
+    run/supervisor events of `up`: deaths and restarts), counts (messages per topic, whole file;
+    a rejects/* topic only when it counts a rejection),
     gaps (tick_gaps per tick-keyed topic, over the ticks of the run), ignored (per tick-keyed topic,
     the messages whose tick is no tick of the run, by ``runs.tick_problem`` reason, and
     ``duplicate_tick``: a tick that came again; none of them is read) and truncated (None, or where
@@ -137,7 +147,8 @@ def summarize(path: str | Path, loop: str | None = None) -> dict[str, Any]:
     timing = log.get(f"adaptlab/{out['loop']}/plant/timing", [])
     if timing:  # realtime: the plant's last word on its periods
         out["timing"] = {k: v for k, v in timing[-1].items() if k not in ("k", "t")}
-    out["counts"] = {key: len(msgs) for key, msgs in log.items()}
+    # a rejects/* key whose messages count nothing is a service's final word "none": not listed
+    out["counts"] = {key: len(msgs) for key, msgs in log.items() if not _empty_rejects(key, msgs)}
     out["gaps"] = {}
     out["ignored"] = {}
     limits: dict[str, int] = {}
