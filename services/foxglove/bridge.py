@@ -59,11 +59,11 @@ from services.core import bus, codec
 from services.core.keys import Keys, is_per_tick
 from services.core.runtime import Stop, install_stop_handlers, setup_logging
 from services.core.topics import json_schema
+from services.foxglove.feed import Feed, always
 from services.logger.mcap_io import LoopTime, encode
 
 DEFAULT_PORT = 8765
 DEFAULT_HOST = "127.0.0.1"
-QUEUE = 8192  # samples between Zenoh and the bridge; when full, the oldest are dropped
 BACKLOG = 4096  # messages the SDK buffers per client (it drops that client's oldest beyond)
 QUERY_TIMEOUT_S = 3.0
 HORIZON_S = 1e7  # a t beyond this (forged or garbled) keeps the last time (LoopTime)
@@ -168,9 +168,17 @@ class Thinning:
         self._n = 0
         self._since = time.monotonic()
 
-    def tick(self, ts: float = math.nan) -> None:
-        """One ``plant/y`` arrived; ``ts`` the loop's sample time, if known."""
-        self._n += 1
+    def at(self, k: int, ts: float = math.nan) -> None:
+        """The plant says it is at tick ``k`` (its run/status, every 0.5 s): the bridge need not
+        receive every ``plant/y`` to know the rate (feed.py)."""
+        last = getattr(self, "_last_k", None)
+        self._last_k = k
+        if last is not None and k > last:
+            self.tick(ts, k - last)
+
+    def tick(self, ts: float = math.nan, n: int = 1) -> None:
+        """``n`` ticks went by (one ``plant/y``); ``ts`` the loop's sample time, if known."""
+        self._n += n
         now = time.monotonic()
         if now - self._since >= self.WINDOW_S:
             rate = self._n / (now - self._since)
@@ -242,7 +250,8 @@ class Bridge(ServerListener):
         self.rejects = codec.Rejects(log)
         self.counts: Counter[str] = Counter()
         self.sent_time = 0
-        self.sub: Any = None
+        self.feed: Feed | None = None
+        self.sinks: Counter[int] = Counter()  # channel id -> clients subscribed
         self.param_subs: set[str] = set()  # parameter names some client subscribed to
 
     # ---- set-up
@@ -264,19 +273,21 @@ class Bridge(ServerListener):
                      if self.max_rate > 0 or self.lockstep_rate > 0 else {})
         assert self.server is not None
         self.server.add_services([self._handover_service(lp) for lp in loops])
-        # one loop: only its keys reach us; several: all of adaptlab/**, the others dropped
-        key = Keys(loops[0]).all if len(loops) == 1 else "adaptlab/**"
-        self.sub = s.declare_subscriber(key, zenoh.handlers.RingChannel(QUEUE))
+        # the keys a viewer needs now, not every sample of the loop (feed.py)
+        self.feed = Feed(s, [Keys(lp).root for lp in loops])
 
     # ---- the data path
     def run(self) -> int:
+        assert self.feed is not None
         try:
             while True:
-                self.take(self.sub.recv())
+                sample = self.feed.recv()
+                if sample is not None:
+                    self.take(sample)
         except Stop:
             return 0
         finally:
-            self.sub.undeclare()
+            self.feed.close()
             self.report()
 
     def take(self, sample: zenoh.Sample) -> None:
@@ -285,6 +296,9 @@ class Bridge(ServerListener):
         if len(parts) < 3 or parts[1] not in self.clocks:
             return
         loop, rest = parts[1], parts[2]
+        ch = self.chans.get(key, False)
+        if ch is not False and (ch is None or not (ch.latched or always(rest) or ch.channel.has_sinks())):
+            return  # a discovery window's sample of a channel nobody watches: not even decoded
         try:
             msg = codec.decode_any(sample.payload.to_bytes())
         except codec.Reject as r:
@@ -294,15 +308,18 @@ class Bridge(ServerListener):
         if rest.endswith("/params"):  # a service applied a change (or started): tell the viewers
             self._push(loop, msg)
         thin = self.thin.get(loop)
-        if thin is not None and rest == "plant/y":
+        if thin is not None and rest == "run/status" and msg.get("service") == "plant" \
+                and isinstance(msg.get("k"), int):
             lt = self.clocks[loop].time
-            thin.tick(lt.ts if lt is not None else math.nan)
-        keep = thin is None or not is_per_tick(rest) or thin.keeps(msg)
-        if keep and rest == "plant/y" and loop == self.loops[0] and ns > self.sent_time:
+            thin.at(msg["k"], lt.ts if lt is not None else math.nan)
+        per_tick = is_per_tick(rest)
+        keep = thin is None or not per_tick or thin.keeps(msg)
+        # the server's clock: the loop's time of what is forwarded (plant/y comes only while a
+        # client watches it, feed.py)
+        if keep and per_tick and loop == self.loops[0] and ns > self.sent_time:
             assert self.server is not None
             self.server.broadcast_time(ns)
             self.sent_time = ns
-        ch = self.chans.get(key, False)
         if ch is False:  # made on the first sample, thinned or not, so clients see it early
             ch = self._channel(key, rest, msg)
         if ch is None:
@@ -338,12 +355,22 @@ class Bridge(ServerListener):
         return ch
 
     def on_subscribe(self, client: Client, channel: ChannelView) -> None:
+        self.sinks[channel.id] += 1
+        if self.feed is not None and not always(channel.topic.split("/", 2)[-1]):
+            self.feed.follow(channel.topic)  # its samples from now on, not only in windows
         ch = self.by_id.get(channel.id)
         if ch is not None and ch.last is not None:
             data, ns = ch.last
             # from another thread: this callback runs inside the server's subscribe handling
             threading.Thread(target=ch.channel.log, args=(data,),
                              kwargs={"log_time": ns, "sink_id": client.id}, daemon=True).start()
+
+    def on_unsubscribe(self, client: Client, channel: ChannelView) -> None:
+        self.sinks[channel.id] -= 1
+        if self.sinks[channel.id] <= 0:
+            del self.sinks[channel.id]
+            if self.feed is not None:
+                self.feed.unfollow(channel.topic)
 
     # ---- parameters: the services' config queryables
     def _name(self, loop: str, service: str, param: str) -> str:

@@ -1,0 +1,141 @@
+"""What the bridge takes from the bus, and no more (docs/foxglove.md, "Not slowing the loop").
+
+Receiving a sample costs the bridge's Zenoh session far more CPU than anything the bridge does
+with it (bench/foxglove_cost.py: the Python side is ~3 µs of a sample, the session's share tens),
+and a lockstep loop sends ~6 samples a tick of which the thinning keeps one tick in 64 (with no
+client, none). So the bridge subscribes to:
+
+* always: the sparse keys (``run/**``: the plant's status every 0.5 s gives the loop's rate for
+  the thinning; ``plant/truth``, ``plant/timing``, ``rejects/**``: latched for late clients;
+  ``**/params``: parameter pushes), a few samples a second;
+* every other key only while a client subscribes to its channel (``follow``/``unfollow``);
+* everything (``<loop>/**``) in discovery windows: the first ``FIRST_S`` seconds and then
+  ``WINDOW_S`` every ``EVERY_S``, so each key gets its channel from a first sample (a key
+  published once a tick shows in any window; one published rarely outside the sparse keys may
+  wait for a window that sees it).
+
+Each subscription's samples wait in a Rust-side ring that drops the oldest (a viewer that falls
+behind loses samples, it does not back-pressure the bus)."""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import Any
+
+import zenoh
+
+QUEUE = 8192  # samples per subscription between Zenoh and the bridge; when full, the oldest go
+ALWAYS = ("run/**", "plant/truth", "plant/timing", "rejects/**", "**/params")
+FIRST_S = 3.0  # the first discovery window, from the bridge's start
+EVERY_S = 5.0  # then one window every EVERY_S
+WINDOW_S = 0.3  # of this length: a lockstep loop makes hundreds of ticks in it, a 100 Hz one 30
+
+
+def always(rest: str) -> bool:
+    """Whether key ``adaptlab/<loop>/<rest>`` comes through the fixed subscriptions."""
+    return (rest in ("plant/truth", "plant/timing") or rest.startswith(("run/", "rejects/"))
+            or rest.endswith("/params"))
+
+
+class Feed:
+    """The subscriptions, each with its own Rust-side ring (``RingChannel``: a sample becomes a
+    Python object only when taken, and the oldest go when a ring is full; a Python callback per
+    sample cost the bridge more than the samples it spared), polled in turn."""
+
+    IDLE_S = 0.002  # the poll's pause when every ring is empty (a 100 Hz tick is 10 ms)
+
+    def __init__(self, s: zenoh.Session, roots: list[str]) -> None:
+        self.s = s
+        self.roots = roots
+        self.lock = threading.Lock()  # follow/unfollow come from the server's threads
+        self.fixed = [self._sub(f"{r}/{rest}") for r in roots for rest in ALWAYS]
+        self.followed: dict[str, Any] = {}
+        self.discover: list[Any] = []
+        self.subs: list[Any] = list(self.fixed)  # what recv polls, rebuilt at every change
+        self.turn = 0
+        self.next_window = time.monotonic() + FIRST_S  # the first one is open from the start
+        self._open()
+        self.windows = 1
+
+    def _sub(self, key: str) -> Any:
+        return self.s.declare_subscriber(key, zenoh.handlers.RingChannel(QUEUE))
+
+    def _rebuild(self) -> None:
+        with self.lock:
+            self.subs = self.fixed + list(self.followed.values()) + self.discover
+
+    def _open(self) -> None:
+        self.discover = [self._sub(f"{r}/**") for r in self.roots]
+        self._rebuild()
+
+    def discovering(self) -> bool:
+        return bool(self.discover)
+
+    def _schedule(self) -> None:
+        now = time.monotonic()
+        if now < self.next_window:
+            return
+        if self.discover:  # the window ends
+            gone, self.discover = self.discover, []
+            self._rebuild()
+            for sub in gone:
+                sub.undeclare()
+            self.next_window = now + EVERY_S - WINDOW_S
+        else:
+            self._open()
+            self.windows += 1
+            self.next_window = now + WINDOW_S
+
+    def _poll(self) -> zenoh.Sample | None:
+        subs = self.subs
+        n = len(subs)
+        for i in range(n):
+            sub = subs[(self.turn + i) % n]
+            try:
+                sample = sub.try_recv()
+            except Exception:  # undeclared meanwhile (unfollow)
+                continue
+            if sample is None:
+                continue
+            self.turn = (self.turn + i) % n  # the same ring next time: it may hold more
+            if sub in self.discover and self._duplicate(sample):
+                continue
+            return sample
+        return None
+
+    def _duplicate(self, sample: zenoh.Sample) -> bool:
+        """A window's sample that a fixed or followed subscription delivers as well."""
+        key = str(sample.key_expr)
+        return always(key.split("/", 2)[-1]) or key in self.followed
+
+    def recv(self, timeout: float = 0.25) -> zenoh.Sample | None:
+        """The next sample, or None after ``timeout`` s without one (the windows move on)."""
+        deadline = time.monotonic() + timeout
+        while True:
+            self._schedule()
+            sample = self._poll()
+            if sample is not None or time.monotonic() >= deadline:
+                return sample
+            time.sleep(self.IDLE_S)
+
+    def follow(self, key: str) -> None:
+        with self.lock:
+            if key in self.followed:
+                return
+            self.followed[key] = self._sub(key)
+        self._rebuild()
+
+    def unfollow(self, key: str) -> None:
+        with self.lock:
+            sub = self.followed.pop(key, None)
+        self._rebuild()
+        if sub is not None:
+            sub.undeclare()
+
+    def close(self) -> None:
+        for sub in self.fixed + self.discover + list(self.followed.values()):
+            try:
+                sub.undeclare()
+            except Exception:  # the session may be closing already
+                pass
