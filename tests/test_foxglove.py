@@ -193,8 +193,10 @@ async def _session(port: int, endpoint: str) -> dict[str, Any]:
                 except AssertionError:
                     pass
             # the garbage once this session is known to deliver, then a NaN behind it: one
-            # session's puts reach a subscriber in order, so the garbage is in when it is
-            zs.put(f"{ROOT}/test/garbage", b"\xc1 not msgpack")
+            # session's puts reach a subscriber in order, so the garbage is in when it is. On the
+            # watched key: the bridge receives an unwatched key only in its discovery windows
+            # (services/foxglove/feed.py)
+            zs.put(nan_key, b"\xc1 not msgpack")
             for _ in range(100):
                 zs.put(nan_key, nan_payload)
                 try:
@@ -287,8 +289,7 @@ def test_live_view_over_the_foxglove_protocol(router: str, tmp_path: Path) -> No
 
     # bad payloads counted, never fatal; NaN arrives as null
     assert out["nan"] == {"k": 0, "t": 0.0, "x": None}
-    assert f"{ROOT}/test/garbage" not in out["channels"]
-    assert f"{ROOT}/test/garbage" in err and "malformed" in err
+    assert re.search(rf"{ROOT}/test/nan: 1 malformed payloads dropped", err), err
 
 
 @pytest.mark.bus
@@ -392,3 +393,29 @@ def test_a_fast_loop_is_thinned_by_whole_ticks() -> None:
     th.tick(0.01)
     assert th.stride == 64 and 2000 / th.stride <= 1.5 * 25
     assert th.keeps({"k": 128}) and not th.keeps({"k": 33}) and th.keeps({"state": "done"})
+
+
+def test_the_thinning_learns_the_rate_from_the_plants_status() -> None:
+    """The bridge no longer receives every plant/y (feed.py): run/status's k gives the rate."""
+    from services.foxglove.bridge import Thinning
+
+    th = Thinning(100.0, 25.0)
+    th.at(0, 0.01)
+    th._since = time.monotonic() - 1.0
+    th.at(2000, 0.01)  # 2000 ticks in a second of a 10 ms loop: lockstep
+    assert th.stride == 64
+    th.at(1000, 0.01)  # a new run from tick 0 counts nothing backwards
+    assert th._n == 0
+
+
+def test_a_tick_is_read_without_decoding_and_odd_payloads_are_left_to_the_decoder() -> None:
+    from services.core import messages
+    from services.foxglove.feed import always, peek_k
+
+    for k in (0, 5, 127, 128, 300, 70_000, 2**33, 2**64 - 1):
+        assert peek_k(msgpack.packb(messages.y_msg(k, 0.1, 0.5, "a", 0))) == k
+    for raw in (b"", b"\x81\xa1k\xcd\x01", msgpack.packb({"t": 1, "k": 3}), msgpack.packb({"k": -3}),
+                msgpack.packb([1, 2]), b"\xc1 not msgpack"):
+        assert peek_k(raw) is None
+    assert all(always(r) for r in ("run/status", "plant/truth", "rejects/plant", "controller/a/params"))
+    assert not any(always(r) for r in ("plant/y", "plant/u", "controller/a/state", "test/nan"))

@@ -59,7 +59,7 @@ from services.core import bus, codec
 from services.core.keys import Keys, is_per_tick
 from services.core.runtime import Stop, install_stop_handlers, setup_logging
 from services.core.topics import json_schema
-from services.foxglove.feed import Feed, always
+from services.foxglove.feed import Feed, always, peek_k
 from services.logger.mcap_io import LoopTime, encode
 
 DEFAULT_PORT = 8765
@@ -299,15 +299,21 @@ class Bridge(ServerListener):
         ch = self.chans.get(key, False)
         if ch is not False and (ch is None or not (ch.latched or always(rest) or ch.channel.has_sinks())):
             return  # a discovery window's sample of a channel nobody watches: not even decoded
+        raw = sample.payload.to_bytes()
+        thin = self.thin.get(loop)
+        if ch and thin is not None and thin.stride > 1 and is_per_tick(rest):
+            k = peek_k(raw)  # a tick the thinning drops is not decoded either
+            if k is not None and k % thin.stride:
+                self.thinned += 1
+                return
         try:
-            msg = codec.decode_any(sample.payload.to_bytes())
+            msg = codec.decode_any(raw)
         except codec.Reject as r:
             self.rejects.add(key, r.reason)
             return
         ns = self.clocks[loop].of(rest, msg)
         if rest.endswith("/params"):  # a service applied a change (or started): tell the viewers
             self._push(loop, msg)
-        thin = self.thin.get(loop)
         if thin is not None and rest == "run/status" and msg.get("service") == "plant" \
                 and isinstance(msg.get("k"), int):
             lt = self.clocks[loop].time

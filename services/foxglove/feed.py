@@ -9,7 +9,7 @@ client, none). So the bridge subscribes to:
   the thinning; ``plant/truth``, ``plant/timing``, ``rejects/**``: latched for late clients;
   ``**/params``: parameter pushes), a few samples a second;
 * every other key only while a client subscribes to its channel (``follow``/``unfollow``);
-* everything (``<loop>/**``) in discovery windows: the first ``FIRST_S`` seconds and then
+* everything (``<loop>/**``) in discovery windows: ``FIRST_S`` from the first sample, then
   ``WINDOW_S`` every ``EVERY_S``, so each key gets its channel from a first sample (a key
   published once a tick shows in any window; one published rarely outside the sparse keys may
   wait for a window that sees it).
@@ -19,6 +19,7 @@ behind loses samples, it does not back-pressure the bus)."""
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from typing import Any
@@ -27,9 +28,10 @@ import zenoh
 
 QUEUE = 8192  # samples per subscription between Zenoh and the bridge; when full, the oldest go
 ALWAYS = ("run/**", "plant/truth", "plant/timing", "rejects/**", "**/params")
-FIRST_S = 3.0  # the first discovery window, from the bridge's start
+FIRST_S = 1.0  # the first discovery window lasts this long after its first sample
 EVERY_S = 5.0  # then one window every EVERY_S
-WINDOW_S = 0.3  # of this length: a lockstep loop makes hundreds of ticks in it, a 100 Hz one 30
+WINDOW_S = 0.3  # of this length after its first sample: a lockstep loop makes hundreds of ticks in
+# it, a 100 Hz one 30; a window that sees nothing (no loop running yet) stays open, at no cost
 
 
 def always(rest: str) -> bool:
@@ -54,7 +56,8 @@ class Feed:
         self.discover: list[Any] = []
         self.subs: list[Any] = list(self.fixed)  # what recv polls, rebuilt at every change
         self.turn = 0
-        self.next_window = time.monotonic() + FIRST_S  # the first one is open from the start
+        self.next_window = math.inf  # the window in progress ends once it has seen samples
+        self.window_s = FIRST_S
         self._open()
         self.windows = 1
 
@@ -85,7 +88,8 @@ class Feed:
         else:
             self._open()
             self.windows += 1
-            self.next_window = now + WINDOW_S
+            self.window_s = WINDOW_S
+            self.next_window = math.inf
 
     def _poll(self) -> zenoh.Sample | None:
         subs = self.subs
@@ -99,8 +103,11 @@ class Feed:
             if sample is None:
                 continue
             self.turn = (self.turn + i) % n  # the same ring next time: it may hold more
-            if sub in self.discover and self._duplicate(sample):
-                continue
+            if sub in self.discover:
+                if self.next_window == math.inf:  # its first sample: the window runs from here
+                    self.next_window = time.monotonic() + self.window_s
+                if self._duplicate(sample):
+                    continue
             return sample
         return None
 
@@ -139,3 +146,18 @@ class Feed:
                 sub.undeclare()
             except Exception:  # the session may be closing already
                 pass
+
+
+def peek_k(raw: bytes) -> int | None:
+    """The tick of a loop message without decoding it: our payloads are msgpack maps whose first
+    entry is ``k`` (core/messages.py), a fixmap then the fixstr "k" then an unsigned int. None
+    when the payload is shaped otherwise (it is then decoded as usual)."""
+    if len(raw) < 4 or not 0x80 <= raw[0] <= 0x8F or raw[1] != 0xA1 or raw[2] != 0x6B:
+        return None
+    b = raw[3]
+    if b < 0x80:
+        return b
+    size = {0xCC: 1, 0xCD: 2, 0xCE: 4, 0xCF: 8}.get(b)
+    if size is None or len(raw) < 4 + size:
+        return None
+    return int.from_bytes(raw[4:4 + size], "big")
