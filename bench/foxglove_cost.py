@@ -52,6 +52,9 @@ from services.launcher import free_port  # noqa: E402
 SUBPROTOCOLS = ["foxglove.websocket.v1", "foxglove.sdk.v1"]
 
 
+CODE = [REPO]  # the checkout whose `up` (and bridge) runs: --code measures another side by side
+
+
 def log(msg: str) -> None:
     print(f"[foxglove_cost] {msg}", file=sys.stderr, flush=True)
 
@@ -128,7 +131,7 @@ def run_up(duration: float, out: Path, foxglove: str, timing: str = "lockstep") 
         cpu0: dict[str, float] | None = None
         cpu1: dict[str, float] | None = None
         done = None
-        up = subprocess.Popen(argv, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        up = subprocess.Popen(argv, cwd=CODE[0], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                               text=True, env=env)
         try:
             while up.poll() is None and done is None:
@@ -253,11 +256,17 @@ def main() -> int:
                    help="the loop's timing (lockstep: as fast as it goes; realtime: 100 Hz deadlines)")
     p.add_argument("--md", metavar="FILE", help="also write the markdown table to FILE")
     p.add_argument("--json", metavar="FILE", help="also write the raw numbers as JSON")
+    p.add_argument("--code", metavar="DIR", type=Path,
+                   help="run `up` from this checkout instead (another commit with its C kernels built, "
+                        "e.g. `git archive main | tar -x -C DIR` plus services/kernels/*.so), to put "
+                        "its numbers beside these")
     p.add_argument("--role", choices=("client",), help=argparse.SUPPRESS)
     p.add_argument("--port", type=int, help=argparse.SUPPRESS)
     args = p.parse_args()
     if args.role == "client":
         return role_client(args.port)
+    if args.code is not None:
+        CODE[0] = args.code.resolve()
 
     kinds = args.kinds.split(",")
     if not {"off", "client"} <= set(kinds) <= {"off", "client", "client_nice", "idle"}:
