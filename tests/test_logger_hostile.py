@@ -218,7 +218,11 @@ def test_forged_ticks_are_ignored_and_counted_by_summary(run: Run, tmp_path: Pat
     assert "plant/y                                2 beyond_run, 1 negative_tick, 2 not_an_int, " \
            "1 duplicate_tick" in text
     notes: list[str] = []
-    assert len(export_csv(run.log_a, tmp_path / "csv", notes.append)) == len(s["counts"])
+    # one CSV per topic of the file; summary's counts leave out the rejects/* heartbeats that count
+    # nothing (docs/topics.md)
+    empty = [k for k, msgs in read_mcap(run.log_a).items()
+             if "/rejects/" in k and all(set(m) <= {"k", "t"} for m in msgs)]
+    assert len(export_csv(run.log_a, tmp_path / "csv", notes.append)) == len(s["counts"]) + len(empty)
     assert notes == []  # a complete file: nothing to say
 
 

@@ -73,14 +73,19 @@ def test_mrac_get_after_set_reads_what_the_loop_applies(router: str, tmp_path: P
             assert start["gamma"] == _get(router, "mrac", "controller/mrac")["gamma"]
             adaptlab("set", "mrac", "controller/mrac", "gamma=3", "-e", router)
             adaptlab("set", "mrac", "plant", "b=1.5", "-e", router)
+            square = '[{kind = "square", low = 0.0, high = 2.0, period = 20.0}]'
+            adaptlab("set", "mrac", "reference", f"signal={square}", "-e", router)
             ann.wait("controller/mrac", lambda m: m.get("gamma") == 3.0 and "k" in m, "gamma = 3")
             ann.wait("plant", lambda m: m.get("b") == 1.5 and "k" in m, "b = 1.5")
+            ann.wait("reference", lambda m: m["signal"][0].get("high") == 2.0, "the new signal")
             gamma = _get(router, "mrac", "controller/mrac")["gamma"]
             b = _get(router, "mrac", "plant")["b"]
+            signal = _get(router, "mrac", "reference")["signal"]
     finally:
         _stop(up)
     assert gamma == 3.0 and isinstance(gamma, float)  # set as the int 3, stored as a float
     assert b == 1.5
+    assert signal[0]["kind"] == "square" and signal[0]["high"] == 2.0
 
 
 def test_p_precomp_and_an_event_read_back(router: str, tmp_path: Path) -> None:
