@@ -47,3 +47,20 @@ def test_the_commands_are_one_table_of_short_functions() -> None:
     long = [(f.name, f.end_lineno - f.lineno + 1) for f in ast.walk(tree)
             if isinstance(f, ast.FunctionDef) and f.end_lineno - f.lineno + 1 > 60]
     assert long == []
+
+
+def test_ups_progress_shows_the_rate_of_the_last_second(monkeypatch: pytest.MonkeyPatch,
+                                                       capsys: pytest.CaptureFixture[str]) -> None:
+    """100 ticks/s for 10 s, then 1000 ticks/s: the line says 1000, not the mean since launch."""
+    from services import launcher
+
+    clock = [0.0]
+    monkeypatch.setattr(launcher.time, "monotonic", lambda: clock[0])
+    last: list = [-1.0, 0.0]
+    done = 0
+    for i in range(25):
+        clock[0] = i * 0.5
+        done = 50 * i if i <= 20 else 1000 + 500 * (i - 20)
+        launcher._progress(done, 4000, 0.0, last)
+    lines = [ln for ln in capsys.readouterr().err.splitlines() if "ticks/s" in ln]
+    assert lines and lines[-1].split()[-2] == "1000", lines  # the mean since launch: 250
