@@ -19,6 +19,7 @@ behind loses samples, it does not back-pressure the bus)."""
 
 from __future__ import annotations
 
+import collections
 import math
 import threading
 import time
@@ -30,6 +31,7 @@ QUEUE = 8192  # samples per subscription between Zenoh and the bridge; when full
 ALWAYS = ("run/**", "plant/truth", "plant/timing", "rejects/**", "**/params")
 FIRST_S = 1.0  # the first discovery window lasts this long after its first sample
 EVERY_S = 5.0  # then one window every EVERY_S
+DRAIN = 256  # samples taken from one ring per sweep (the others wait no longer than that)
 WINDOW_S = 0.3  # of this length after its first sample: a lockstep loop makes hundreds of ticks in
 # it, a 100 Hz one 30; a window that sees nothing (no loop running yet) stays open, at no cost
 
@@ -55,7 +57,7 @@ class Feed:
         self.followed: dict[str, Any] = {}
         self.discover: list[Any] = []
         self.subs: list[Any] = list(self.fixed)  # what recv polls, rebuilt at every change
-        self.turn = 0
+        self.ready: collections.deque[zenoh.Sample] = collections.deque()  # taken, not yet given
         self.next_window = math.inf  # the window in progress ends once it has seen samples
         self.window_s = FIRST_S
         self._open()
@@ -92,24 +94,26 @@ class Feed:
             self.next_window = math.inf
 
     def _poll(self) -> zenoh.Sample | None:
-        subs = self.subs
-        n = len(subs)
-        for i in range(n):
-            sub = subs[(self.turn + i) % n]
-            try:
-                sample = sub.try_recv()
-            except Exception:  # undeclared meanwhile (unfollow)
-                continue
-            if sample is None:
-                continue
-            self.turn = (self.turn + i) % n  # the same ring next time: it may hold more
-            if sub in self.discover:
-                if self.next_window == math.inf:  # its first sample: the window runs from here
-                    self.next_window = time.monotonic() + self.window_s
-                if self._duplicate(sample):
-                    continue
-            return sample
-        return None
+        """The next sample: from what the last sweep over the rings took, else a new sweep that
+        empties each ring (one empty try per ring per sweep, not per sample)."""
+        if self.ready:
+            return self.ready.popleft()
+        for sub in self.subs:
+            window = sub in self.discover
+            for _ in range(DRAIN):
+                try:
+                    sample = sub.try_recv()
+                except Exception:  # undeclared meanwhile (unfollow)
+                    break
+                if sample is None:
+                    break
+                if window:
+                    if self.next_window == math.inf:  # its first sample: the window runs from here
+                        self.next_window = time.monotonic() + self.window_s
+                    if self._duplicate(sample):
+                        continue
+                self.ready.append(sample)
+        return self.ready.popleft() if self.ready else None
 
     def _duplicate(self, sample: zenoh.Sample) -> bool:
         """A window's sample that a fixed or followed subscription delivers as well."""
