@@ -106,6 +106,54 @@ def role_client(port: int) -> int:
     return 0
 
 
+# ---------------------------------------------------------------- the bridge's own Python work
+def take_cost(ticks: int = 20000) -> float:
+    """µs of CPU per tick that ``Bridge.take`` spends on a lockstep demo tick's five samples
+    (y, r, state, u, applied) with the thinning at every 64th tick and no client: the bridge's
+    Python side alone, without its Zenoh session (``--take``)."""
+    import logging
+
+    import msgpack
+
+    from services.foxglove.bridge import Bridge, LoopClock, Thinning
+
+    class Payload:
+        def __init__(self, b: bytes) -> None:
+            self.b = b
+
+        def to_bytes(self) -> bytes:
+            return self.b
+
+    class Sample:
+        def __init__(self, key: str, msg: dict[str, Any]) -> None:
+            self.key_expr, self.payload = key, Payload(msgpack.packb(msg))
+
+    class Server:
+        def broadcast_time(self, ns: int) -> None:
+            pass
+
+    br = Bridge(logging.getLogger("take_cost"))
+    br.server, br.loops = Server(), ["mrac"]  # type: ignore[assignment]
+    br.clocks, br.thin = {"mrac": LoopClock()}, {"mrac": Thinning(100.0, 25.0)}
+    r = "adaptlab/mrac/"
+    samples = [s for k in range(ticks) for s in (
+        Sample(r + "plant/y", {"k": k, "t": k * 0.01, "y": 0.5, "owner": "mrac", "epoch": 0}),
+        Sample(r + "reference/r", {"k": k + 20, "t": k * 0.01 + 0.2, "r": 1.0}),
+        Sample(r + "controller/mrac/state", {"k": k, "t": k * 0.01, "u": 0.3, "active": 1, "rf_used": 0,
+                                             "theta1": 1.0, "theta2": 0.01, "ym": 0.5, "e": 0.0,
+                                             "clamps": 0}),
+        Sample(r + "plant/u", {"k": k, "t": k * 0.01, "u": 0.3, "controller": "mrac", "epoch": 0}),
+        Sample(r + "plant/applied", {"k": k, "t": k * 0.01, "u": 0.3, "source": "mrac"}))]
+    for s in samples[:5]:  # the channels, made on the first samples
+        br.take(s)  # type: ignore[arg-type]
+    br.thin["mrac"].stride = 64
+    br.thin["mrac"].WINDOW_S = math.inf  # keep the stride
+    t0 = time.process_time()
+    for s in samples[5:]:
+        br.take(s)  # type: ignore[arg-type]
+    return 1e6 * (time.process_time() - t0) / (ticks - 1)
+
+
 # ---------------------------------------------------------------- one run of the loop
 def run_up(duration: float, out: Path, foxglove: str, timing: str = "lockstep") -> dict[str, Any]:
     """``up`` on a router of ours; ``foxglove``: "off", "idle" (bridge, no client), "client" or
@@ -260,6 +308,9 @@ def main() -> int:
                    help="run `up` from this checkout instead (another commit with its C kernels built, "
                         "e.g. `git archive main | tar -x -C DIR` plus services/kernels/*.so), to put "
                         "its numbers beside these")
+    p.add_argument("--take", action="store_true",
+                   help="only the bridge's Python work per tick, in this process (Bridge.take on recorded "
+                        "samples, no bus)")
     p.add_argument("--role", choices=("client",), help=argparse.SUPPRESS)
     p.add_argument("--port", type=int, help=argparse.SUPPRESS)
     args = p.parse_args()
@@ -267,6 +318,10 @@ def main() -> int:
         return role_client(args.port)
     if args.code is not None:
         CODE[0] = args.code.resolve()
+    if args.take:
+        print(f"Bridge.take: {take_cost():.1f} µs of CPU per tick (5 samples, every 64th tick kept, "
+              "no client)")
+        return 0
 
     kinds = args.kinds.split(",")
     if not {"off", "client"} <= set(kinds) <= {"off", "client", "client_nice", "idle"}:
