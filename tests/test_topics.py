@@ -278,10 +278,6 @@ def test_a_lockstep_log_spans_the_run_and_keeps_the_wall_clock(tmp_path: Path) -
     adaptlab("up", str(EXPERIMENTS / "mrac_demo.toml"), "--set", "loop.duration=20.0", "--port", "0",
              "--out", str(out))
     span, wall = _span_s(out)
-    # and every channel of the bus run's log passes the viewers' rules (tests/viewer_rules.py)
-    from test_viewer_schemas import channel_schemas
-    chans = channel_schemas(out)
-    assert len(chans) >= 7 and viewer_rules.refusals(chans) == {}
     ahead = 40 * exp.ts  # the reference publishes up to window + every ticks ahead
     assert exp.duration - exp.ts <= span <= exp.duration + ahead
     assert wall < span  # 2000 ticks at ~1-2 k ticks/s: a few seconds of wall clock
@@ -291,6 +287,10 @@ def test_a_lockstep_log_spans_the_run_and_keeps_the_wall_clock(tmp_path: Path) -
     bus_s, sim_s = summarize(out), summarize(sim)
     assert bus_s["n_ticks"] == sim_s["n_ticks"] == exp.ticks
     assert len(bus_s["steps"]) == len(sim_s["steps"]) and bus_s["iae"] == sim_s["iae"]
+    # and every channel of the bus run's log passes the viewers' rules (tests/viewer_rules.py)
+    from test_viewer_schemas import channel_schemas
+    chans = channel_schemas(out)
+    assert len(chans) >= 7 and viewer_rules.refusals(chans) == {}
 
 
 def test_schemas_name_the_fields_that_come_later() -> None:

@@ -2,7 +2,7 @@
 
 Default deny; subjects are certificate common names (mTLS, services/core/certs.py):
 - everyone may subscribe (samples, liveliness, liveliness queries) under ``adaptlab/<loop>/**``;
-- the plant alone puts the plant's keys (y, applied, truth, clock, timing) and run/status; the
+- the plant alone puts the plant's keys (y, applied, truth, clock, timing, params) and run/status; the
   logger alone its receipt ``logger/written``;
 - controller ``<name>`` puts ``plant/u``, its own ``controller/<name>/*``, its token
   ``alive/controller/<name>``; the others likewise their own keys and token;
@@ -34,13 +34,13 @@ def _puts(service: str) -> list[str]:
     """Keys (after ``adaptlab/<loop>/``) that ``service`` publishes."""
     if service == "plant":
         return ["plant/y", "plant/applied", "plant/truth", "plant/clock", "plant/timing",
-                "run/status", "rejects/plant"]
+                "plant/params", "run/status", "rejects/plant"]
     if service.startswith("controller/"):
         return ["plant/u", f"{service}/*", f"rejects/{service}"]
     if service.startswith("precomp/"):
         return [f"{service}/*", f"rejects/{service}"]
     if service == "reference":
-        return ["reference/r", "rejects/reference"]
+        return ["reference/r", "reference/params", "rejects/reference"]
     return ["logger/written", f"rejects/{service}"]  # the logger
 
 
