@@ -104,9 +104,11 @@ def read_topics(path: str | Path) -> dict[str, list[dict[str, Any]]]:
     return read_mcap(Path(path))
 
 
-def summary(path: str | Path, loop: str | None = None) -> dict[str, Any]:
+def summary(path: str | Path, loop: str | None = None, bound: float = 1e6,
+            theta_bound: float = 1e6) -> dict[str, Any]:
     """What ``adaptlab summary --json`` prints: IAE, overshoot, settling, final θ, counts, gaps,
-    and ``diverged`` (None, or where the run left every sane range).
+    and ``diverged`` (None, or ``{k, t, why}`` where y or u first left ``[-bound, bound]``, an
+    adapted parameter ``[-theta_bound, theta_bound]``, or a value stopped being finite).
 
     >>> _ = simulate("experiments/lagrange_2_3_5.toml", out="runs/api_lagrange.mcap")
     >>> s = summary("runs/api_lagrange.mcap")
@@ -115,7 +117,7 @@ def summary(path: str | Path, loop: str | None = None) -> dict[str, Any]:
     """
     from services.offline.summary import summarize
 
-    return summarize(Path(path), loop)
+    return summarize(Path(path), loop, bound, theta_bound)
 
 
 def plot(path: str | Path, out: str | Path, title: str | None = None) -> Path:

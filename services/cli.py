@@ -124,6 +124,22 @@ def _plot_args(p: argparse.ArgumentParser) -> None:
 def _summary_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("mcap", metavar="RUN.mcap")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    p.add_argument("--bound", type=_positive, metavar="V",
+                   help="|y| or |u| beyond V: diverged (default 1e6, as sweeps)")
+    p.add_argument("--theta-bound", type=_positive, metavar="X",
+                   help="|θ1|, |θ2| or |b̂| beyond X: diverged (default 1e6)")
+
+
+def _positive(text: str) -> float:
+    import math
+
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return v
 
 
 # ---------------------------------------------------------------- what runs
@@ -202,7 +218,7 @@ def _run_plot(args: argparse.Namespace) -> int:
 
 def _run_summary(args: argparse.Namespace) -> int:
     from services import tools
-    return tools.summary_cmd(Path(args.mcap), args.json)
+    return tools.summary_cmd(Path(args.mcap), args.json, args.bound, args.theta_bound)
 
 
 _UP = ("Start the router (unless --router) and every service as child processes, show progress, "

@@ -93,10 +93,13 @@ def _fmt(d: dict[str, Any], indent: str = "") -> str:
     return "\n".join(lines)
 
 
-def summary_cmd(path: Path, as_json: bool = False) -> int:
+def summary_cmd(path: Path, as_json: bool = False, bound: float | None = None,
+                theta_bound: float | None = None) -> int:
+    from services.offline.diverged import BOUND, THETA_BOUND
     from services.offline.summary import summarize
 
-    s = summarize(path)
+    s = summarize(path, None, BOUND if bound is None else bound,
+                  THETA_BOUND if theta_bound is None else theta_bound)
     if as_json:
         import json
 

@@ -15,7 +15,7 @@ import numpy as np
 from services.core.keys import MAX_TICK, is_per_tick
 from services.core.topics import topic_of
 from services.logger.mcap_io import scan_mcap
-from services.offline.diverged import divergence
+from services.offline.diverged import BOUND, THETA_BOUND, divergence
 from services.offline.handovers import handovers
 from services.offline.metrics import Step, iae, ise, max_overshoot, plateaus, step_metrics, step_overshoots
 from services.offline.runs import loop_arrays, loops, split_key, tick_limit, tick_problem
@@ -90,7 +90,8 @@ def _initial_step(resp: np.ndarray, r: np.ndarray) -> float | None:
     return float(fy[0]) if abs(fy[0] - fr[0]) > tol else None
 
 
-def summarize(path: str | Path, loop: str | None = None) -> dict[str, Any]:
+def summarize(path: str | Path, loop: str | None = None, bound: float = BOUND,
+              theta_bound: float = THETA_BOUND) -> dict[str, Any]:
     """JSON-ready summary of one loop of a log (all values None when not computable).
 
     Keys: loop, n_ticks, duration_s, iae (of y - ym, trapezoid, V*s), ise (of y - ym, V²*s),
@@ -99,8 +100,10 @@ def summarize(path: str | Path, loop: str | None = None) -> dict[str, Any]:
     settling_ym_s, rise_y_s (10-90 %), iae and ise over the step's window, of y - ym, else of
     r - y: ``metrics.step_metrics``), final (theta1,
     theta2, bhat, static_gain), diverged (None, or the first tick that left every sane range:
-    {k, t, why}, services/offline/diverged.py), handovers (services/offline/handovers.py), supervisor (the
-    run/supervisor events of `up`: deaths and restarts), counts (messages per topic, whole file;
+    {k, t, why}, services/offline/diverged.py: y or u beyond ``bound``, an adapted parameter beyond
+    ``theta_bound``, a non-finite value, a non-finite u the plant rejected), handovers
+    (services/offline/handovers.py), supervisor (the run/supervisor events of `up`: deaths and
+    restarts), counts (messages per topic, whole file;
     a rejects/* topic only when it counts a rejection),
     gaps (tick_gaps per tick-keyed topic, over the ticks of the run), ignored (per tick-keyed topic,
     the messages whose tick is no tick of the run, by ``runs.tick_problem`` reason, and
@@ -176,7 +179,7 @@ def summarize(path: str | Path, loop: str | None = None) -> dict[str, Any]:
                 bad["duplicate_tick"] = g["duplicates"]
         if bad:
             out["ignored"][key] = dict(bad)
-    out["diverged"] = divergence(log, out["loop"]) if out["loop"] else None
+    out["diverged"] = divergence(log, out["loop"], None, bound, theta_bound) if out["loop"] else None
     out["truncated"] = None if end.complete else {
         "last_k": end.last_k, "last_t": end.last_t, "messages": end.messages,
         "end_byte": end.end_byte, "size": end.size, "note": end.note()}
