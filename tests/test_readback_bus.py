@@ -112,3 +112,32 @@ def test_p_precomp_and_an_event_read_back(router: str, tmp_path: Path) -> None:
     assert got["precomp/precomp"]["gamma"] == 1.0 and isinstance(got["precomp/precomp"]["gamma"], float)
     assert got["plant"]["T"] == 2.0 and isinstance(got["plant"]["T"], float)
     assert got["plant"]["K"] == 0.2
+
+
+def test_a_restarted_controller_reads_back_what_it_applies(router: str, tmp_path: Path) -> None:
+    """After a set, the controller dies and `up` restarts it: the new process runs the experiment's
+    gamma again, says so on controller/mrac/params, and a get reads that, not the old set."""
+    import os
+
+    from conftest import pids_matching
+
+    exp = str(EXPERIMENTS / "mrac_demo.toml")
+    up = _up(router, "mrac_demo", tmp_path)
+    try:
+        with client_session(router) as s:
+            ann = Announcements(s, "mrac")
+            wait_past_tick(s, "adaptlab/mrac", 2, timeout=120.0)
+            start = ann.wait("controller/mrac", lambda m: "k" not in m, "the controller's start")
+            adaptlab("set", "mrac", "controller/mrac", "gamma=3", "-e", router)
+            ann.wait("controller/mrac", lambda m: m.get("gamma") == 3.0, "gamma = 3")
+            n = len(ann.msgs)
+            (pid,) = pids_matching(exp, "services controller", "--name mrac")
+            os.kill(pid, 9)
+            with ann.cond:
+                assert ann.cond.wait_for(lambda: any(
+                    m.get("service") == "controller/mrac" and "k" not in m for _, m in ann.msgs[n:]),
+                    180.0), "the restarted controller never said what it applies"
+            gamma = _get(router, "mrac", "controller/mrac")["gamma"]
+    finally:
+        _stop(up)
+    assert gamma == start["gamma"] != 3.0
