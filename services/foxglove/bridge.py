@@ -66,6 +66,7 @@ DEFAULT_PORT = 8765
 DEFAULT_HOST = "127.0.0.1"
 BACKLOG = 4096  # messages the SDK buffers per client (it drops that client's oldest beyond)
 QUERY_TIMEOUT_S = 3.0
+BRIDGE_RUNTIME = "(rx: (worker_threads: 1))"  # the bridge's Zenoh runtime, unless ZENOH_RUNTIME says
 HORIZON_S = 1e7  # a t beyond this (forged or garbled) keeps the last time (LoopTime)
 NEW_RUN_S = 1.0  # plant/y going back by more than this: a new run of the loop
 MAX_RATE = 100.0  # ticks per second of wall time forwarded per loop (--max-rate)
@@ -630,6 +631,9 @@ def main(argv: list[str]) -> int:
     if args.wait < 0:
         p.error(f"--wait: expected a number of seconds >= 0, got {args.wait:g}")
     log = setup_logging("foxglove", args.verbose)
+    # one Zenoh receive thread instead of two: a sixth less bridge CPU a tick with a client on every
+    # channel, in 4 alternated runs (docs/benchmarks.md); read when the session opens, below
+    os.environ.setdefault("ZENOH_RUNTIME", BRIDGE_RUNTIME)
     if args.nice > 0:
         try:
             os.nice(args.nice)
