@@ -236,7 +236,7 @@ COMMANDS: tuple[Command, ...] = (
     Command("precomp", "the adaptive static-gain precompensator (thesis ch. IV)",
             _service_args("precomp"), _run_service),
     Command("up", "start a router and every service; run the experiment", _up_args, _run_up,
-            description=_UP),
+            description=_UP, quiet=True),  # its summary at the end: an analysis too
     Command("certs", "a lab CA and one certificate per service and the operator (secure mode, "
             "docs/deploy.md)", _module_args("services.secure"), _run_certs,
             description="Write a lab CA and an mTLS certificate per identity into DIR; with "

@@ -159,7 +159,7 @@ def format_summary(s: dict[str, Any]) -> str:
         lines.append(f"  handovers           {len(hand)} (tick, from -> to, why; ticks the old owner's "
                      "u was missing before it, ticks until the new owner's u)")
         lines += [f"    {h['k']:>8}  {h['from'] or '(none)'} -> {h['to'] or '(none: fallback)'}  "
-                  f"{str(h['why'])[:60]}; silent {num(h['silent'])}, held {num(h['held'])}"
+                  f"{h['why']}; silent {num(h['silent'])}, held {num(h['held'])}"
                   for h in hand[:20]]
         if len(hand) > 20:
             lines.append(f"    ... {len(hand) - 20} more (--json lists them all)")
