@@ -92,3 +92,19 @@ def test_summary_lists_a_rejects_topic_only_when_it_counts_something(tmp_path: P
                 20_000_000)
     counts = summarize(out)["counts"]
     assert "adaptlab/l/rejects/reference" in counts and "adaptlab/l/rejects/plant" not in counts
+
+
+@pytest.mark.bus
+def test_up_says_it_in_its_last_line(tmp_path: Path) -> None:
+    """A realtime run (the plant holds u when the controller's goes non-finite, so the run ends;
+    in lockstep it waits for a finite one): the summary's first line and up's last line name the
+    tick, and no RuntimeWarning shows. simulate diverges at 1.6 s; the run lasts 6."""
+    out = tmp_path / "div.mcap"
+    p = adaptlab("up", str(EXPERIMENTS / "mrac_demo.toml"), "--timing", "realtime", "--port", "0",
+                 "--set", "loop.duration=6", "--set", "controller.params.gamma=4e4", "--out", str(out),
+                 timeout=300)
+    d = summarize(out)["diverged"]
+    assert d is not None and d["k"] == _first_bad_tick(out)
+    lines = p.stdout.strip().splitlines()
+    assert lines[0].startswith(f"diverged at tick {d['k']} (t = ") and lines[-1] == lines[0]
+    assert "RuntimeWarning" not in p.stderr
