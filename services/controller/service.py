@@ -70,7 +70,7 @@ class ControllerService:
         self.ramp = Ramp()  # the set-point's way back from rf to r (transitions.py)
         self.join_k = loop.tick_of(exp.precomp.join_t, exp.ts) if exp.precomp is not None else None
         self.config = ConfigEndpoint(s, k.config(f"controller/{spec.name}"),
-                                     self.ctrl.params, self._validate, self.log)
+                                     lambda: self.ctrl.params(), self._validate, self.log)
         # other controllers' states: a handover adopts the previous owner's (handover.py)
         self.peers = StateBuffer(spec.name, {c.name for c in exp.controllers}, self.rejects)
         self.sub_peers = s.declare_subscriber(f"{k.root}/controller/*/state", self.peers.on_sample,
@@ -151,6 +151,7 @@ class ControllerService:
         sp, rf_used = self._setpoint(k, r)
         for ch in self.config.take():
             self.ctrl = self.ctrl.with_params(**ch)
+            self.config.applied(k)
             self.log.info("tick %d: parameters changed: %s", k, ch)
         seat, out = loop.step(self.ctrl, seat, k, msg["t"], sp, msg["y"], owner)
         # state first: a standby taking over at k+1 needs this tick's θ even if we die

@@ -15,6 +15,7 @@ import numpy as np
 from services.core.keys import MAX_TICK, is_per_tick
 from services.core.topics import topic_of
 from services.logger.mcap_io import scan_mcap
+from services.offline.diverged import BOUND, THETA_BOUND, divergence
 from services.offline.handovers import handovers
 from services.offline.metrics import Step, iae, ise, max_overshoot, plateaus, step_metrics, step_overshoots
 from services.offline.runs import loop_arrays, loops, split_key, tick_limit, tick_problem
@@ -55,6 +56,15 @@ def tick_gaps(ks: Sequence[int]) -> dict[str, Any]:
     return res
 
 
+def _empty_rejects(key: str, msgs: Sequence[dict[str, Any]]) -> bool:
+    """A ``rejects/*`` key (docs/topics.md) all of whose messages count no rejection."""
+    s = split_key(key)
+    if s is None or not s[1].startswith("rejects/"):
+        return False
+    return not any(isinstance(v, int) and not isinstance(v, bool) and v > 0
+                   for m in msgs for n, v in m.items() if n not in ("k", "t"))
+
+
 def _last_finite(a: np.ndarray | None) -> float | None:
     if a is None:
         return None
@@ -80,7 +90,8 @@ def _initial_step(resp: np.ndarray, r: np.ndarray) -> float | None:
     return float(fy[0]) if abs(fy[0] - fr[0]) > tol else None
 
 
-def summarize(path: str | Path, loop: str | None = None) -> dict[str, Any]:
+def summarize(path: str | Path, loop: str | None = None, bound: float = BOUND,
+              theta_bound: float = THETA_BOUND) -> dict[str, Any]:
     """JSON-ready summary of one loop of a log (all values None when not computable).
 
     Keys: loop, n_ticks, duration_s, iae (of y - ym, trapezoid, V*s), ise (of y - ym, V²*s),
@@ -88,8 +99,12 @@ def summarize(path: str | Path, loop: str | None = None) -> dict[str, Any]:
     steps), steps (per step: t, r_from, r_to, overshoot_y_pct, overshoot_ym_pct, settling_y_s,
     settling_ym_s, rise_y_s (10-90 %), iae and ise over the step's window, of y - ym, else of
     r - y: ``metrics.step_metrics``), final (theta1,
-    theta2, bhat, static_gain), handovers (services/offline/handovers.py), supervisor (the
-    run/supervisor events of `up`: deaths and restarts), counts (messages per topic, whole file),
+    theta2, bhat, static_gain), diverged (None, or the first tick that left every sane range:
+    {k, t, why}, services/offline/diverged.py: y or u beyond ``bound``, an adapted parameter beyond
+    ``theta_bound``, a non-finite value, a non-finite u the plant rejected), handovers
+    (services/offline/handovers.py), supervisor (the run/supervisor events of `up`: deaths and
+    restarts), counts (messages per topic, whole file;
+    a rejects/* topic only when it counts a rejection),
     gaps (tick_gaps per tick-keyed topic, over the ticks of the run), ignored (per tick-keyed topic,
     the messages whose tick is no tick of the run, by ``runs.tick_problem`` reason, and
     ``duplicate_tick``: a tick that came again; none of them is read) and truncated (None, or where
@@ -135,7 +150,8 @@ def summarize(path: str | Path, loop: str | None = None) -> dict[str, Any]:
     timing = log.get(f"adaptlab/{out['loop']}/plant/timing", [])
     if timing:  # realtime: the plant's last word on its periods
         out["timing"] = {k: v for k, v in timing[-1].items() if k not in ("k", "t")}
-    out["counts"] = {key: len(msgs) for key, msgs in log.items()}
+    # a rejects/* key whose messages count nothing is a service's final word "none": not listed
+    out["counts"] = {key: len(msgs) for key, msgs in log.items() if not _empty_rejects(key, msgs)}
     out["gaps"] = {}
     out["ignored"] = {}
     limits: dict[str, int] = {}
@@ -163,6 +179,7 @@ def summarize(path: str | Path, loop: str | None = None) -> dict[str, Any]:
                 bad["duplicate_tick"] = g["duplicates"]
         if bad:
             out["ignored"][key] = dict(bad)
+    out["diverged"] = divergence(log, out["loop"], None, bound, theta_bound) if out["loop"] else None
     out["truncated"] = None if end.complete else {
         "last_k": end.last_k, "last_t": end.last_t, "messages": end.messages,
         "end_byte": end.end_byte, "size": end.size, "note": end.note()}

@@ -77,7 +77,6 @@ class PlantService:
         self.status.hold()
         self.inbox.wake()
 
-    # ---- run-time configuration ----
     def _params(self) -> dict[str, Any]:
         act = self.drive.actuator
         return {**self.model.params(), "owner": self.drive.owner, "u_min": act.u_min,
@@ -106,6 +105,7 @@ class PlantService:
                           d.owner or f"(none: {self.policy.fallback})", d.why)
             self.status.say("switch", d.k, owner=d.owner or "", epoch=d.epoch, why=d.why,
                             **{"from": d.previous or ""})
+            self.config.applied(d.k)
 
     def _apply(self, k: int) -> None:
         """Tick k's scheduled events and config changes (loop.apply_changes)."""
@@ -118,6 +118,8 @@ class PlantService:
         for ch in plant:
             self.model = self.model.with_params(**ch)
             self.log.info("tick %d: plant parameters changed: %s", k, ch)
+        if changes:
+            self.config.applied(k)
 
     def _check_owner(self, k: int) -> None:
         self.status.flush()
@@ -125,7 +127,6 @@ class PlantService:
                                                  self.roster.take_joined(), self.policy)
         self._said(decisions)
 
-    # ---- u ----
     def _lockstep_u(self, k: int, y_of: Callable[[], bytes], resender: Resender) -> float:
         while True:
             if self.drive.owner is None:  # nobody drives: hold the last u, or the safe value
@@ -154,7 +155,6 @@ class PlantService:
     def _drain(self, k: int) -> None:
         self.inbox.drain(k, self.drive)
 
-    # ---- the loop ----
     def _tick(self, k: int, state: Any, resender: Resender | None, pacer: Pacer | None) -> Any:
         if resender is not None and self.opts.wait_logger:
             self.pace.before(k, self._drain)

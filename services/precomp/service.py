@@ -58,7 +58,7 @@ class PrecompService:
         self.refs = ReferenceBuffer(k, self.rejects, run_tick_limit(exp.ticks))
         self.sub_r = s.declare_subscriber(k.r, self.refs.on_sample)
         self.sub_y = s.declare_subscriber(k.y)
-        self.config = ConfigEndpoint(s, k.config(f"precomp/{spec.name}"), self.pre.params,
+        self.config = ConfigEndpoint(s, k.config(f"precomp/{spec.name}"), lambda: self.pre.params(),
                                      self._validate, self.log)
         self.token: zenoh.LivelinessToken | None = None
         self.handover = False  # holding b̂ = b0 after a live join, until the controller uses rf
@@ -145,6 +145,7 @@ class PrecompService:
             return None
         for ch in self.config.take():
             self.pre = self.pre.with_params(**ch)
+            self.config.applied(k)
             self.log.info("tick %d: parameters changed: %s", k, ch)
         if self.handover and loop.adapts(self.handover, k, self.pre.lag, self.rf_from):
             self.handover = False
