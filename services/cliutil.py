@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import sys
 import tomllib
+import warnings
+from collections.abc import Iterator
 from typing import Any
 
 
@@ -15,12 +18,18 @@ def parse_value(text: str) -> Any:
         return text
 
 
+def usage_error(message: str) -> SystemExit:
+    """A bad argument: its one line on stderr and exit status 2, as argparse does (no traceback)."""
+    print(f"adaptlab: {message}", file=sys.stderr)
+    return SystemExit(2)
+
+
 def parse_assignments(items: list[str], what: str) -> dict[str, Any]:
     out = {}
     for item in items:
         key, sep, value = item.partition("=")
-        if not sep or not key:
-            raise SystemExit(f"adaptlab: {what}: expected KEY=VALUE, got {item!r}")
+        if not sep or not key.strip():
+            raise usage_error(f"{what}: expected KEY=VALUE, got {item!r}")
         out[key.strip()] = parse_value(value.strip())
     return out
 
@@ -41,3 +50,14 @@ def progress_printer(label: str):
             print(file=sys.stderr)
 
     return show
+
+
+@contextlib.contextmanager
+def quiet_numpy() -> Iterator[None]:
+    """numpy's RuntimeWarnings (overflow in a diverged run, the mean of an empty slice) stay off
+    the user's terminal: the analysis says what went wrong itself (``diverged at tick k``)."""
+    import numpy as np
+
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        yield

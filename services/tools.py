@@ -93,10 +93,13 @@ def _fmt(d: dict[str, Any], indent: str = "") -> str:
     return "\n".join(lines)
 
 
-def summary_cmd(path: Path, as_json: bool = False) -> int:
+def summary_cmd(path: Path, as_json: bool = False, bound: float | None = None,
+                theta_bound: float | None = None) -> int:
+    from services.offline.diverged import BOUND, THETA_BOUND
     from services.offline.summary import summarize
 
-    s = summarize(path)
+    s = summarize(path, None, BOUND if bound is None else bound,
+                  THETA_BOUND if theta_bound is None else theta_bound)
     if as_json:
         import json
 
@@ -114,8 +117,12 @@ def format_summary(s: dict[str, Any]) -> str:
         return f"{v:.4g}{unit}" if ok else "n/a" if v is None else repr(v)[:20]
 
     root = f"adaptlab/{s.get('loop')}/"
+    from services.offline.diverged import headline
+
     cut = s.get("truncated")
     lines = [f"log {cut['note']}"] if cut else []
+    if s.get("diverged"):
+        lines.insert(0, headline(s["diverged"]))
     lines += [f"loop {s.get('loop')}: {s.get('n_ticks')} ticks over {num(s.get('duration_s'), ' s')}",
              f"  IAE of y - y_m      {num(s.get('iae'), ' V·s')}",
              f"  overshoot y / y_m   {num(s.get('overshoot_y_pct'), ' %')} / "
@@ -152,7 +159,7 @@ def format_summary(s: dict[str, Any]) -> str:
         lines.append(f"  handovers           {len(hand)} (tick, from -> to, why; ticks the old owner's "
                      "u was missing before it, ticks until the new owner's u)")
         lines += [f"    {h['k']:>8}  {h['from'] or '(none)'} -> {h['to'] or '(none: fallback)'}  "
-                  f"{str(h['why'])[:60]}; silent {num(h['silent'])}, held {num(h['held'])}"
+                  f"{h['why']}; silent {num(h['silent'])}, held {num(h['held'])}"
                   for h in hand[:20]]
         if len(hand) > 20:
             lines.append(f"    ... {len(hand) - 20} more (--json lists them all)")

@@ -91,6 +91,7 @@ class ReferenceService:
         self.rejects = codec.Rejects(self.log)
         self.state = State(args.state)
         self.next_k, self.upto, replaced = self.state.load()
+        self.replayed = len(replaced)
         for k0, signal in replaced:  # a previous process's run-time changes, in order
             self.ref.replace_from(k0, signal)
         if self.next_k or replaced:
@@ -158,6 +159,8 @@ class ReferenceService:
     def run(self) -> int:
         last = self.exp.ticks + self.window
         try:
+            if self.replayed:  # say what is in force again: the replaced signal, not the file's
+                self.config.applied(self.next_k)
             if self.next_k and self.exp.mode == "lockstep":
                 # a lockstep plant may wait for an r past the dead one's last (it stood at tick
                 # 241 with r up to 240), and sends no clock until it has it: one window now.
@@ -187,6 +190,7 @@ class ReferenceService:
                         self.ref.replace_from(self.next_k, ch["signal"])
                     self.state.replaced(self.next_k, ch["signal"])
                     self.log.info("signal replaced from tick %d", self.next_k)
+                    self.config.applied(self.next_k)
                 self._publish_upto(min(clock["k"] + self.window + clock["every"], last))
             self.log.info("published r_0..r_%d", self.next_k - 1)
             # stay on the bus until stopped, so late config queries get answers
