@@ -74,10 +74,13 @@ def test_either_of_two_routers_may_die(tmp_path: Path, short_exp, secure: bool) 
     events = [(e["state"], e["service"]) for e in log[f"{ROOT}/run/supervisor"]]
     assert events == [("died", "router"), ("restart", "router"), ("died", "router2"),
                       ("restart", "router2")], events
-    # after the second kill, through the restarted first router, the owner drives again (up to
-    # the tick before the y we saw last: the stop may come between that y and its applied)
-    applied = sorted(log[f"{ROOT}/plant/applied"], key=lambda a: a["k"])
-    assert applied[-1]["k"] >= k - 1 and all(a["source"] == "slow" for a in applied[-50:]), applied[-50:]
+    # after the second kill, through the restarted first router, a controller drives again: an
+    # applied u that is its source's own u of the tick (the owner's, or the standby's if the
+    # plant saw the owner's token go first; a late u is held, so not every tick need be one)
+    applied = {a["k"]: a for a in log[f"{ROOT}/plant/applied"]}
+    us = {(m["controller"], m["k"]): m["u"] for m in log[f"{ROOT}/plant/u"]}
+    after = [applied[j] for j in range(k - AFTER, k) if j in applied]
+    assert any(us.get((a["source"], a["k"])) == a["u"] for a in after), after[-5:]
     ys = {y["k"] for y in log[f"{ROOT}/plant/y"]}
     assert set(range(k - 50, k)) <= ys  # logged again, through the restarted router
     assert "Traceback" not in "".join(f.read_text() for f in logs.glob("*.log"))
