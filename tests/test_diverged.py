@@ -15,7 +15,10 @@ from services.offline.report import fmt, sig_text
 from services.offline.simulate import simulate_to_mcap
 from services.offline.summary import summarize
 
-SETS = {"controller.params.gamma": 1e5, "loop.duration": 3.0}  # the MIT rule at γ = 1e5 runs away
+# the MIT rule at γ = 1e5 runs away once the motor drive's ±115 V (the plant model's declared
+# input range, which would hold y at 115 b/a) is widened explicitly
+WIDE = {"plant.u_min": -1e300, "plant.u_max": 1e300}
+SETS = {"controller.params.gamma": 1e5, "loop.duration": 3.0, **WIDE}
 
 
 @pytest.fixture(scope="module")
@@ -102,6 +105,7 @@ def test_up_says_it_in_its_last_line(tmp_path: Path) -> None:
     out = tmp_path / "div.mcap"
     p = adaptlab("up", str(EXPERIMENTS / "mrac_demo.toml"), "--timing", "realtime", "--port", "0",
                  "--set", "loop.duration=6", "--set", "controller.params.gamma=4e4", "--out", str(out),
+                 *(a for key, v in WIDE.items() for a in ("--set", f"{key}={v}")),
                  timeout=300)
     d = summarize(out)["diverged"]
     assert d is not None and d["k"] == _first_bad_tick(out)
