@@ -112,3 +112,26 @@ def test_up_says_it_in_its_last_line(tmp_path: Path) -> None:
     lines = p.stdout.strip().splitlines()
     assert lines[0].startswith(f"diverged at tick {d['k']} (t = ") and lines[-1] == lines[0]
     assert "RuntimeWarning" not in p.stderr
+
+
+@pytest.mark.bus
+def test_lockstep_holds_u_when_the_owners_goes_non_finite(tmp_path: Path) -> None:
+    """In lockstep the plant waits for the owner's u_k; once the MIT rule has run away its u is
+    non-finite (counted non_finite). The plant applies none of it: it holds the last u, counted
+    late, and the run ends instead of waiting for a finite u forever; summary flags it."""
+    from services.logger.mcap_io import read_mcap
+
+    out = tmp_path / "div.mcap"
+    p = adaptlab("up", str(EXPERIMENTS / "mrac_demo.toml"), "--port", "0", "--out", str(out),
+                 *(a for key, v in SETS.items() for a in ("--set", f"{key}={v}")), timeout=300)
+    log = read_mcap(out)
+    applied = [m["u"] for m in log["adaptlab/mrac/plant/applied"]]
+    assert len(applied) == 300 and all(u is not None for u in applied)  # every tick, all finite
+    held = [m for m in log["adaptlab/mrac/plant/u"] if m.get("u") is None]  # NaN/inf as null
+    assert held, "the controller's u never went non-finite: the test checks nothing"
+    first = min(m["k"] for m in held)
+    assert applied[first] == applied[first - 1]  # held, not applied
+    done = [m for m in log["adaptlab/mrac/run/status"] if m.get("state") == "done"]
+    assert done and done[-1]["late"] >= 300 - first
+    d = summarize(out)["diverged"]
+    assert d is not None and d["k"] <= first and p.stdout.strip().splitlines()[-1].startswith("diverged")

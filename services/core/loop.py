@@ -20,6 +20,7 @@ services/core/arbiter.py, the kernel's one helper.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
@@ -203,8 +204,11 @@ def idle_u(d: Drive, policy: Policy) -> float:
 
 
 def u_at_deadline(d: Drive, got: float | None, policy: Policy) -> tuple[float, bool]:
-    """Realtime: the u applied at a deadline (``got``: the owner's u of the tick, if in time),
-    and whether it counts as late."""
+    """The u applied for a tick (``got``: the owner's u of the tick, if it came in time), and
+    whether it counts as late. A non-finite u is never applied: it counts as none (the owner's
+    algorithm diverged; the plant holds the last u, and the run goes on to be flagged)."""
+    if got is not None and not math.isfinite(got):
+        got = None
     return arbiter.applied_u(got, d.owner, policy.fallback, d.u_hold, policy.safe_u)
 
 

@@ -19,6 +19,8 @@ from services.core.keys import LOG_WINDOW, Keys
 from services.plant.roster import Roster
 from services.plant.status import StatusOut
 
+FINAL_RECEIPT_S = 30.0  # at the end, how long to wait for the logger to have written the last tick
+
 
 class LoggerPace:
     def __init__(self, s: zenoh.Session, keys: Keys, rejects: codec.Rejects, log: logging.Logger,

@@ -5,9 +5,8 @@ lockstep: publish ``y_k``, wait for ``u_k`` from the owner controller, advance; 
 so a lost message stalls nothing and changes no number. realtime: absolute deadlines of ``ts``;
 at each one the last ``u`` received for the tick is applied (the last good ``u`` held when late).
 
-The loop kernel (services/core/loop.py) decides who drives and which u applies; this file only
-carries its decisions to and from the bus. Its other jobs, one file each beside it: ``options``,
-``u_inbox``, ``roster``, ``logger_pace``, ``status``, ``resend``.
+The loop kernel (services/core/loop.py) decides who drives and which u applies; this file carries
+its decisions to and from the bus. Its other jobs are the modules beside it.
 """
 
 from __future__ import annotations
@@ -27,7 +26,7 @@ from services.core.clock import Pacer
 from services.core.experiment import Experiment
 from services.core.keys import Keys
 from services.core.runtime import ConfigEndpoint, Stop, declare_alive, setup_logging
-from services.plant.logger_pace import LoggerPace
+from services.plant.logger_pace import FINAL_RECEIPT_S, LoggerPace
 from services.plant.options import PlantOptions, add_args
 from services.plant.resend import Resender
 from services.plant.roster import Roster
@@ -39,7 +38,6 @@ __all__ = ["PlantService", "add_args", "main"]
 PROGRESS_EVERY_S = 0.5
 FIXED = ("ts", "kind")  # structural: the loop's sample time and the model are set at start
 CLOCK_EVERY = 10  # ticks between plant/clock messages (the reference runs ahead on them)
-FINAL_RECEIPT_S = 30.0  # at the end, how long to wait for the logger to have written the last tick
 
 
 class PlantService:
@@ -73,7 +71,7 @@ class PlantService:
         self.late, self.saturated = 0, 0  # u late; ticks the actuator's limits cut u
         self.last_truth: dict[str, float] | None = None
 
-    def _on_departure(self) -> None:  # Zenoh's thread
+    def _on_departure(self) -> None:  # Zenoh's thread: a router loss may follow; wake the tick
         self.status.hold()
         self.inbox.wake()
 
@@ -132,8 +130,10 @@ class PlantService:
             if self.drive.owner is None:  # nobody drives: hold the last u, or the safe value
                 return loop.idle_u(self.drive, self.policy)
             got = self.inbox.take(k, k, self.drive, block=True)
-            if got is not WOKEN:
-                return got  # type: ignore[return-value]
+            if got is not WOKEN:  # a non-finite one is held instead (loop.u_at_deadline)
+                u, held = loop.u_at_deadline(self.drive, got, self.policy)  # type: ignore[arg-type]
+                self.late += int(held)
+                return u
             before = (self.drive.owner, self.drive.epoch)
             self._check_owner(k)
             if (self.drive.owner, self.drive.epoch) != before:  # a standby leaving changes nothing
@@ -152,7 +152,7 @@ class PlantService:
         self._said(switches)
         return u
 
-    def _drain(self, k: int) -> None:
+    def _drain(self, k: int) -> None:  # while lockstep waits for the logger
         self.inbox.drain(k, self.drive)
 
     def _tick(self, k: int, state: Any, resender: Resender | None, pacer: Pacer | None) -> Any:

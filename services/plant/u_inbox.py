@@ -9,12 +9,14 @@ hand-over between threads (DESIGN.md: a ``recv()`` loop is 25-45 µs faster a me
 
 from __future__ import annotations
 
+import math
 from typing import Any, Final
 
 import zenoh
 
 from services.core import codec, loop
 
+_NOT_U = {k: v for k, v in codec.U_FIELDS.items() if k != "u"}
 _WAKE = b"adaptlab-wake"  # attachment of the local sample that wakes a plant waiting for u
 
 
@@ -72,11 +74,17 @@ class UInbox:
             pass
 
     def _owners(self, sample: zenoh.Sample, drive: loop.Drive) -> dict[str, Any] | None:
+        raw = sample.payload.to_bytes()
         try:
-            msg = codec.decode(sample.payload.to_bytes(), codec.U_FIELDS)
+            msg = codec.decode(raw, codec.U_FIELDS)
         except codec.Reject as r:
             self.rejects.add(self.key, r.reason, str(r))
-            return None
+            if r.reason != "non_finite":
+                return None
+            try:  # a non-finite u that is the owner's answer to the tick: the plant holds u
+                msg = {**codec.validate(codec.decode_any(raw), _NOT_U), "u": math.nan}
+            except codec.Reject:
+                return None
         why = loop.accept(drive, msg["controller"], msg["epoch"])
         if why is not None:
             detail = msg["controller"] if why == "not_owner" else f"got {msg['epoch']}, at {drive.epoch}"
