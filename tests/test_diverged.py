@@ -15,7 +15,10 @@ from services.offline.report import fmt, sig_text
 from services.offline.simulate import simulate_to_mcap
 from services.offline.summary import summarize
 
-SETS = {"controller.params.gamma": 1e5, "loop.duration": 3.0}  # the MIT rule at γ = 1e5 runs away
+# the MIT rule at γ = 1e5 runs away once the motor drive's ±115 V (the plant model's declared
+# input range, which would hold y at 115 b/a) is widened explicitly
+WIDE = {"plant.u_min": -1e300, "plant.u_max": 1e300}
+SETS = {"controller.params.gamma": 1e5, "loop.duration": 3.0, **WIDE}
 
 
 @pytest.fixture(scope="module")
@@ -102,9 +105,33 @@ def test_up_says_it_in_its_last_line(tmp_path: Path) -> None:
     out = tmp_path / "div.mcap"
     p = adaptlab("up", str(EXPERIMENTS / "mrac_demo.toml"), "--timing", "realtime", "--port", "0",
                  "--set", "loop.duration=6", "--set", "controller.params.gamma=4e4", "--out", str(out),
+                 *(a for key, v in WIDE.items() for a in ("--set", f"{key}={v}")),
                  timeout=300)
     d = summarize(out)["diverged"]
     assert d is not None and d["k"] == _first_bad_tick(out)
     lines = p.stdout.strip().splitlines()
     assert lines[0].startswith(f"diverged at tick {d['k']} (t = ") and lines[-1] == lines[0]
     assert "RuntimeWarning" not in p.stderr
+
+
+@pytest.mark.bus
+def test_lockstep_holds_u_when_the_owners_goes_non_finite(tmp_path: Path) -> None:
+    """In lockstep the plant waits for the owner's u_k; once the MIT rule has run away its u is
+    non-finite (counted non_finite). The plant applies none of it: it holds the last u, counted
+    late, and the run ends instead of waiting for a finite u forever; summary flags it."""
+    from services.logger.mcap_io import read_mcap
+
+    out = tmp_path / "div.mcap"
+    p = adaptlab("up", str(EXPERIMENTS / "mrac_demo.toml"), "--port", "0", "--out", str(out),
+                 *(a for key, v in SETS.items() for a in ("--set", f"{key}={v}")), timeout=300)
+    log = read_mcap(out)
+    applied = [m["u"] for m in log["adaptlab/mrac/plant/applied"]]
+    assert len(applied) == 300 and all(u is not None for u in applied)  # every tick, all finite
+    held = [m for m in log["adaptlab/mrac/plant/u"] if m.get("u") is None]  # NaN/inf as null
+    assert held, "the controller's u never went non-finite: the test checks nothing"
+    first = min(m["k"] for m in held)
+    assert applied[first] == applied[first - 1]  # held, not applied
+    done = [m for m in log["adaptlab/mrac/run/status"] if m.get("state") == "done"]
+    assert done and done[-1]["late"] >= 300 - first
+    d = summarize(out)["diverged"]
+    assert d is not None and d["k"] <= first and p.stdout.strip().splitlines()[-1].startswith("diverged")
