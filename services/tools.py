@@ -109,12 +109,14 @@ def summary_cmd(path: Path, as_json: bool = False, bound: float | None = None,
     return 0
 
 
+def _num(v: Any, unit: str = "") -> str:  # a forged timing field may be anything
+    ok = isinstance(v, int | float) and not isinstance(v, bool)
+    return f"{v:.4g}{unit}" if ok else "n/a" if v is None else repr(v)[:20]
+
+
 def format_summary(s: dict[str, Any]) -> str:
     """The launcher's end-of-run summary, from ``services.offline.summary.summarize``."""
-
-    def num(v: Any, unit: str = "") -> str:  # a forged timing field may be anything
-        ok = isinstance(v, int | float) and not isinstance(v, bool)
-        return f"{v:.4g}{unit}" if ok else "n/a" if v is None else repr(v)[:20]
+    num = _num
 
     root = f"adaptlab/{s.get('loop')}/"
     from services.offline.diverged import headline
@@ -132,6 +134,13 @@ def format_summary(s: dict[str, Any]) -> str:
              f"{num(s.get('settling_ym_s'), ' s')}  (2 % of each move, longest)",
              f"  rise time y         {num(s.get('rise_y_s'), ' s')}  (10-90 % of each move, longest)",
              f"  ISE of y - y_m      {num(s.get('ise'), ' V²·s')}"]
+    lines += _step_lines(s)
+    return "\n".join(lines + _tail_lines(s, root))
+
+
+def _step_lines(s: dict[str, Any]) -> list[str]:
+    """Per reference step, the final values and the realtime figures."""
+    num, lines = _num, []
     steps = s.get("steps", [])
     if steps:
         lines.append(f"  per reference step  {'t [s]':>8} {'r':>13} {'rise [s]':>9} {'settle [s]':>10} "
@@ -154,6 +163,12 @@ def format_summary(s: dict[str, Any]) -> str:
             f"{num(tm.get('lateness_max_us'))} µs; period jitter p50/p99/max "
             f"{num(tm.get('jitter_p50_us'))}/{num(tm.get('jitter_p99_us'))}/"
             f"{num(tm.get('jitter_max_us'))} µs")
+    return lines
+
+
+def _tail_lines(s: dict[str, Any], root: str) -> list[str]:
+    """Handovers, plateaus, ignored messages, and the messages per topic."""
+    num, lines = _num, []
     hand = s.get("handovers", [])
     if hand:
         lines.append(f"  handovers           {len(hand)} (tick, from -> to, why; ticks the old owner's "
@@ -178,4 +193,5 @@ def format_summary(s: dict[str, Any]) -> str:
     for key, n in s.get("counts", {}).items():
         miss = gaps.get(key, {}).get("missing", "")
         lines.append(f"  {key.removeprefix(root):<40} {n:>9} {miss!s:>8}")
-    return "\n".join(lines)
+    return lines
+

@@ -146,6 +146,13 @@ class Experiment:
     def event_tick(self, ev: Event) -> int:
         return int(round(ev.t / self.ts))
 
+    def plant_events_by_tick(self) -> dict[int, list[dict[str, Any]]]:
+        """The ``[[plant.events]]`` changes by tick, in file order (both executors pop them)."""
+        out: dict[int, list[dict[str, Any]]] = {}
+        for ev in self.plant_events:
+            out.setdefault(self.event_tick(ev), []).append(ev.set)
+        return out
+
     def reference_signal(self) -> Reference:
         """The reference by tick, with its scheduled changes (services/algorithms/references)."""
         return Reference(list(self.reference), self.ts,

@@ -182,11 +182,7 @@ def loop_arrays(
     ks = sorted(kk for kk in every if last is None or kk <= last)
     k = np.asarray(ks, dtype=np.int64)
     index = {kk: i for i, kk in enumerate(ks)}
-    res: dict[str, np.ndarray] = {"k": k, "t": np.full(len(k), np.nan)}
-    # t: plant/y first (the plant's clock), then other topics fill ticks it lacks
-    t_order = [f"adaptlab/{loop}/plant/y"] + sorted(used - {f"adaptlab/{loop}/plant/y"})
-    for key in t_order:
-        _scatter(res["t"], log.get(key, []), "t", index, only_nan=True)
+    res: dict[str, np.ndarray] = {"k": k, "t": _times(log, loop, used, index)}
     for out, (key, field) in chosen.items():
         arr = np.full(len(k), np.nan)
         _scatter(arr, log[key], field, index)
@@ -197,6 +193,15 @@ def loop_arrays(
         # the static gain a precompensator estimates: the closed loop's, b* = GK/(1 + GK)
         res["bstar"] = loop_static_gain(res["dc_gain"], res["static_gain"])
     return res
+
+
+def _times(log: dict[str, list[dict[str, Any]]], loop: str, used: set[str],
+           index: dict[int, int]) -> np.ndarray:
+    """t: plant/y's first (the plant's clock), then other topics fill the ticks it lacks."""
+    t = np.full(len(index), np.nan)
+    for key in [f"adaptlab/{loop}/plant/y"] + sorted(used - {f"adaptlab/{loop}/plant/y"}):
+        _scatter(t, log.get(key, []), "t", index, only_nan=True)
+    return t
 
 
 def _last_driver(log: dict[str, list[dict[str, Any]]], loop: str) -> str | None:

@@ -93,9 +93,7 @@ class _Run:
         self.alive = frozenset(self.ctrls)  # one process: every controller is always there
         act = loop.actuator_for(exp.actuator, self.plant.input_range if declared_range else (None, None))
         self.drive, self.policy = loop.start(exp.owner, act), loop.Policy()
-        self.events: dict[int, list[dict[str, Any]]] = defaultdict(list)
-        for ev in exp.plant_events:
-            self.events[exp.event_tick(ev)].append(ev.set)
+        self.events = exp.plant_events_by_tick()
         n = exp.ticks
         self.ys, self.us, self.rs = np.empty(n), np.empty(n), np.empty(n)
         self.outs: dict[str, list] = defaultdict(list)

@@ -90,6 +90,68 @@ def _initial_step(resp: np.ndarray, r: np.ndarray) -> float | None:
     return float(fy[0]) if abs(fy[0] - fr[0]) > tol else None
 
 
+def _steps(t: np.ndarray, y: np.ndarray | None, ym: np.ndarray | None,
+           r: np.ndarray | None) -> dict[str, Any]:
+    """Per reference step: overshoot, settling and rise of y (and of y_m), IAE and ISE; and the
+    worst of each over the steps."""
+    out: dict[str, Any] = {}
+    steps_y: list[Step] = []
+    steps_m: list[Step] = []
+    per_step = []
+    if r is not None and y is not None:
+        steps_y = step_overshoots(t, y, r, initial_from=_initial_step(y, r))
+        per_step = step_metrics(t, y, r, ym, initial_from=_initial_step(y, r))  # same windows
+    if r is not None and ym is not None:
+        steps_m = step_overshoots(t, ym, r, initial_from=_initial_step(ym, r))
+    out["overshoot_y_pct"] = _num(max_overshoot(steps_y))
+    out["overshoot_ym_pct"] = _num(max_overshoot(steps_m))
+    by_t = {(s["t"], s["r_to"]): s["overshoot_pct"] for s in steps_m}
+    settle_m = {(s["t"], s["r_to"]): s["settling_s"] for s in steps_m}
+    out["steps"] = [{"t": s["t"], "r_from": s["r_from"], "r_to": s["r_to"],
+                     "overshoot_y_pct": _num(s["overshoot_pct"]),
+                     "overshoot_ym_pct": _num(by_t.get((s["t"], s["r_to"]), math.nan)),
+                     "settling_y_s": _num(s["settling_s"]),
+                     "settling_ym_s": _num(settle_m.get((s["t"], s["r_to"]), math.nan)),
+                     "rise_y_s": _num(m["rise_s"]), "iae": _num(m["iae"]), "ise": _num(m["ise"])}
+                    for s, m in zip(steps_y, per_step, strict=True)]
+    out["settling_y_s"] = _max_of(s["settling_y_s"] for s in out["steps"])
+    out["settling_ym_s"] = _max_of(s["settling_ym_s"] for s in out["steps"])
+    out["rise_y_s"] = _max_of(s["rise_y_s"] for s in out["steps"])
+    return out
+
+
+def _tick_checks(log: dict[str, list[dict[str, Any]]]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Per tick-keyed topic: its gaps over the run's ticks, and the messages not read (a tick
+    that is no tick of the run, by reason, and ``duplicate_tick``)."""
+    out: dict[str, Any] = {"gaps": {}, "ignored": {}}
+    limits: dict[str, int] = {}
+    for key, msgs in log.items():
+        s = split_key(key)
+        if not msgs or (s and not is_per_tick(s[1])):
+            continue
+        if s is None:  # another writer's topic: ticks only where every message has one
+            if not all(tick_problem(m.get("k")) is None for m in msgs):
+                continue
+            limit = MAX_TICK
+        else:
+            limit = limits[s[0]] = limits.get(s[0]) or tick_limit(log, s[0])
+        ks, bad = [], Counter[str]()
+        declared = s is not None and topic_of(s[1]) is not None
+        for m in msgs:
+            why = tick_problem(m.get("k"), limit)
+            if why is None:
+                ks.append(m["k"])
+            elif declared or "k" in m:  # an undeclared key's message without k: no tick at all
+                bad[why] += 1
+        if ks:
+            out["gaps"][key] = g = tick_gaps(ks)
+            if g["duplicates"]:
+                bad["duplicate_tick"] = g["duplicates"]
+        if bad:
+            out["ignored"][key] = dict(bad)
+    return out["gaps"], out["ignored"]
+
+
 def summarize(path: str | Path, loop: str | None = None, bound: float = BOUND,
               theta_bound: float = THETA_BOUND) -> dict[str, Any]:
     """JSON-ready summary of one loop of a log (all values None when not computable).
@@ -120,28 +182,7 @@ def summarize(path: str | Path, loop: str | None = None, bound: float = BOUND,
     out["duration_s"] = float(ft[-1] - ft[0]) if ft.size else None
     out["iae"] = _num(iae(t, y, ym)) if y is not None and ym is not None else None
     out["ise"] = _num(ise(t, y, ym)) if y is not None and ym is not None else None
-    steps_y: list[Step] = []
-    steps_m: list[Step] = []
-    per_step = []
-    if r is not None and y is not None:
-        steps_y = step_overshoots(t, y, r, initial_from=_initial_step(y, r))
-        per_step = step_metrics(t, y, r, ym, initial_from=_initial_step(y, r))  # same windows
-    if r is not None and ym is not None:
-        steps_m = step_overshoots(t, ym, r, initial_from=_initial_step(ym, r))
-    out["overshoot_y_pct"] = _num(max_overshoot(steps_y))
-    out["overshoot_ym_pct"] = _num(max_overshoot(steps_m))
-    by_t = {(s["t"], s["r_to"]): s["overshoot_pct"] for s in steps_m}
-    settle_m = {(s["t"], s["r_to"]): s["settling_s"] for s in steps_m}
-    out["steps"] = [{"t": s["t"], "r_from": s["r_from"], "r_to": s["r_to"],
-                     "overshoot_y_pct": _num(s["overshoot_pct"]),
-                     "overshoot_ym_pct": _num(by_t.get((s["t"], s["r_to"]), math.nan)),
-                     "settling_y_s": _num(s["settling_s"]),
-                     "settling_ym_s": _num(settle_m.get((s["t"], s["r_to"]), math.nan)),
-                     "rise_y_s": _num(m["rise_s"]), "iae": _num(m["iae"]), "ise": _num(m["ise"])}
-                    for s, m in zip(steps_y, per_step, strict=True)]
-    out["settling_y_s"] = _max_of(s["settling_y_s"] for s in out["steps"])
-    out["settling_ym_s"] = _max_of(s["settling_ym_s"] for s in out["steps"])
-    out["rise_y_s"] = _max_of(s["rise_y_s"] for s in out["steps"])
+    out.update(_steps(t, y, ym, r))
     out["plateaus"] = plateaus(t, y, r) if r is not None and y is not None else []
     out["final"] = {name: _last_finite(a.get(name))
                     for name in ("theta1", "theta2", "bhat", "bstar", "static_gain") if name in a}
@@ -152,33 +193,7 @@ def summarize(path: str | Path, loop: str | None = None, bound: float = BOUND,
         out["timing"] = {k: v for k, v in timing[-1].items() if k not in ("k", "t")}
     # a rejects/* key whose messages count nothing is a service's final word "none": not listed
     out["counts"] = {key: len(msgs) for key, msgs in log.items() if not _empty_rejects(key, msgs)}
-    out["gaps"] = {}
-    out["ignored"] = {}
-    limits: dict[str, int] = {}
-    for key, msgs in log.items():
-        s = split_key(key)
-        if not msgs or (s and not is_per_tick(s[1])):
-            continue
-        if s is None:  # another writer's topic: ticks only where every message has one
-            if not all(tick_problem(m.get("k")) is None for m in msgs):
-                continue
-            limit = MAX_TICK
-        else:
-            limit = limits[s[0]] = limits.get(s[0]) or tick_limit(log, s[0])
-        ks, bad = [], Counter[str]()
-        declared = s is not None and topic_of(s[1]) is not None
-        for m in msgs:
-            why = tick_problem(m.get("k"), limit)
-            if why is None:
-                ks.append(m["k"])
-            elif declared or "k" in m:  # an undeclared key's message without k: no tick at all
-                bad[why] += 1
-        if ks:
-            out["gaps"][key] = g = tick_gaps(ks)
-            if g["duplicates"]:
-                bad["duplicate_tick"] = g["duplicates"]
-        if bad:
-            out["ignored"][key] = dict(bad)
+    out["gaps"], out["ignored"] = _tick_checks(log)
     out["diverged"] = divergence(log, out["loop"], None, bound, theta_bound) if out["loop"] else None
     out["truncated"] = None if end.complete else {
         "last_k": end.last_k, "last_t": end.last_t, "messages": end.messages,

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import time
-from collections import defaultdict
 from collections.abc import Callable
 from typing import Any
 
@@ -53,9 +52,7 @@ class PlantService:
         self.drive = loop.start(exp.owner, loop.actuator_for(exp.actuator, self.model.input_range),
                                 opts.safe_u)
         self.rejects = codec.Rejects(self.log)
-        self.events: dict[int, list[dict[str, Any]]] = defaultdict(list)
-        for ev in exp.plant_events:
-            self.events[exp.event_tick(ev)].append(ev.set)
+        self.events = exp.plant_events_by_tick()
         self.pub_y, self.pub_applied, self.pub_truth, self.pub_clock, self.pub_timing = (
             bus.publisher(s, key) for key in (k.y, k.applied, k.truth, k.clock, k.timing))
         self.pub_rejects = bus.publisher(s, k.rejects("plant"))
