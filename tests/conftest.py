@@ -226,3 +226,42 @@ def pids_matching(*texts: str) -> list[int]:
 
 
 __all__ = ["adaptlab", "spawn", "free_port", "wait_until", "have_procs_matching", "shutil"]
+
+
+def compare_figure_shows(png: Path, exp_path: Path, fields: tuple[str, ...]) -> dict[str, float]:
+    """What `compare --plot` drew: the PNG is, pixel for pixel, compare.plot's figure of the
+    experiment, three panels whose lines are y and u of both runs (the emulated one is
+    `simulate`'s) and the difference of each field in ``fields``; returns each difference line's
+    max |value| (what the printed table's max |diff| says)."""
+    import numpy as np
+    from matplotlib.image import imread
+
+    from services.core.experiment import load
+    from services.offline.compare import compare, emulated, plot
+    from services.offline.simulate import simulate
+
+    exp = load(exp_path)
+    emu, ref, _ = compare(exp)
+    arith = emulated(exp)[1]
+    again = png.with_name("again.png")
+    fig = plot(emu, ref, arith, again, f"{exp.path.stem}: {arith} vs float64")
+    assert np.array_equal(imread(png), imread(again))  # what the CLI wrote is this figure
+    assert imread(png).shape[:2] == (800, 900)  # 9 x 8 in at 100 dpi
+    assert fig.get_suptitle() == f"{exp.path.stem}: {arith} vs float64"
+    axes = fig.axes
+    assert [ax.get_ylabel() for ax in axes] == ["output [V]", "control [V]",
+                                                "parameter difference [-]"]
+    assert axes[2].get_xlabel() == "time t [s]"
+    sim = simulate(exp)
+    (y_ref, y_emu), (u_ref, u_emu) = axes[0].get_lines(), axes[1].get_lines()
+    for line, t, data in ((y_ref, ref.t, ref.y), (y_emu, sim.t, sim.y), (u_ref, ref.t, ref.u),
+                          (u_emu, sim.t, sim.u)):
+        assert np.array_equal(line.get_xdata(), t) and np.array_equal(line.get_ydata(), data)
+    assert [ln.get_label() for ln in (y_ref, y_emu)] == ["y, float64", f"y, {arith}"]
+    diffs = axes[2].get_lines()
+    assert [ln.get_label() for ln in diffs] == [f"{f.removeprefix('precomp.')}: {arith} − float64"
+                                                for f in fields]
+    for line, f in zip(diffs, fields, strict=True):
+        assert np.array_equal(line.get_ydata(), sim.outputs[f] - ref.outputs[f]), f
+    return {f.removeprefix("precomp."): float(np.max(np.abs(ln.get_ydata())))
+            for ln, f in zip(diffs, fields, strict=True)}
