@@ -121,8 +121,8 @@ def test_a_restarted_controller_reads_back_what_it_applies(router: str, tmp_path
 
     from conftest import pids_matching
 
-    exp = str(EXPERIMENTS / "mrac_demo.toml")
     up = _up(router, "mrac_demo", tmp_path)
+    run_file = str(tmp_path / "run.logs")  # up's services read the resolved experiment there
     try:
         with client_session(router) as s:
             ann = Announcements(s, "mrac")
@@ -131,7 +131,7 @@ def test_a_restarted_controller_reads_back_what_it_applies(router: str, tmp_path
             adaptlab("set", "mrac", "controller/mrac", "gamma=3", "-e", router)
             ann.wait("controller/mrac", lambda m: m.get("gamma") == 3.0, "gamma = 3")
             n = len(ann.msgs)
-            (pid,) = pids_matching(exp, "services controller", "--name mrac")
+            (pid,) = pids_matching(run_file, "services controller", "--name mrac")
             os.kill(pid, 9)
             with ann.cond:
                 assert ann.cond.wait_for(lambda: any(

@@ -56,8 +56,9 @@ class UInbox:
             self.heard = True  # the owner answers, if late: slow, not frozen
             if msg["k"] == want:
                 return msg["u"]
-            self.rejects.add(self.key, "stale_tick" if msg["k"] < now else "future_tick",
-                             f"got {msg['k']}, at {now}")
+            if not math.isnan(msg["u"]):  # a non-finite one is counted once, as non_finite
+                self.rejects.add(self.key, "stale_tick" if msg["k"] < now else "future_tick",
+                                 f"got {msg['k']}, at {now}")
 
     def latest(self, k: int, drive: loop.Drive) -> float | None:
         """Realtime: the newest u for tick k among those arrived (None: late)."""
@@ -85,6 +86,8 @@ class UInbox:
                 msg = {**codec.validate(codec.decode_any(raw), _NOT_U), "u": math.nan}
             except codec.Reject:
                 return None
+            ok = loop.accept(drive, msg["controller"], msg["epoch"]) is None
+            return msg if ok else None  # counted once, as non_finite
         why = loop.accept(drive, msg["controller"], msg["epoch"])
         if why is not None:
             detail = msg["controller"] if why == "not_owner" else f"got {msg['epoch']}, at {drive.epoch}"
