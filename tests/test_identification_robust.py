@@ -242,3 +242,16 @@ def test_excitation_share_holds_band_0_while_u_swings() -> None:
     assert len(set(held)) == 1  # bit for bit
     assert ident.excited(s)[0] and s.c[0] != held[0]
     assert ident.amplitudes(s)[0] == pytest.approx(2.0, rel=1e-3)
+
+
+def test_every_robust_option_reaches_the_identifier_from_the_afrc_controller() -> None:
+    """The AFRC controller passes ROBUST_OPTIONS on by name: an option the identifier gains but
+    the list lacks would be silently left at its default."""
+    import dataclasses
+
+    from services.algorithms.controllers.afrc import AfrcController
+    from services.algorithms.identification.frequency import ROBUST_OPTIONS, FrequencyIdentifier
+
+    own = {f.name for f in dataclasses.fields(FrequencyIdentifier) if f.init}
+    assert own - {"ts", "omega", "gamma", "mu"} == set(ROBUST_OPTIONS)
+    assert set(ROBUST_OPTIONS) <= {f.name for f in dataclasses.fields(AfrcController)}

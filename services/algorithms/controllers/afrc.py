@@ -60,6 +60,7 @@ from services.algorithms.design.lagrange import (
     design_lagrange,
 )
 from services.algorithms.identification.frequency import (
+    ROBUST_OPTIONS,
     FrequencyIdentifier,
     IdentifierState,
     interpolation_taps,
@@ -204,11 +205,8 @@ class AfrcController(ControllerBase):
                              f"{', '.join(STABILITY_MODELS)}")
         decay = fir_law.offset_decay(self.ts, self.bumpless_tau)
         check_limits(self.u_min, self.u_max)
-        ident = FrequencyIdentifier(self.ts, self.omega, self.gamma, self.mu, self.dead_zone,
-                                    self.noise_std, self.leakage, self.leak_to,
-                                    self.excitation_window, self.excitation_min,
-                                    self.excitation_share, self.normalization, self.m0,
-                                    self.prefilter)
+        ident = FrequencyIdentifier(self.ts, self.omega, self.gamma, self.mu,
+                                    **{n: getattr(self, n) for n in ROBUST_OPTIONS})
         n_b = ident.n_bands
         probe = _bound_list(self.probe_amplitude if isinstance(self.probe_amplitude, tuple)
                             else (self.probe_amplitude,) * (n_b - 1), "probe_amplitude", n_b - 1,

@@ -226,6 +226,11 @@ class IdentifierState:
     pre: tuple[float, float] | None = None  # the prefilter's last (u, y) (robust option only)
 
 
+# the robust identifier's options, off at their defaults (a controller passes them on by name)
+ROBUST_OPTIONS = ("dead_zone", "noise_std", "leakage", "leak_to", "excitation_window",
+                  "excitation_min", "excitation_share", "normalization", "m0", "prefilter")
+
+
 @dataclass(frozen=True, slots=True)
 class FrequencyIdentifier:
     """Parameters: ``ts`` (s), ``omega`` (rad/s, 0 first, increasing, below π/ts), ``gamma``
@@ -247,6 +252,7 @@ class FrequencyIdentifier:
     omega: Sequence[float]
     gamma: float | Sequence[float] = 0.1
     mu: float = 1.0
+    # the robust options (ROBUST_OPTIONS below; the AFRC controller takes them by these names)
     dead_zone: float | Sequence[float] = 0.0
     noise_std: float = 0.0
     leakage: float = 0.0
