@@ -47,6 +47,23 @@ class PrecompState:
     clamps: int = 0  # updates the bounds cut
 
 
+def check_gain_params(gamma: float, b0: float, bmin: float, bmax: float, m: int) -> None:
+    """The b̂ estimator's parameters (eqs. 4.7-4.16), shared by every precompensator that has
+    one; ValueError naming the field."""
+    if not 0.0 < gamma < 2.0:
+        raise ValueError(f"gamma must be in (0, 2), got {gamma!r}")
+    if not math.isfinite(b0) or b0 == 0.0:
+        raise ValueError(f"b0 must be finite and non-zero, got {b0!r}")
+    if not (math.isfinite(bmin) and math.isfinite(bmax) and bmin < bmax):
+        raise ValueError(f"bmin must be < bmax, got bmin={bmin!r}, bmax={bmax!r}")
+    if bmin <= 0.0 <= bmax:
+        raise ValueError(f"bmin..bmax must not contain 0 (rf = r/b̂), got [{bmin!r}, {bmax!r}]")
+    if not bmin <= b0 <= bmax:
+        raise ValueError(f"b0 must lie in [bmin, bmax], got {b0!r}")
+    if isinstance(m, bool) or not isinstance(m, int) or m < 0:
+        raise ValueError(f"m must be a whole number of samples >= 0, got {m!r}")
+
+
 @dataclass(frozen=True, slots=True)
 class Precompensator(Params):
     JOIN_HOLD = True  # a live join holds the estimates until the controller uses rf
@@ -57,20 +74,7 @@ class Precompensator(Params):
     m: int = 0
 
     def __post_init__(self) -> None:
-        if not 0.0 < self.gamma < 2.0:
-            raise ValueError(f"gamma must be in (0, 2), got {self.gamma!r}")
-        if not math.isfinite(self.b0) or self.b0 == 0.0:
-            raise ValueError(f"b0 must be finite and non-zero, got {self.b0!r}")
-        if not (math.isfinite(self.bmin) and math.isfinite(self.bmax) and self.bmin < self.bmax):
-            raise ValueError(f"bmin must be < bmax, got bmin={self.bmin!r}, bmax={self.bmax!r}")
-        if self.bmin <= 0.0 <= self.bmax:
-            raise ValueError(
-                f"bmin..bmax must not contain 0 (rf = r/b̂), got [{self.bmin!r}, {self.bmax!r}]"
-            )
-        if not self.bmin <= self.b0 <= self.bmax:
-            raise ValueError(f"b0 must lie in [bmin, bmax], got {self.b0!r}")
-        if isinstance(self.m, bool) or not isinstance(self.m, int) or self.m < 0:
-            raise ValueError(f"m must be a whole number of samples >= 0, got {self.m!r}")
+        check_gain_params(self.gamma, self.b0, self.bmin, self.bmax, self.m)
 
     @property
     def lag(self) -> int:

@@ -35,6 +35,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
+from services.algorithms.precomp.static_gain import check_gain_params
 from services.algorithms.shapes import Field, Params
 
 FIELDS: tuple[Field, ...] = (
@@ -82,27 +83,17 @@ class TrackingPrecompensator(Params):
     def __post_init__(self) -> None:
         for name in ("gamma", "b0", "bmin", "bmax", "a0", "amin", "amax", "gamma_a", "delta"):
             _number(name, getattr(self, name))
-        if not 0.0 < self.gamma < 2.0:
-            raise ValueError(f"gamma must be in (0, 2), got {self.gamma!r}")
+        check_gain_params(self.gamma, self.b0, self.bmin, self.bmax, self.m)
         if not 0.0 <= self.gamma_a < 2.0:
             raise ValueError(f"gamma_a must be in [0, 2) (0: the pole is not adapted), got "
                              f"{self.gamma_a!r}")
         if not self.delta > 0.0:
             raise ValueError(f"delta must be > 0 V², got {self.delta!r}")
-        if not self.bmin < self.bmax:
-            raise ValueError(f"bmin must be < bmax, got bmin={self.bmin!r}, bmax={self.bmax!r}")
-        if self.bmin <= 0.0 <= self.bmax:
-            raise ValueError(f"bmin..bmax must not contain 0 (rf divides by b̂), got "
-                             f"[{self.bmin!r}, {self.bmax!r}]")
-        if not self.bmin <= self.b0 <= self.bmax:
-            raise ValueError(f"b0 must lie in [bmin, bmax], got {self.b0!r}")
         if not -1.0 < self.amin <= self.amax < 1.0:
             raise ValueError(f"amin, amax must satisfy -1 < amin <= amax < 1 (a stable pole), got "
                              f"amin={self.amin!r}, amax={self.amax!r}")
         if not self.amin <= self.a0 <= self.amax:
             raise ValueError(f"a0 must lie in [amin, amax], got {self.a0!r}")
-        if isinstance(self.m, bool) or not isinstance(self.m, int) or self.m < 0:
-            raise ValueError(f"m must be a whole number of samples >= 0, got {self.m!r}")
 
     @property
     def lag(self) -> int:
