@@ -142,7 +142,7 @@ def take_cost(ticks: int = 20000) -> float:
         Sample(r + "controller/mrac/state", {"k": k, "t": k * 0.01, "u": 0.3, "active": 1, "rf_used": 0,
                                              "theta1": 1.0, "theta2": 0.01, "ym": 0.5, "e": 0.0,
                                              "clamps": 0}),
-        Sample(r + "plant/u", {"k": k, "t": k * 0.01, "u": 0.3, "controller": "mrac", "epoch": 0}),
+        Sample(r + "controller/mrac/u", {"k": k, "t": k * 0.01, "u": 0.3, "controller": "mrac", "epoch": 0}),
         Sample(r + "plant/applied", {"k": k, "t": k * 0.01, "u": 0.3, "source": "mrac"}))]
     for s in samples[:5]:  # the channels, made on the first samples
         br.take(s)  # type: ignore[arg-type]

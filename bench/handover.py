@@ -38,6 +38,7 @@ import zenoh
 from _doc import REPO, machine
 
 from services.logger.mcap_io import read_mcap
+from services.offline.runs import u_by_controller
 
 HEADING = "## Handover numbers"
 DOC = REPO / "docs" / "reliability.md"
@@ -119,7 +120,8 @@ def one(tmp: Path, timing: str, ts: float, kind: str, max_missed: int) -> dict[s
             procs["slow"].send_signal(signal.SIGCONT)
         terminate_all([*procs.values(), router])
     log = read_mcap(out)
-    us = {(m["controller"], m["k"]): m["u"] for m in log[f"{ROOT}/plant/u"]}
+    us = {(name, m["k"]): m["u"] for name, msgs in u_by_controller(log, "mrac_swap").items()
+          for m in msgs}
     applied = {m["k"]: m["u"] for m in log[f"{ROOT}/plant/applied"]}
     if kind == "router":  # the owner's own u again, after the ticks it had none applied
         def fresh(k: int) -> bool:

@@ -2,7 +2,7 @@
 
 Alternating plain / secure (AB AB ...) so machine noise hits both alike:
   RTT   a ping-pong through the router on the loop's own keys (the ping is the plant on
-        ``plant/y``, the pong the controller on ``plant/u``, so the secure router checks the
+        ``plant/y``, the pong the controller on its ``controller/mrac/u``, so the secure router checks the
         experiment's access control on every message); median round trip in µs;
   loop  ``adaptlab up experiments/mrac_demo.toml`` lockstep with the logger, ``--secure`` or not;
         the plant's own rate (``rate_hz`` of its final status).
@@ -36,7 +36,7 @@ from services.secure import tls_of, write_router_config  # noqa: E402
 
 EXP = REPO / "experiments" / "mrac_demo.toml"
 HEADING = "## Secure mode cost"
-PING, PONG = "adaptlab/mrac/plant/y", "adaptlab/mrac/plant/u"
+PING, PONG = "adaptlab/mrac/plant/y", "adaptlab/mrac/controller/mrac/u"
 
 
 def log(msg: str) -> None:
@@ -184,7 +184,7 @@ def main() -> int:
         machine(cmd, (load0, os.getloadavg()[0])), "",
         f"Plain TCP (deploy/router.json5) against secure mode (mTLS, the access control of "
         f"services/core/acl.py for experiments/mrac_demo.toml), alternating, {a.reps} runs each; "
-        f"medians. RTT: median of {a.n} ping-pongs through the router on plant/y and plant/u "
+        f"medians. RTT: median of {a.n} ping-pongs through the router on plant/y and controller/mrac/u "
         f"(the plant's and the controller's certificates). Loop: `adaptlab up` lockstep with the "
         f"logger, {a.duration:g} s of loop, the plant's rate_hz.", "",
         "| | plain TCP | secure | secure / plain |", "| --- | --- | --- | --- |",

@@ -36,6 +36,7 @@ from _doc import REPO
 
 from services.core import bus
 from services.logger.mcap_io import read_mcap
+from services.offline.runs import u_by_controller
 from services.secure import tls_of
 
 ROOT = "adaptlab/mrac_swap"
@@ -128,7 +129,8 @@ def one(tmp: Path, kind: str, secure: bool) -> list[dict[str, Any]]:
     log = read_mcap(out)
     applied = {m["k"]: m["u"] for m in log[f"{ROOT}/plant/applied"]}
     src = {m["k"]: m["source"] for m in log[f"{ROOT}/plant/applied"]}
-    us = {(m["controller"], m["k"]): m["u"] for m in log[f"{ROOT}/plant/u"]}
+    us = {(name, m["k"]): m["u"] for name, msgs in u_by_controller(log, "mrac_swap").items()
+          for m in msgs}
     ks = sorted(applied)
     u = np.array([applied[k] for k in ks])
     ys = {m["k"] for m in log[f"{ROOT}/plant/y"]}

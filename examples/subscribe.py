@@ -49,8 +49,8 @@ def main() -> None:
     with zenoh.open(conf) as session:
         root = f"adaptlab/{args.loop}"
         subs = [session.declare_subscriber(f"{root}/{key}", on_sample)
-                for key in ("plant/y", "plant/u", "reference/r")]
-        print(f"listening on {root}/{{plant/y, plant/u, reference/r}}", file=sys.stderr, flush=True)
+                for key in ("plant/y", "controller/*/u", "reference/r")]
+        print(f"listening on {root}/{{plant/y, controller/*/u, reference/r}}", file=sys.stderr, flush=True)
         try:
             done.wait()
         except KeyboardInterrupt:

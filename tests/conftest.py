@@ -140,18 +140,20 @@ def client_session(endpoint: str):
     return zenoh.open(conf)
 
 
-RESENT = ("plant/y", "plant/u")  # a u_k later than the plant's --resend: y_k again, the same u_k
+def resent(key: str) -> bool:
+    """A u_k later than the plant's --resend: y_k again, the same u_k (on the controller's key)."""
+    return key == "plant/y" or (key.startswith("controller/") and key.endswith("/u"))
 
 
 def assert_every_tick(msgs: list[dict], n: int, key: str) -> None:
     """Ticks 0..n-1 of the loop topic ``key`` are all in ``msgs``, each once; on a topic in
-    RESENT a tick may come again, as an identical repeat (the plant's resend and the
+    ``resent`` a tick may come again, as an identical repeat (the plant's resend and the
     controller's cached answer to it)."""
     assert sorted({m["k"] for m in msgs}) == list(range(n)), f"{key}: ticks missing"
     first: dict[int, dict] = {}
     repeats = [m for m in msgs if first.setdefault(m["k"], m) is not m]
     assert all(m == first[m["k"]] for m in repeats), (key, "a repeat differs", repeats[:3])
-    assert key in RESENT or not repeats, (key, "a tick came twice", repeats[:3])
+    assert resent(key) or not repeats, (key, "a tick came twice", repeats[:3])
 
 
 def wait_past_tick(session, loop_root: str, k: int, timeout: float) -> None:

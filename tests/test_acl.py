@@ -46,7 +46,7 @@ def acl() -> dict:
 
 
 def test_the_operator_puts_nothing_and_only_the_supervisor_puts_its_events(acl: dict) -> None:
-    keys = [f"{ROOT}/{k}" for k in ("run/supervisor", "run/status", "plant/u", "plant/y",
+    keys = [f"{ROOT}/{k}" for k in ("run/supervisor", "run/status", "controller/slow/u", "plant/y",
                                     "controller/slow/state", "reference/r")]
     assert not any(may(acl, OPERATOR, m, k) for m in ("put", "delete") for k in keys)
     assert may(acl, OPERATOR, "query", f"{ROOT}/plant/config")  # what it is for: get and set
@@ -66,5 +66,15 @@ def test_each_service_announces_only_its_own_experiment(acl: dict) -> None:
 
 def test_the_second_router_hands_on_what_clients_may_send(acl: dict) -> None:
     for m in ("put", "delete", "liveliness_token", "declare_subscriber", "query", "reply"):
-        assert may(acl, ROUTER, m, f"{ROOT}/plant/u")
-        assert not may(acl, ROUTER, m, "adaptlab/another_loop/plant/u")
+        assert may(acl, ROUTER, m, f"{ROOT}/controller/slow/u")
+        assert not may(acl, ROUTER, m, "adaptlab/another_loop/controller/slow/u")
+
+
+def test_a_controller_may_put_its_own_u_only(acl: dict) -> None:
+    """Issue 23, item 2: the u key names the controller, so the router can tell them apart (the
+    real router refusing it is tests/test_secure.py's impersonation test)."""
+    for me, other in (("slow", "fast"), ("fast", "slow")):
+        assert may(acl, f"controller-{me}", "put", f"{ROOT}/controller/{me}/u")
+        assert not may(acl, f"controller-{me}", "put", f"{ROOT}/controller/{other}/u")
+    for ident in ("plant", "reference", "logger", OPERATOR, SUPERVISOR):
+        assert not any(may(acl, ident, "put", f"{ROOT}/controller/{c}/u") for c in ("slow", "fast"))

@@ -61,7 +61,7 @@ def test_garbage_on_every_key_changes_no_number(tmp_path: Path, short_exp, route
         # so the garbage starts once the loop is past tick 10: then "k": 0 is a stale tick.
         wait_past_tick(s, root, 10, 30)
         for _ in range(3):
-            for key, field, extra in ((f"{root}/plant/u", "u", {"controller": "mrac", "epoch": 0}),
+            for key, field, extra in ((f"{root}/controller/mrac/u", "u", {"controller": "mrac", "epoch": 0}),
                                       (f"{root}/plant/y", "y", {}),
                                       (f"{root}/plant/clock", "every", {}),  # 1.0: not an int
                                       (f"{root}/reference/r", "r", {}),
@@ -71,11 +71,13 @@ def test_garbage_on_every_key_changes_no_number(tmp_path: Path, short_exp, route
                 for raw in GARBAGE + [msgpack.packb(m) for m in bad_maps(field, extra)]:
                     s.put(key, raw, congestion_control=BLOCK)  # a put's default may drop it
                     sent[key] += 1
-            # a u from somebody who does not own the actuator
-            s.put(f"{root}/plant/u", msgpack.packb({"k": 5, "t": 0.05, "u": 99.0,
-                                                   "controller": "intruder", "epoch": 0}),
-                  congestion_control=BLOCK)
-            sent[f"{root}/plant/u"] += 1
+            # a u from somebody who does not own the actuator, and one on its own key claiming
+            # to be the owner's (the plant believes the key, not the payload: loop.accept)
+            for claims in ("intruder", "mrac"):
+                s.put(f"{root}/controller/intruder/u", msgpack.packb(
+                    {"k": 5, "t": 0.05, "u": 99.0, "controller": claims, "epoch": 0}),
+                    congestion_control=BLOCK)
+                sent[f"{root}/controller/intruder/u"] += 1
             for svc in ("plant", "reference", "controller/mrac"):
                 for payload in (b"\xc1", msgpack.packb({"nope": 1}), msgpack.packb({"b": math.nan}),
                                 msgpack.packb({"gamma": "fast"}), msgpack.packb([1])):
@@ -108,10 +110,11 @@ def test_garbage_on_every_key_changes_no_number(tmp_path: Path, short_exp, route
     for svc, counts in rejects.items():
         for (key, _), c in counts.items():
             by_key[svc][key] += c
-    u, y, clock = f"{root}/plant/u", f"{root}/plant/y", f"{root}/plant/clock"
+    u, y, clock = f"{root}/controller/mrac/u", f"{root}/plant/y", f"{root}/plant/clock"
     r, rf, intruder = f"{root}/reference/r", f"{root}/precomp/p/rf", f"{root}/controller/intruder/state"
+    forged, u_any = f"{root}/controller/intruder/u", f"{root}/controller/*/u"  # counted under the pattern
     per_round = len(GARBAGE) + len(bad_maps("x", {}))
-    assert sent == {u: 3 * (per_round + 1), y: 3 * per_round, clock: 3 * per_round,
+    assert sent == {u: 3 * per_round, forged: 3 * 2, y: 3 * per_round, clock: 3 * per_round,
                     r: 3 * per_round, rf: 3 * per_round, intruder: 3 * per_round}
     # A y_k the plant re-published (its --resend, when u_k was slow) is answered with u_k again:
     # the extra u_k reaches the plant after it moved on, a stale tick (none for the last tick:
@@ -119,23 +122,25 @@ def test_garbage_on_every_key_changes_no_number(tmp_path: Path, short_exp, route
     plant_y = [m["k"] for m in log[y] if isinstance(m, dict) and "owner" in m]
     resent = len(plant_y) - len(set(plant_y)) - (plant_y.count(n - 1) - 1)
     # Every payload sent is counted exactly once, on the key it came on, by the service that
-    # subscribes to it: decode errors, a stale k = 0, the intruder's u (not the owner), a state of
-    # a controller not in the experiment. Only rf differs by one: with no precompensator on the
+    # subscribes to it (u under the plant's pattern): decode errors, a stale k = 0, the
+    # intruder's u (not the owner; on its own key, claiming to be the owner), a state of a
+    # controller not in the experiment. Only rf differs by one: with no precompensator on the
     # bus nobody asks for rf, so the first well-formed rf_0 is buffered (never applied) and its
     # two repeats are counted as duplicates.
-    assert by_key["plant"] == {u: sent[u] + resent}, rejects["plant"]
+    assert by_key["plant"] == {u_any: sent[u] + sent[forged] + resent}, rejects["plant"]
     assert by_key["reference"] == {clock: sent[clock]}, rejects["reference"]  # every clock garbage
     assert by_key["controller/mrac"] == {y: sent[y], r: sent[r], f"{root}/precomp/*/rf": sent[rf] - 1,
                                          intruder: sent[intruder]}, rejects["controller/mrac"]
-    assert rejects["plant"][(u, "not_owner")] == 3
-    assert rejects["plant"][(u, "stale_tick")] == 3 + resent
-    assert rejects["plant"][(u, "non_finite")] == 3 * 2  # u = nan, u = inf
+    assert rejects["plant"][(u_any, "not_owner")] == 3
+    assert rejects["plant"][(u_any, "not_its_key")] == 3
+    assert rejects["plant"][(u_any, "stale_tick")] == 3 + resent
+    assert rejects["plant"][(u_any, "non_finite")] == 3 * 2  # u = nan, u = inf
     assert rejects["controller/mrac"][(f"{root}/precomp/*/rf", "duplicate_tick")] == 2
     assert rejects["controller/mrac"][(intruder, "unknown_controller")] == sent[intruder]
     # the logger kept the undecodable payloads instead of dropping them: the three that are no
     # msgpack and the array ([1, 2, 3], no map) on each of the six keys, three rounds
     malformed = {k: len(v) for k, v in log.items() if k.startswith("_malformed/")}
-    assert malformed == {f"_malformed/{key}": 3 * 4 for key in sent}
+    assert malformed == {f"_malformed/{key}": 3 * 4 for key in sent if key != forged}
 
 
 def test_invalid_experiment_exits_2_naming_file_and_field(tmp_path: Path):

@@ -51,7 +51,7 @@ def test_up_lockstep_tracks_model_and_matches_simulate_bit_for_bit(tmp_path: Pat
     # The bus adds no error: the same experiment in one process gives the same bits.
     sim = simulate(load(exp_path))
     assert np.array_equal(np.array([y[k] for k in range(3000)]), sim.y)
-    u = by_tick(log[f"{root}/plant/u"], "u")
+    u = by_tick(log[f"{root}/controller/mrac/u"], "u")
     assert np.array_equal(np.array([u[k] for k in range(3000)]), sim.u)
     th1 = by_tick(st, "theta1")
     assert np.array_equal(np.array([th1[k] for k in range(3000)]), sim.outputs["theta1"])
@@ -74,7 +74,7 @@ def test_two_lockstep_runs_log_identical_numbers(tmp_path: Path, short_exp):
         out = tmp_path / f"run{i}.mcap"
         adaptlab("up", str(exp_path), "--port", "0", "--out", str(out))
         logs.append(read_mcap(out))
-    for key in ("plant/y", "plant/u", "controller/mrac/state"):
+    for key in ("plant/y", "controller/mrac/u", "controller/mrac/state"):
         a, b = (sorted(lg[f"adaptlab/mrac/{key}"], key=lambda m: m["k"]) for lg in logs)
         assert a == b, key
 
@@ -186,7 +186,7 @@ def test_logger_loses_nothing_on_a_loaded_machine(tmp_path: Path, short_exp):
             h.kill()
             h.wait()
     log = read_mcap(out)
-    for key in ("plant/y", "plant/u", "plant/applied", "controller/mrac/state"):
+    for key in ("plant/y", "controller/mrac/u", "plant/applied", "controller/mrac/state"):
         # on the hogged cores a u_k once came later than --resend (a CI run): y_k twice
         assert_every_tick(log[f"adaptlab/mrac/{key}"], 4000, key)
     assert sorted(m["k"] for m in log["adaptlab/mrac/reference/r"])[:4000] == list(range(4000))

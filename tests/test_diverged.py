@@ -127,7 +127,7 @@ def test_lockstep_holds_u_when_the_owners_goes_non_finite(tmp_path: Path) -> Non
     log = read_mcap(out)
     applied = [m["u"] for m in log["adaptlab/mrac/plant/applied"]]
     assert len(applied) == 300 and all(u is not None for u in applied)  # every tick, all finite
-    held = [m for m in log["adaptlab/mrac/plant/u"] if m.get("u") is None]  # NaN/inf as null
+    held = [m for m in log["adaptlab/mrac/controller/mrac/u"] if m.get("u") is None]  # NaN/inf as null
     assert held, "the controller's u never went non-finite: the test checks nothing"
     first = min(m["k"] for m in held)
     assert applied[first] == applied[first - 1]  # held, not applied

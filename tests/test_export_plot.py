@@ -110,7 +110,7 @@ def _write_run(p: Path, *, precomp: bool = False, n: int = 300, speed: float = 1
             t, r = sig["t"][k], sig["r"][k]
             log.write(B + "plant/y", {"k": k, "t": t, "y": sig["y"][k]}, k)
             log.write(B + "reference/r", {"k": k, "t": t, "r": r}, k)
-            log.write(B + "plant/u", {"k": k, "t": t, "u": r, "controller": "mit",
+            log.write(B + "controller/mit/u", {"k": k, "t": t, "u": r, "controller": "mit",
                                       "epoch": 0}, k)
             log.write(B + "plant/applied", {"k": k, "t": t, "u": -r, "source": "mit"}, k)
             st = {"k": k, "t": t, "u": r, "theta1": sig["theta1"][k], "theta2": 0.2, "ym": r / 2,

@@ -418,4 +418,4 @@ def test_a_tick_is_read_without_decoding_and_odd_payloads_are_left_to_the_decode
                 msgpack.packb([1, 2]), b"\xc1 not msgpack"):
         assert peek_k(raw) is None
     assert all(always(r) for r in ("run/status", "plant/truth", "rejects/plant", "controller/a/params"))
-    assert not any(always(r) for r in ("plant/y", "plant/u", "controller/a/state", "test/nan"))
+    assert not any(always(r) for r in ("plant/y", "controller/a/u", "controller/a/state", "test/nan"))

@@ -98,7 +98,10 @@ def _connect(port: int, protocols: list[str]) -> NodeClient:
 
 def test_the_official_client_reads_and_is_told_of_changes(router: str, tmp_path: Path) -> None:
     up = spawn("up", str(EXPERIMENTS / f"{LOOP}.toml"), "-e", router, "--timing", "realtime",
-               "--no-logger", "--set", "loop.duration=600", "--out", str(tmp_path / "run.mcap"),
+               "--no-logger", "--set", "loop.duration=600",
+               # no scheduled handover (t = 35 s): on a slow machine it came first, the test's own
+               # then changed nothing, and no change was pushed
+               "--set", "plant.events=[]", "--out", str(tmp_path / "run.mcap"),
                stdout=subprocess.DEVNULL, stderr=open(tmp_path / "up.err", "w"))  # noqa: SIM115
     bridge = client = old = None
     try:
@@ -158,7 +161,7 @@ def test_the_official_client_reads_and_is_told_of_changes(router: str, tmp_path:
     for e in client.seen:  # every channel advertised over the session
         advertised(e, "")
     assert viewer_rules.refusals({t: c["schema"] for t, c in channels.items()}) == {}
-    assert {f"{ROOT}/{k}" for k in ("plant/u", "reference/r", "run/status",
+    assert {f"{ROOT}/{k}" for k in ("controller/slow/u", "reference/r", "run/status",
                                     "controller/slow/params")} - set(channels) == set(), sorted(channels)
     assert before == {"controller/slow.gamma": 0.5}
     assert _params(pushed)["controller/slow.gamma"] == 3.0 and after == {"controller/slow.gamma": 3.0}

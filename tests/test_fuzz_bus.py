@@ -74,7 +74,7 @@ def test_ten_thousand_hostile_payloads_are_counted_and_change_nothing(tmp_path: 
     rng = random.Random(20261216)
     huge = [2**62, 2**64 - 1, 10**15]
     targets = {  # key -> (its fields, a well-formed base, ticks out of reach)
-        f"{ROOT}/plant/u": (codec.U_FIELDS, {"k": 1, "t": 0.0, "u": 0.5, "controller": "mrac",
+        f"{ROOT}/controller/mrac/u": (codec.U_FIELDS, {"k": 1, "t": 0.0, "u": 0.5, "controller": "mrac",
                                              "epoch": 0}, [-1, -2**63, 0, *huge]),
         f"{ROOT}/plant/y": (codec.Y_FIELDS, {"k": 1, "t": 0.0, "y": 0.5}, [-1, 0, *huge]),
         f"{ROOT}/reference/r": (codec.R_FIELDS, {"k": 1, "t": 0.0, "r": 0.5}, [-1, 0, *huge]),
@@ -148,7 +148,9 @@ def test_ten_thousand_hostile_payloads_are_counted_and_change_nothing(tmp_path: 
     # that comes after the plant's last report is not in it)
     plant_y = [m["k"] for m in log[y] if "fuzz" not in m and "owner" in m]
     resent = len(plant_y) - len(set(plant_y))
-    assert set(counted["plant"]) == {u, written} and sent[u] <= counted["plant"][u] <= sent[u] + resent
+    u_any = f"{ROOT}/controller/*/u"  # the plant counts u under the pattern (plant/u_inbox.py)
+    assert set(counted["plant"]) == {u_any, written}
+    assert sent[u] <= counted["plant"][u_any] <= sent[u] + resent
     assert counted["plant"][written] == sent[written]
     assert counted["reference"] == {clock: sent[clock]}
     assert counted["controller/mrac"] == {y: sent[y], r: sent[r], f"{ROOT}/precomp/*/rf": sent[rf],

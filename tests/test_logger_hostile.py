@@ -189,10 +189,10 @@ def test_the_loop_is_logged_whole_beside_hostile_payloads(run: Run, tmp_path: Pa
     print(f"hostile payloads out at tick {run.k_hostile_done} of {n}")
     assert run.k_hostile_done < n - 1  # they came while the loop ran
     assert_every_tick([m for m in log[f"{ROOT}/plant/y"] if "owner" in m], n, "plant/y")
-    for key in ("plant/u", "plant/applied", "controller/mrac/state"):
+    for key in ("controller/mrac/u", "plant/applied", "controller/mrac/state"):
         assert_every_tick(log[f"{ROOT}/{key}"], n, key)
     assert set(range(n)) <= {m["k"] for m in log[f"{ROOT}/reference/r"]}
-    u = {m["k"]: m["u"] for m in log[f"{ROOT}/plant/u"]}
+    u = {m["k"]: m["u"] for m in log[f"{ROOT}/controller/mrac/u"]}
     assert np.array_equal([u[k] for k in range(n)], sim.u)  # bit for bit
     th = {m["k"]: m["theta1"] for m in log[f"{ROOT}/controller/mrac/state"]}
     assert np.array_equal([th[k] for k in range(n)], sim.outputs["theta1"])

@@ -32,11 +32,15 @@ def test_a_requested_owner_gets_a_new_epoch_and_an_unknown_one_the_fallback() ->
 
 def test_only_the_owners_u_of_its_epoch_is_accepted() -> None:
     d = loop.start("slow", Actuator())
-    assert loop.accept(d, "slow", 0) is None
-    assert loop.accept(d, "fast", 0) == "not_owner"
+    assert loop.accept(d, "slow", "slow", 0) is None
+    assert loop.accept(d, "fast", "fast", 0) == "not_owner"
+    # on the standby's own key, naming the owner: the key is what the router vouches for
+    assert loop.accept(d, "fast", "slow", 0) == "not_its_key"
+    assert loop.accept(d, "", "slow", 0) == "not_its_key"  # on no controller's key at all
     d, _, _ = loop.apply_changes(d, 1, [{"owner": "fast"}], ALIVE, loop.Policy())
-    assert loop.accept(d, "fast", 0) == "stale_epoch"  # sent before the handover
-    assert loop.accept(d, "fast", 1) is None
+    assert loop.accept(d, "fast", "fast", 0) == "stale_epoch"  # sent before the handover
+    assert loop.accept(d, "fast", "fast", 1) is None
+    assert loop.accept(d, "slow", "fast", 1) == "not_its_key"
 
 
 @pytest.mark.parametrize("fallback,owner,u", [("standby", "fast", None), ("hold", None, 2.5),

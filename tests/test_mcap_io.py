@@ -15,7 +15,7 @@ from services.logger.mcap_io import McapLog, read_mcap
 from services.offline.runs import loop_arrays, topic_arrays
 
 Y = "adaptlab/l1/plant/y"
-U = "adaptlab/l1/plant/u"
+U = "adaptlab/l1/controller/mit/u"
 ST = "adaptlab/l1/controller/mit/state"
 
 
@@ -72,7 +72,7 @@ def test_file_opens_with_mcap_reader_and_schema_matches_fields(tmp_path: Path) -
             schema = summary.schemas[c.schema_id]
             assert schema.encoding == "jsonschema"
         sch = json.loads(summary.schemas[chans[U].schema_id].data)
-        # the declared fields of plant/u (services/core/topics.py), required, each one type
+        # the declared fields of controller/*/u (services/core/topics.py), required, each one type
         # (the viewers' rule; non-finite values are written as null), then the undeclared ones
         # of the first message
         assert sch["required"] == ["k", "t", "u", "controller", "epoch"]
@@ -166,7 +166,7 @@ def test_loop_arrays_aligns_by_tick(tmp_path: Path) -> None:
         log.write("adaptlab/l1/controller/zzz/state", {"k": 1, "theta1": 99.0}, 12)
     a = loop_arrays(p)
     np.testing.assert_array_equal(a["k"], np.arange(10))
-    np.testing.assert_allclose(a["t"], np.arange(10) * dt)  # tick 4's t comes from plant/u
+    np.testing.assert_allclose(a["t"], np.arange(10) * dt)  # tick 4's t comes from the controller's u
     assert np.isnan(a["y"][4]) and a["y"][5] == 10.0
     np.testing.assert_array_equal(a["u"], -np.arange(10.0))
     even = np.arange(10) % 2 == 0

@@ -92,4 +92,4 @@ def test_lockstep_across_two_hosts_equals_simulate(tmp_path: Path, short_exp, tw
     u = {m["k"]: m["u"] for m in log["adaptlab/mrac/plant/applied"]}
     assert np.array_equal([u[k] for k in range(len(sim.u))], sim.u)
     # the controller really ran on host B: its u crossed the veth link to the plant on host A
-    assert all(m["controller"] == "mrac" for m in log["adaptlab/mrac/plant/u"])
+    assert log["adaptlab/mrac/controller/mrac/u"]

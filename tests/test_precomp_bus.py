@@ -58,7 +58,7 @@ def test_up_section_4_4_matches_simulate_and_the_thesis(tmp_path: Path):
     n = 1000
     ks = range(n)
     sim = simulate(load(exp_path))
-    u, rf = series(log, "plant/u", "u"), series(log, "precomp/precomp/rf", "rf")
+    u, rf = series(log, "controller/p/u", "u"), series(log, "precomp/precomp/rf", "rf")
     bhat = series(log, "precomp/precomp/state", "bhat")
     assert sorted(rf) == list(ks)  # one rf per tick, from tick 0
     assert np.array_equal(arr(u, ks), sim.u)
@@ -125,7 +125,7 @@ def test_adding_and_removing_the_precompensator_live(tmp_path: Path, short_exp, 
     assert up.returncode == 130, err
     log = read_mcap(out)
 
-    u, y = series(log, "plant/u", "u"), series(log, "plant/y", "y")
+    u, y = series(log, "controller/p/u", "u"), series(log, "plant/y", "y")
     r = series(log, "reference/r", "r")
     rf = series(log, "precomp/precomp/rf", "rf")
     e_c = series(log, "controller/p/state", "e")
@@ -199,7 +199,7 @@ def test_a_scheduled_leave_equals_simulate_bit_for_bit(tmp_path: Path):
     exp = load(exp_path, {"precomp.leave_t": 35.0})
     sim = simulate(exp)
     n, leave = exp.ticks, 700  # mid-plateau: r holds over the ramp
-    u, y = series(log, "plant/u", "u"), series(log, "plant/y", "y")
+    u, y = series(log, "controller/p/u", "u"), series(log, "plant/y", "y")
     rf = series(log, "precomp/precomp/rf", "rf")
     assert sorted(rf) == list(range(leave))  # served up to the leave, not after
     assert np.array_equal(arr(u, range(n)), sim.u)
@@ -229,7 +229,7 @@ def test_a_scheduled_join_equals_simulate_bit_for_bit(tmp_path: Path):
     exp = load(exp_path, {"precomp.join_t": 10.0})
     sim = simulate(exp)
     n, join = exp.ticks, 200
-    u, y = series(log, "plant/u", "u"), series(log, "plant/y", "y")
+    u, y = series(log, "controller/p/u", "u"), series(log, "plant/y", "y")
     rf = series(log, "precomp/precomp/rf", "rf")
     assert sorted(rf) == list(range(join, n))  # served from the join, not before
     assert np.array_equal(arr(u, range(n)), sim.u)
@@ -274,7 +274,7 @@ def test_a_killed_precompensator_is_restarted_and_joins_the_running_loop(tmp_pat
     assert up.returncode == 130, err
     log = read_mcap(out)
     rf_used = series(log, "controller/p/state", "rf_used")
-    u, bhat = series(log, "plant/u", "u"), series(log, "precomp/precomp/state", "bhat")
+    u, bhat = series(log, "controller/p/u", "u"), series(log, "precomp/precomp/state", "bhat")
     ks = sorted(u)
     assert ks == list(range(len(ks)))  # every tick logged across the death and the restart
     gap = [k for k in ks if k > 400 and not rf_used[k]]

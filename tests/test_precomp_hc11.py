@@ -204,7 +204,7 @@ def test_up_lockstep_equals_simulate_bit_for_bit(tmp_path: Path, short_exp):
     root = "adaptlab/precomp_hc11"
     st = {m["k"]: m for m in log[f"{root}/precomp/precomp/state"]}
     rf = {m["k"]: m["rf"] for m in log[f"{root}/precomp/precomp/rf"]}
-    u = {m["k"]: m["u"] for m in log[f"{root}/plant/u"]}
+    u = {m["k"]: m["u"] for m in log[f"{root}/controller/p/u"]}
     n = len(sim.u)
     assert n == 293 and sorted(rf) == list(range(n))
     assert np.array_equal([u[k] for k in range(n)], sim.u)

@@ -105,15 +105,18 @@ def test_intruders_cannot_drive_configure_or_impersonate(tmp_path: Path, short_e
 
             with open_as(endpoint, bad, "controller-ghost") as ghost, \
                     open_as(endpoint, certs, "controller-fast") as fast:
-                # u for the owner's name and the live epoch, for 50 ticks, as soon as each y_k comes
+                # u for the owner's name and the live epoch, for 50 ticks, as soon as each y_k
+                # comes: on the owner's key from the ghost and from the standby's certificate
+                # (the ACL stops both), and from the standby on its own key (the plant stops it)
                 sent = threading.Event()
                 n = [0]
 
                 def answer(sample) -> None:
                     y = msgpack.unpackb(sample.payload.to_bytes())
-                    ghost.put("adaptlab/mrac_swap/plant/u", msgpack.packb(
-                        {"k": y["k"], "t": y["t"], "u": INTRUDER_U, "controller": "slow",
-                         "epoch": y.get("epoch", 0)}))
+                    forged = msgpack.packb({"k": y["k"], "t": y["t"], "u": INTRUDER_U,
+                                            "controller": "slow", "epoch": y.get("epoch", 0)})
+                    for who, key in ((ghost, "slow"), (fast, "slow"), (fast, "fast")):
+                        who.put(f"adaptlab/mrac_swap/controller/{key}/u", forged)
                     n[0] += 1
                     if n[0] >= 50:
                         sent.set()
@@ -161,6 +164,19 @@ def test_intruders_cannot_drive_configure_or_impersonate(tmp_path: Path, short_e
     applied = log["adaptlab/mrac_swap/plant/applied"]
     assert applied and all(m["u"] != INTRUDER_U for m in applied)
     assert {m["source"] for m in applied} <= {"slow", ""}
+    # the owner still drove, never replaced: each tick applied its own u of the tick, or (its u
+    # came after the realtime deadline) held the u applied before
+    slow_u = {m["k"]: m["u"] for m in log["adaptlab/mrac_swap/controller/slow/u"]}
+    assert all(m["u"] != INTRUDER_U for m in log["adaptlab/mrac_swap/controller/slow/u"])
+    by_k = sorted(applied, key=lambda m: m["k"])
+    assert all(m["u"] in (slow_u.get(m["k"]), before["u"]) for before, m in zip(by_k, by_k[1:], strict=False))
+    assert sum(m["u"] == slow_u.get(m["k"]) for m in by_k) > len(by_k) / 2
+    assert not [m for m in log["adaptlab/mrac_swap/run/status"] if m.get("state") == "switch"]
+    # what the standby put on its own key reached the plant and was refused there, by the key
+    # (loop.accept), every one of them; the puts on the owner's key never got past the router
+    final = log["adaptlab/mrac_swap/rejects/plant"][-1]
+    assert final["adaptlab/mrac_swap/controller/*/u:not_its_key"] == n[0]
+    assert len(log["adaptlab/mrac_swap/controller/fast/u"]) == n[0]
     assert all(m["b"] == 1.01 for m in log["adaptlab/mrac_swap/plant/truth"])
     assert not answered
 

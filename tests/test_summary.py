@@ -144,7 +144,7 @@ def test_summarize_synthetic_log(tmp_path: Path) -> None:
             if k not in dropped:
                 log.write(base + "plant/y", {"k": k, "t": t, "y": y}, k)
             log.write(base + "reference/r", {"k": k, "t": t, "r": 1.0}, k)
-            log.write(base + "plant/u", {"k": k, "t": t, "u": 0.0, "controller": "mit",
+            log.write(base + "controller/mit/u", {"k": k, "t": t, "u": 0.0, "controller": "mit",
                                          "epoch": 0}, k)
             log.write(base + "controller/mit/state", {"k": k, "t": t, "u": 0.0, "theta1": th1,
                       "theta2": 0.5, "ym": ym, "e": y - ym, "clamps": 0}, k)
@@ -174,7 +174,7 @@ def test_summarize_synthetic_log(tmp_path: Path) -> None:
     assert out["counts"][base + "rejects/controller"] == 1
     gaps = out["gaps"]
     assert gaps[base + "plant/y"]["missing_ticks"] == sorted(dropped)
-    assert gaps[base + "plant/u"]["missing"] == 0
+    assert gaps[base + "controller/mit/u"]["missing"] == 0
     assert gaps[base + "controller/c/diag"]["stride"] == 10
     assert gaps[base + "controller/c/diag"]["missing"] == 1
     assert base + "run/status" not in gaps and base + "rejects/controller" not in gaps

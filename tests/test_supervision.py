@@ -95,7 +95,9 @@ def _log(applied: list[tuple[int, float]], sent: list[tuple[str, int, float]],
          switches: list[dict]) -> dict[str, list[dict]]:
     root = "adaptlab/l"
     return {f"{root}/plant/applied": [{"k": k, "t": k * 0.01, "u": u} for k, u in applied],
-            f"{root}/plant/u": [{"k": k, "controller": c, "u": u} for c, k, u in sent],
+            **{f"{root}/controller/{name}/u": [{"k": k, "controller": c, "u": u}
+                                               for c, k, u in sent if c == name]
+               for name in {c for c, _, _ in sent}},
             f"{root}/run/status": [{"service": "plant", "state": "switch", **s} for s in switches]}
 
 

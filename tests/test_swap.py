@@ -15,6 +15,7 @@ from conftest import EXPERIMENTS, _dump, adaptlab, client_session, spawn, wait_p
 
 from services.core.experiment import load
 from services.logger.mcap_io import read_mcap
+from services.offline.runs import u_by_controller
 from services.offline.simulate import simulate
 
 pytestmark = pytest.mark.bus
@@ -174,7 +175,8 @@ def _crash_run(tmp_path: Path, short_exp, router: str, sig: signal.Signals, max_
                 raise AssertionError(f"{name} ignored SIGTERM for 20 s:\n"
                                      f"{log_file.read_text() if log_file.exists() else ''}") from None
     log = read_mcap(out)
-    us = {(m["controller"], m["k"]): m["u"] for m in log[f"{ROOT}/plant/u"]}
+    us = {(name, m["k"]): m["u"] for name, msgs in u_by_controller(log, "mrac_swap").items()
+          for m in msgs}
     applied = by_k(log[f"{ROOT}/plant/applied"], "u")
 
     def used(name: str) -> list[int]:  # the ticks whose u from `name` the plant applied, in time

@@ -380,8 +380,8 @@ def test_the_saturation_count_is_the_ticks_the_actuator_clipped(tmp_path: Path) 
     exp = load(DEMO, {"loop.duration": 20.0, "controller.params.gamma": 5.0, "plant.u_max": 0.8})
     keys, logged = Keys(exp.loop), {}
     simulate(exp, log=lambda key, msg: logged.setdefault(key, []).append(msg["u"])
-             if key in (keys.u, keys.applied) else None)
-    clipped = sum(c != a for c, a in zip(logged[keys.u], logged[keys.applied], strict=True))
+             if key in (keys.u("mrac"), keys.applied) else None)
+    clipped = sum(c != a for c, a in zip(logged[keys.u("mrac")], logged[keys.applied], strict=True))
     assert clipped > 0 and rows[0]["saturated"] == clipped, (clipped, rows[0]["saturated"])
     assert rows[1]["saturated"] == 0 and rows[1]["error"] == ""
 

@@ -126,7 +126,7 @@ def test_every_plant_tells_the_truth_it_declares(model: str) -> None:
 
 def test_the_payload_builders_match_the_closed_topics() -> None:
     built = {"plant/y": messages.y_msg(3, 0.03, 1.0, "mrac", 0),
-             "plant/u": messages.u_msg(3, 0.03, 1.0, "mrac", 0),
+             "controller/*/u": messages.u_msg(3, 0.03, 1.0, "mrac", 0),
              "plant/applied": messages.applied_msg(3, 0.03, 1.0, "mrac"),
              "plant/clock": messages.clock_msg(10, 0.1, 10),
              "reference/r": messages.r_msg(3, 0.03, 1.0),
@@ -158,7 +158,7 @@ def test_mcap_schemas_list_required_fields_and_type_numbers_once(tmp_path: Path)
                 if name in msg and isinstance(msg[name], float):
                     assert prop["type"] == "number", (channel.topic, name)
             seen.add(t.key)
-    assert {"plant/y", "plant/u", "reference/r", "controller/*/state", "run/status"} <= seen
+    assert {"plant/y", "controller/*/u", "reference/r", "controller/*/state", "run/status"} <= seen
 
 
 @pytest.mark.parametrize(("name", "duration"), [
@@ -322,7 +322,7 @@ def test_schemas_name_the_fields_that_come_later() -> None:
         assert name in sch["properties"], name
         t = sch["properties"][name]["type"]
         assert isinstance(v, kinds[t]), (name, v, t)
-    rej = json_schema("rejects/plant", {"k": 1, "t": 0.01, "adaptlab/l/plant/u:stale_tick": 2})
+    rej = json_schema("rejects/plant", {"k": 1, "t": 0.01, "adaptlab/l/controller/*/u:stale_tick": 2})
     assert rej["additionalProperties"] == {"type": "integer"}
     assert rej["required"] == ["k", "t"]
 
@@ -333,7 +333,7 @@ def test_only_what_a_tick_waits_on_is_express(monkeypatch: pytest.MonkeyPatch) -
     from services.core import bus
 
     root = "adaptlab/mrac"
-    at_once = ["plant/y", "plant/u", "plant/clock", "precomp/pc/rf", "logger/written"]
+    at_once = ["plant/y", "controller/a/u", "plant/clock", "precomp/pc/rf", "logger/written"]
     batched = ["plant/applied", "plant/truth", "plant/timing", "reference/r", "controller/a/state",
                "precomp/pc/state", "run/status", "rejects/plant"]
     monkeypatch.delenv(bus.EXPRESS_ALL_ENV, raising=False)

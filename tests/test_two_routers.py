@@ -18,6 +18,7 @@ from conftest import adaptlab, client_session, pids_matching, spawn, wait_for_me
 
 from services.core import bus
 from services.logger.mcap_io import read_mcap
+from services.offline.runs import u_by_controller
 from services.secure import tls_of
 
 pytestmark = pytest.mark.bus
@@ -78,7 +79,7 @@ def test_either_of_two_routers_may_die(tmp_path: Path, short_exp, secure: bool) 
     # applied u that is its source's own u of the tick (the owner's, or the standby's if the
     # plant saw the owner's token go first; a late u is held, so not every tick need be one)
     applied = {a["k"]: a for a in log[f"{ROOT}/plant/applied"]}
-    us = {(m["controller"], m["k"]): m["u"] for m in log[f"{ROOT}/plant/u"]}
+    us = {(name, m["k"]): m["u"] for name, msgs in u_by_controller(log, "mrac_swap").items() for m in msgs}
     after = [applied[j] for j in range(k - AFTER, k) if j in applied]
     assert any(us.get((a["source"], a["k"])) == a["u"] for a in after), after[-5:]
     ys = {y["k"] for y in log[f"{ROOT}/plant/y"]}

@@ -51,7 +51,7 @@ class ControllerService:
         self.keys = k = Keys(exp.loop)
         self.ctrl = build_controller(spec.algorithm, exp.ts, spec.params, spec.arith)
         self.rejects = codec.Rejects(self.log)
-        self.pub_u = bus.publisher(s, k.u)
+        self.pub_u = bus.publisher(s, k.u(spec.name))
         self.pub_state = bus.publisher(s, k.state(spec.name))
         self.pub_rejects = bus.publisher(s, k.rejects(f"controller/{spec.name}"))
         limit = run_tick_limit(exp.ticks)

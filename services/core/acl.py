@@ -4,8 +4,9 @@ Default deny; subjects are certificate common names (mTLS, services/core/certs.p
 - everyone may subscribe (samples, liveliness, liveliness queries) under ``adaptlab/<loop>/**``;
 - the plant alone puts the plant's keys (y, applied, truth, clock, timing, params) and run/status; the
   logger alone its receipt ``logger/written``;
-- controller ``<name>`` puts ``plant/u``, its own ``controller/<name>/*``, its token
-  ``alive/controller/<name>``; the others likewise their own keys and token;
+- controller ``<name>`` puts only its own ``controller/<name>/*`` (its u among them: no
+  certificate can put another controller's u) and its token ``alive/controller/<name>``; the
+  others likewise their own keys and token;
 - each service answers queries on its own ``<service>/config`` only, and only the operator may
   query config keys (the exceptions: a precompensator reads the reference's window, a
   controller the r it missed, ``reference/history``);
@@ -40,7 +41,7 @@ def _puts(service: str) -> list[str]:
         return ["plant/y", "plant/applied", "plant/truth", "plant/clock", "plant/timing",
                 "plant/params", "run/status", "rejects/plant"]
     if service.startswith("controller/"):
-        return ["plant/u", f"{service}/*", f"rejects/{service}"]
+        return [f"{service}/*", f"rejects/{service}"]
     if service.startswith("precomp/"):
         return [f"{service}/*", f"rejects/{service}"]
     if service == "reference":

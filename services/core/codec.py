@@ -26,7 +26,7 @@ Fields = dict[str, str]
 # the fields each received topic must have (services/core/topics.py declares them)
 Y_FIELDS: Fields = BY_KEY["plant/y"].kinds()
 Y_OWNER: Fields = BY_KEY["plant/y"].kinds(optional=True)  # who drives the actuator at this tick
-U_FIELDS: Fields = BY_KEY["plant/u"].kinds()
+U_FIELDS: Fields = BY_KEY["controller/*/u"].kinds()
 R_FIELDS: Fields = BY_KEY["reference/r"].kinds()
 CLOCK_FIELDS: Fields = BY_KEY["plant/clock"].kinds()
 RF_FIELDS: Fields = BY_KEY["precomp/*/rf"].kinds()

@@ -46,9 +46,10 @@ class Keys:
     def y(self) -> str:
         return f"{self.root}/plant/y"
 
-    @property
-    def u(self) -> str:
-        return f"{self.root}/plant/u"
+    def u(self, controller: str = "*") -> str:
+        """Controller ``<name>``'s u, on a key of its own: the router's ACL lets only its
+        certificate put there, and the plant takes u only from its owner's key (docs/topics.md)."""
+        return f"{self.root}/controller/{controller}/u"
 
     @property
     def clock(self) -> str:

@@ -193,8 +193,12 @@ def after_deadline(d: Drive, k: int, heard: bool, alive: frozenset[str] | set[st
     return d, [sw]
 
 
-def accept(d: Drive, controller: str, epoch: int) -> str | None:
-    """Why a u is not applied (a reject reason), or None: it is the owner's, of this epoch."""
+def accept(d: Drive, sender: str, controller: str, epoch: int) -> str | None:
+    """Why a u is not applied (a reject reason), or None: it is the owner's, of this epoch.
+    ``sender`` is the name in the key it came on (``controller/<sender>/u``), which the router's
+    ACL vouches for in secure mode; the name in the payload is only what the sender claims."""
+    if sender != controller:
+        return "not_its_key"
     return arbiter.reject_u(controller, epoch, d.owner, d.epoch)
 
 

@@ -46,7 +46,7 @@ TOPICS: tuple[Topic, ...] = (
           "every tick, first", express=True,
           optional=(Field("owner", "str", "the controller whose u_k will be applied; empty: none"),
                     Field("epoch", "int", "incremented at every handover"))),
-    Topic("plant/u", "the controller that owns the actuator",
+    Topic("controller/*/u", "controller <name>, while it owns the actuator",
           (K, T, Field("u", "num", "V"), Field("controller", "str", "its name"),
            Field("epoch", "int", "the epoch of the y_k it answers")), "once per y_k", express=True),
     Topic("plant/applied", "plant",

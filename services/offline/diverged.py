@@ -54,7 +54,7 @@ def divergence(log: Mapping[str, list[dict[str, Any]]], loop: str, ts: float | N
         hit = _first(log.get(root + rest, []), fields, b, rest)
         if hit is not None:
             found.append(hit)
-    u_key = f"{root}plant/u:non_finite"
+    u_key = f"{root}controller/*/u:non_finite"  # counted under the pattern (plant/u_inbox.py)
     for m in log.get(f"{root}rejects/plant", []):
         n = m.get(u_key)
         if isinstance(n, int) and n > 0 and isinstance(m.get("k"), int):

@@ -4,7 +4,7 @@ For each ``switch`` on ``run/status`` (services/plant/service.py): the tick, fro
 why, the epoch; ``silent``: the ticks before it during which the previous owner's u was no longer
 applied (how long the plant took to notice a dead or frozen owner); ``held``: the ticks from it
 until the new owner's own u was first applied (the standby's first answer). A u "was applied"
-when ``plant/applied`` of that tick equals that controller's ``plant/u`` of that tick.
+when ``plant/applied`` of that tick equals that controller's u (``controller/<name>/u``) of that tick.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-from services.offline.runs import tick_limit, tick_problem
+from services.offline.runs import tick_limit, tick_problem, u_by_controller
 
 MAX_LISTED = 1000  # forged switches cannot make the summary slow or long
 
@@ -27,9 +27,10 @@ def handovers(log: Mapping[str, list[dict[str, Any]]], loop: str) -> list[dict[s
     applied = {m["k"]: m.get("u") for m in ok}
     times = {m["k"]: m.get("t") for m in ok}
     sent: dict[tuple[str, int], Any] = {}
-    for m in log.get(f"{root}/plant/u", []):
-        if tick_problem(m.get("k")) is None and _ok_str(m.get("controller")):
-            sent[(m["controller"], m["k"])] = m.get("u")
+    for name, msgs in u_by_controller(log, loop).items():
+        for m in msgs:
+            if tick_problem(m.get("k")) is None:
+                sent[(name, m["k"])] = m.get("u")
 
     def used(name: str, k: int) -> bool:
         return k in applied and sent.get((name, k), object()) == applied[k]

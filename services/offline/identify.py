@@ -136,7 +136,7 @@ def _logged(path: str, limit: int | None) -> tuple[np.ndarray, np.ndarray, float
     except Exception as exc:  # a damaged or foreign file: say so, no traceback
         raise _Usage(f"--mcap {path}: cannot read it as an adaptlab log ({exc})") from None
     if "y" not in a or ("u" not in a and "u_applied" not in a):
-        raise _Usage(f"--mcap {path}: the log has no plant/y and plant/u of a loop")
+        raise _Usage(f"--mcap {path}: the log has no plant/y and no u of a loop")
     u = a["u_applied"] if "u_applied" in a else a["u"]
     if "u" in a:  # the applied u where logged, else the owner's
         u = np.where(np.isfinite(u), u, a["u"])

@@ -50,7 +50,7 @@ def split_key(key: str) -> tuple[str, str] | None:
 # segment (the name). What an algorithm adds comes from its registry declaration (``_declared``).
 _LOOP_SOURCES: dict[str, tuple[str, str]] = {
     "y": ("plant/y", "y"),
-    "u": ("plant/u", "u"),
+    "u": ("controller/*/u", "u"),  # every controller's key, merged (``commanded_u``)
     "u_applied": ("plant/applied", "u"),
     "r": ("reference/r", "r"),
     "rf": ("precomp/*/state", "rf"),
@@ -149,7 +149,7 @@ def loop_arrays(
     whatever exists, ``y u u_applied r ym e theta1 theta2 bhat rf static_gain`` (float64, ``nan``
     where that topic has no message at a tick). Duplicate ticks: the first message wins (a
     plant's resend repeats it; a later forgery does not replace it). ``loop`` defaults to the
-    first loop in the file; ``controller``/``precomp`` to the controller named in plant/u, else
+    first loop in the file; ``controller``/``precomp`` to the controller whose u is the last, else
     the first one found.
     """
     log = read_mcap(path) if not isinstance(path, dict) else path
@@ -161,9 +161,11 @@ def loop_arrays(
     if controller is None:
         controller = _last_driver(log, loop)
     chosen: dict[str, tuple[str, str]] = {}
+    log = {**log, _U_MERGED.format(loop=loop): commanded_u(log, loop)}
     for out, (pattern, field) in _LOOP_SOURCES.items():
         name = precomp if pattern.startswith("precomp") else controller
-        key = _pick_topic(log, loop, pattern, name)
+        key = (_U_MERGED.format(loop=loop) if out == "u"
+               else _pick_topic(log, loop, pattern, name))
         if key and any(field in m for m in log[key]):
             chosen[out] = (key, field)
     chosen.update({n: src for n, src in _declared(log, loop, controller, precomp).items()
@@ -204,13 +206,42 @@ def _times(log: dict[str, list[dict[str, Any]]], loop: str, used: set[str],
     return t
 
 
+_U_MERGED = "adaptlab/{loop}/controller/*/u"  # not a key anyone puts on: every u key merged
+
+
+def u_by_controller(log: Mapping[str, list[dict[str, Any]]], loop: str) -> dict[str, list[dict[str, Any]]]:
+    """Each controller's u, from its own key ``controller/<name>/u``. A payload naming another
+    controller than its key is a forgery the plant refused (services/core/loop.accept): left out."""
+    head = f"adaptlab/{loop}/controller/"
+    out: dict[str, list[dict[str, Any]]] = {}
+    for key, msgs in log.items():
+        name = key[len(head):-len("/u")] if key.startswith(head) and key.endswith("/u") else ""
+        if name and "/" not in name and "*" not in name:
+            out[name] = [m for m in msgs if m.get("controller") == name]
+    return out
+
+
+def commanded_u(log: Mapping[str, list[dict[str, Any]]], loop: str) -> list[dict[str, Any]]:
+    """One u message a tick, from whichever controller's key has one: the one the plant applied
+    (``plant/applied``'s source) when two answered the same tick (a resend across a handover);
+    within a key the first of a tick (a resend repeats it, a later forgery does not replace it)."""
+    source = {m["k"]: m.get("source") for m in log.get(f"adaptlab/{loop}/plant/applied", [])
+              if _is_int(m.get("k"))}
+    first: dict[int, dict[str, Any]] = {}
+    for name, msgs in u_by_controller(log, loop).items():
+        for m in msgs:
+            kk = m.get("k")
+            if _is_int(kk) and (kk not in first or (source.get(kk) == name
+                                                     and first[kk].get("controller") != name)):
+                first[kk] = m
+    return [first[kk] for kk in sorted(first)]
+
+
 def _last_driver(log: dict[str, list[dict[str, Any]]], loop: str) -> str | None:
-    """The controller named by the last plant/u, if its state is in the log."""
-    u_msgs = log.get(f"adaptlab/{loop}/plant/u", [])
-    named = [m.get("controller") for m in u_msgs if isinstance(m.get("controller"), str)]
-    if named and log.get(f"adaptlab/{loop}/controller/{named[-1]}/state"):
-        return named[-1]
-    return None
+    """The controller whose u is the run's last, if its state is in the log."""
+    u = commanded_u(log, loop)
+    name = u[-1]["controller"] if u else None
+    return name if name and log.get(f"adaptlab/{loop}/controller/{name}/state") else None
 
 
 def _is_int(v: Any) -> bool:

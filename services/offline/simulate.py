@@ -181,7 +181,7 @@ class _Run:
             log(keys.truth, messages.truth_msg(k, t, truth))
             self.last_truth = truth
         log(keys.r, messages.r_msg(k, t, r))
-        log(keys.u, messages.u_msg(k, t, u_cmd, owner, epoch))
+        log(keys.u(owner), messages.u_msg(k, t, u_cmd, owner, epoch))
         for name, o in step_outs.items():
             log(keys.state(name), messages.state_msg(k, t, loop.state_fields(o, name == owner, rf_used)))
         log(keys.applied, messages.applied_msg(k, t, u, owner))

@@ -56,7 +56,7 @@ class PlantService:
         self.pub_y, self.pub_applied, self.pub_truth, self.pub_clock, self.pub_timing = (
             bus.publisher(s, key) for key in (k.y, k.applied, k.truth, k.clock, k.timing))
         self.pub_rejects = bus.publisher(s, k.rejects("plant"))
-        self.inbox = UInbox(s, k.u, self.rejects)
+        self.inbox = UInbox(s, k, self.rejects)
         self.config = ConfigEndpoint(s, k.config("plant"), self._params, self._validate, self.log,
                                      fixed=FIXED)
         self.status = StatusOut(s, bus.publisher(s, k.status), lambda: bool(self.roster.loggers),

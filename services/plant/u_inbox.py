@@ -1,5 +1,10 @@
-"""The plant's one way of receiving u: decoded, judged by the loop kernel (owner and epoch),
-and counted when refused or of another tick.
+"""The plant's one way of receiving u: decoded, judged by the loop kernel (the key it came on,
+owner and epoch), and counted when refused or of another tick.
+
+Every controller puts u on its own key, ``controller/<name>/u``; the inbox listens on
+``controller/*/u`` and the kernel (``loop.accept``) takes a u only when the key's name is the
+payload's and the owner's. Rejects are counted under the pattern, not the key: a forger cannot
+grow the counters by inventing names.
 
 A liveliness callback (Zenoh's thread) must be able to wake the main thread blocked in
 ``recv``: it puts a local sample on the u key (``wake``), which never leaves this process. A
@@ -15,6 +20,7 @@ from typing import Any, Final
 import zenoh
 
 from services.core import codec, loop
+from services.core.keys import Keys
 
 _NOT_U = {k: v for k, v in codec.U_FIELDS.items() if k != "u"}
 _WAKE = b"adaptlab-wake"  # attachment of the local sample that wakes a plant waiting for u
@@ -28,15 +34,18 @@ WOKEN: Final = Woken()
 
 
 class UInbox:
-    def __init__(self, s: zenoh.Session, key: str, rejects: codec.Rejects) -> None:
+    def __init__(self, s: zenoh.Session, keys: Keys, rejects: codec.Rejects) -> None:
         self.s = s
-        self.key = key
+        self.key = keys.u()  # the pattern: counted under it
+        self._head = keys.u("")[: -len("/u")]  # ``adaptlab/<loop>/controller/``
+        self._wake_key = keys.u("_wake")
         self.rejects = rejects
-        self.sub = s.declare_subscriber(key)
+        self.sub = s.declare_subscriber(self.key)
         self.heard = False  # realtime: a u of the owner's epoch came (cleared at each deadline)
 
     def wake(self) -> None:
-        self.s.put(self.key, b"", attachment=_WAKE, allowed_destination=zenoh.Locality.SESSION_LOCAL)
+        self.s.put(self._wake_key, b"", attachment=_WAKE,
+                   allowed_destination=zenoh.Locality.SESSION_LOCAL)
 
     def take(self, want: int | None, now: int, drive: loop.Drive,
              block: bool) -> float | Woken | None:
@@ -74,8 +83,14 @@ class UInbox:
         while self.take(None, k, drive, block=False) is not None:
             pass
 
+    def _sender(self, sample: zenoh.Sample) -> str:
+        """The controller name in the key a u came on (``controller/<name>/u``)."""
+        key = str(sample.key_expr)
+        return key[len(self._head):-len("/u")] if key.startswith(self._head) else ""
+
     def _owners(self, sample: zenoh.Sample, drive: loop.Drive) -> dict[str, Any] | None:
         raw = sample.payload.to_bytes()
+        sender = self._sender(sample)
         try:
             msg = codec.decode(raw, codec.U_FIELDS)
         except codec.Reject as r:
@@ -86,11 +101,12 @@ class UInbox:
                 msg = {**codec.validate(codec.decode_any(raw), _NOT_U), "u": math.nan}
             except codec.Reject:
                 return None
-            ok = loop.accept(drive, msg["controller"], msg["epoch"]) is None
+            ok = loop.accept(drive, sender, msg["controller"], msg["epoch"]) is None
             return msg if ok else None  # counted once, as non_finite
-        why = loop.accept(drive, msg["controller"], msg["epoch"])
+        why = loop.accept(drive, sender, msg["controller"], msg["epoch"])
         if why is not None:
-            detail = msg["controller"] if why == "not_owner" else f"got {msg['epoch']}, at {drive.epoch}"
+            detail = {"not_owner": msg["controller"], "not_its_key": f"{msg['controller']!r} on "
+                      f"{sender!r}'s key"}.get(why, f"got {msg['epoch']}, at {drive.epoch}")
             self.rejects.add(self.key, why, detail)
             return None
         return msg
