@@ -8,7 +8,8 @@ import numpy as np
 
 from services.algorithms.registry import CONTROLLERS, PLANTS, PRECOMPS
 from services.core.experiment import load
-from services.offline.runs import loop_arrays
+from services.logger.mcap_io import read_mcap
+from services.offline.runs import commanded_u, loop_arrays, u_by_controller
 from services.offline.simulate import simulate, simulate_to_mcap
 
 EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
@@ -43,3 +44,34 @@ def test_band_templates_are_written_out_for_the_bands_logged(tmp_path: Path) -> 
     want = entry.fields_for(bands)
     assert want <= set(a) and f"A{bands}" not in a
     assert {"A0", f"d{bands - 1}"} <= want
+
+
+def test_u_is_merged_from_every_controllers_key_across_a_handover(tmp_path: Path) -> None:
+    """u is on ``controller/<name>/u`` (issue 23): the aligned u spans both owners of a swap,
+    and equals what simulate commanded at every tick."""
+    exp = load(EXPERIMENTS / "mrac_swap.toml", {"loop.duration": 40.0})  # the handover at 35 s
+    out = tmp_path / "run.mcap"
+    simulate_to_mcap(exp, out)
+    a = loop_arrays(out)
+    sim = simulate(exp)
+    assert len(a["u"]) == exp.ticks and np.isfinite(a["u"]).all()
+    assert np.array_equal(a["u"], sim.outputs["u"])  # the owner's commanded u, tick by tick
+    by = u_by_controller(read_mcap(out), exp.loop)
+    assert set(by) == {"slow", "fast"} and min(m["k"] for m in by["fast"]) == 3500
+
+
+def test_a_u_on_another_controllers_key_is_not_that_controllers() -> None:
+    """What the plant refuses as ``not_its_key`` is not read back as anyone's u; of two u of
+    one tick (a resend across a handover) the one the plant applied wins."""
+    root = "adaptlab/l"
+    log = {f"{root}/plant/y": [{"k": k, "t": k * 0.1, "y": 0.0} for k in range(3)],
+           f"{root}/plant/applied": [{"k": 0, "u": 1.0, "source": "a"}, {"k": 1, "u": 2.0, "source": "b"},
+                                     {"k": 2, "u": 3.0, "source": "b"}],
+           f"{root}/controller/a/u": [{"k": 0, "u": 1.0, "controller": "a"},
+                                      {"k": 1, "u": 9.0, "controller": "a"}],
+           f"{root}/controller/b/u": [{"k": 1, "u": 2.0, "controller": "b"},
+                                      {"k": 2, "u": 7.0, "controller": "a"},  # forged: b's key
+                                      {"k": 2, "u": 3.0, "controller": "b"}]}
+    assert [m["u"] for m in commanded_u(log, "l")] == [1.0, 2.0, 3.0]
+    assert np.array_equal(loop_arrays(log)["u"], [1.0, 2.0, 3.0])
+    assert [m["u"] for m in u_by_controller(log, "l")["b"]] == [2.0, 3.0]
