@@ -43,9 +43,12 @@ def _deep(n: int) -> bytes:
     return b"\x81\xa1a" * n + b"\xc0"
 
 
+BLOB, DEEP = b"\x00" * (1 << 20), _deep(500)  # made once: the flooder's own CPU is not the figure
+STALE = msgpack.packb({"k": 1, "t": 0.01, "u": 9.0, "controller": "mrac", "epoch": 0})
+
+
 def _payloads(rng: random.Random, k: int) -> list[bytes]:
-    return [rng.randbytes(rng.randint(1, 64)), b"\x00" * (1 << 20), _deep(500),
-            msgpack.packb({"k": 1, "t": 0.01, "u": 9.0, "controller": "mrac", "epoch": 0}),
+    return [rng.randbytes(rng.randint(1, 64)), BLOB, DEEP, STALE,
             msgpack.packb({"k": k + 1, "t": 0.0, "u": 9.0, "controller": "mrac", "epoch": 7})]
 
 

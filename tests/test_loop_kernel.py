@@ -160,3 +160,16 @@ def test_the_precompensator_schedule() -> None:
         ramp, sp, used = loop.setpoint(ramp, 1.0, None, 4)
         sps.append(sp)
     assert sps == [1.375, 1.25, 1.125, 1.0, 1.0] and used == 0
+
+
+def test_a_far_ahead_y_is_the_plants_only_after_a_silence() -> None:
+    """A router restart at 1 kHz cuts a controller off for ~1500 ticks: its next y is far ahead
+    and must be taken (else the loop never closes again); while y's keep coming, one that far
+    ahead is forged, and beyond the run's ticks it is forged whatever the silence."""
+    limit = 10_000
+    assert loop.y_follows(5, -1, 0.0, limit)  # the first y heard: anything
+    assert loop.y_follows(300 + loop.Y_AHEAD, 300, 0.001, limit)
+    assert not loop.y_follows(301 + loop.Y_AHEAD, 300, 0.001, limit)  # y's coming: forged
+    assert not loop.y_follows(1859, 305, loop.Y_SILENCE_S / 2, limit)
+    assert loop.y_follows(1859, 305, loop.Y_SILENCE_S, limit)  # after the router's return
+    assert not loop.y_follows(limit + 1, 305, 60.0, limit)  # no tick of the run

@@ -15,6 +15,7 @@ running loop holds b̂ until it sees one.
 from __future__ import annotations
 
 import argparse
+import time
 from typing import Any
 
 import zenoh
@@ -28,7 +29,6 @@ from services.core.keys import Keys, run_tick_limit
 from services.core.runtime import ConfigEndpoint, Stop, declare_alive, setup_logging
 
 R_WAIT_S = 5.0  # how long a y_k waits for its r_k before the tick is reported stuck
-MAX_AHEAD = 1000  # a y this many ticks past the last one is not the plant's next
 # A new owner adopts its predecessor's state of tick k-1. Lockstep waits for exactly that one
 # (it keeps the run = simulate); realtime takes the newest it has: the predecessor published
 # k-1 a period ago if it lived, and waiting for a dead one's would miss deadlines (issue 10).
@@ -54,7 +54,8 @@ class ControllerService:
         self.pub_u = bus.publisher(s, k.u(spec.name))
         self.pub_state = bus.publisher(s, k.state(spec.name))
         self.pub_rejects = bus.publisher(s, k.rejects(f"controller/{spec.name}"))
-        limit = run_tick_limit(exp.ticks)
+        self.tick_limit = limit = run_tick_limit(exp.ticks)
+        self.y_at = time.monotonic()  # when the last y taken came (loop.y_follows)
         self.refs = ReferenceBuffer(k, self.rejects, limit)
         self.sub_r = s.declare_subscriber(k.r, self.refs.on_sample)
         self.sub_y = s.declare_subscriber(k.y)
@@ -104,9 +105,11 @@ class ControllerService:
         except codec.Reject as r:
             self.rejects.add(self.keys.y, r.reason, str(r))
             return None
-        if last_k >= 0 and msg["k"] > last_k + MAX_AHEAD:  # forged: it would stall the loop
+        now = time.monotonic()
+        if not loop.y_follows(msg["k"], last_k, now - self.y_at, self.tick_limit):
             self.rejects.add(self.keys.y, "future_tick", f"got {msg['k']} after {last_k}")
             return None
+        self.y_at = now
         return msg
 
     def _take_over(self, seat: loop.Seat, previous: str, k: int) -> loop.Seat:

@@ -249,6 +249,21 @@ def drives(s: Seat, owner: str | None) -> bool:
     return owner is None or owner == s.name
 
 
+Y_AHEAD = 1000  # ticks: a y further past the last one than this, while y's keep coming, is forged
+Y_SILENCE_S = 0.25  # s without a y after which the plant's clock may have run on without us
+
+
+def y_follows(k: int, last_k: int, quiet_s: float, limit: int) -> bool:
+    """Whether ``y_k`` can be the plant's next after ``y_{last_k}``, the last one heard
+    ``quiet_s`` s ago: within ``Y_AHEAD`` ticks of it; or, after a silence (a router restart cut
+    us off while the plant's clock ran on: 1.5 s is 1500 ticks at 1 kHz), any tick of the run up
+    to ``limit``. A forged far-ahead y taken while the plant's y keep coming would make every real
+    one after it stale and stall the loop; a forger cannot make the plant fall silent."""
+    if last_k < 0 or k <= last_k + Y_AHEAD:
+        return True
+    return quiet_s >= Y_SILENCE_S and k <= limit
+
+
 def on_y(s: Seat, k: int, owner: str | None) -> tuple[Seat, Action]:
     """What ``y_k`` naming ``owner`` asks of this seat.
 
