@@ -130,7 +130,7 @@ def one(tmp: Path, timing: str, ts: float, kind: str, max_missed: int) -> dict[s
                        if m.get("state") == "switch" and str(m.get("why")).endswith("is back")),
                       k_sig)  # (or it never took it away: the owner's token outlived the outage)
         k_first = next((k for k in range(k_back, max(applied) + 1) if fresh(k)), None)
-        if k_first is None:  # its u never came in time again (1 kHz: see docs/benchmarks.md)
+        if k_first is None:  # its u never came in time again
             return {"timing": timing, "rate": round(1 / ts), "kind": kind, "ticks": math.nan,
                     "ms": math.nan, "jump": math.nan, "calm": math.nan, "own_gap": math.nan,
                     "down_s": down_s, "missing": sum(1 for k in range(k_sig, max(applied))
@@ -143,9 +143,10 @@ def one(tmp: Path, timing: str, ts: float, kind: str, max_missed: int) -> dict[s
     calm = np.abs(np.diff(u[k_sig - 200:k_sig]))
     own = {m["k"]: m["u"] for m in log[f"{ROOT}/controller/fast/state"]}
     why = [m.get("why") for m in log[f"{ROOT}/run/status"] if m.get("state") == "switch"]
+    ms = (k_first - k_sig) * ts * 1e3 - down_s * 1e3 if timing == "realtime" else math.nan
     return {"timing": timing, "rate": round(1 / ts), "kind": kind, "max_missed": max_missed,
             "ticks": k_first - k_sig,
-            "ms": (k_first - k_sig) * ts * 1e3 - down_s * 1e3 if timing == "realtime" else math.nan,
+            "ms": ms if not ms < 0 else math.nan,  # < 0: the plant skipped periods (loop time lags)
             "jump": abs(applied[k_first] - applied[k_first - 1]) if k_first - 1 in applied else math.nan,
             "calm": float(calm.max()),
             "own_gap": abs(own[k_first - 1] - u[k_first - 1]) if kind != "router" else math.nan,
@@ -194,8 +195,11 @@ def main() -> int:
               "lockstep pauses without a logger); *ticks*: from the kill to that tick; *not "
               "logged*: ticks of that stretch missing from the log (counted by `summary` as gaps). "
               "Lockstep pauses while no logger is on the bus, so it loses nothing and holds no tick; "
-              "at 1 kHz the owner's u did not come in time again after the outage (\"-\": the 1 kHz "
-              "loop misses its deadlines already, docs/benchmarks.md, issue 12).",
+              "at 1 kHz the plant skips the periods it cannot keep (docs/benchmarks.md, issue 12), "
+              "so loop time lags wall time and recovery ms is left out (\"-\"). The owner's u comes "
+              "again at 1 kHz too: it used to never, as each controller refused the plant's y, 1500 "
+              "ticks past its last, as forged (now taken after a silence: "
+              "`services/core/loop.y_follows`).",
               "", "| timing | rate | down s | ticks | recovery ms | not logged | jump V | switches |",
               "|---|---:|---:|---:|---:|---:|---:|---|"]
     for r in (r for r in rows if r["kind"] == "router"):
