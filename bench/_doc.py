@@ -7,6 +7,8 @@ import os
 import platform
 import re
 import subprocess
+import sys
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -32,3 +34,21 @@ def write_section(heading: str, text: str, path: Path = DOC) -> None:
     else:
         doc = doc.rstrip("\n") + "\n\n" + text
     path.write_text(doc.rstrip("\n") + "\n")
+
+
+def start_up(args: list[str]) -> tuple[subprocess.Popen, list[str], list[str]]:
+    """``adaptlab up ARGS`` as a user runs it: the process, the routers' endpoints it printed,
+    and its stderr lines (read on by a thread, for a failure's message)."""
+    up = subprocess.Popen([sys.executable, "-m", "services", "up", *args], cwd=REPO,
+                          stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                          stderr=subprocess.PIPE, text=True)
+    endpoints: list[str] = []
+    lines: list[str] = []
+    for line in up.stderr:  # type: ignore[union-attr]
+        lines.append(line)
+        if m := re.search(r"routers? (.*), logs in", line):
+            endpoints = m.group(1).split()
+            break
+    threading.Thread(target=lambda: lines.extend(up.stderr), daemon=True).start()  # type: ignore[arg-type]
+    assert endpoints, "".join(lines)
+    return up, endpoints, lines

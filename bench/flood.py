@@ -17,10 +17,7 @@ from __future__ import annotations
 
 import argparse
 import random
-import re
 import signal
-import subprocess
-import sys
 import tempfile
 import threading
 import time
@@ -29,7 +26,7 @@ from typing import Any
 
 import msgpack
 import zenoh
-from _doc import REPO
+from _doc import start_up
 
 from services.core import bus
 from services.logger.mcap_io import read_mcap
@@ -71,19 +68,8 @@ def _flood(s: zenoh.Session, rate: float, stop: threading.Event, seen: list[int]
 
 def one(tmp: Path, ticks: int, rate: float | None) -> dict[str, Any]:
     out = tmp / "run.mcap"
-    cmd = [sys.executable, "-m", "services", "up", "experiments/mrac_demo.toml", "--timing",
-           "realtime", "--set", f"loop.duration={ticks * 0.01}", "--port", "0", "--out", str(out)]
-    up = subprocess.Popen(cmd, cwd=REPO, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                          stderr=subprocess.PIPE, text=True)
-    endpoints: list[str] = []
-    lines: list[str] = []
-    for line in up.stderr:  # type: ignore[union-attr]
-        lines.append(line)
-        if m := re.search(r"routers? (.*), logs in", line):
-            endpoints = m.group(1).split()
-            break
-    threading.Thread(target=lambda: lines.extend(up.stderr), daemon=True).start()  # type: ignore[arg-type]
-    assert endpoints, "".join(lines)
+    up, endpoints, lines = start_up(["experiments/mrac_demo.toml", "--timing", "realtime", "--set",
+                                     f"loop.duration={ticks * 0.01}", "--port", "0", "--out", str(out)])
     seen, sent, stop, past = [-1], [0], threading.Event(), threading.Event()
     with zenoh.open(bus.make_config(connect=endpoints)) as s:
         def on_y(smp: zenoh.Sample) -> None:

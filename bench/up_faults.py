@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import re
 import signal
 import subprocess
 import sys
@@ -32,7 +31,7 @@ from typing import Any
 import msgpack
 import numpy as np
 import zenoh
-from _doc import REPO
+from _doc import REPO, start_up
 
 from services.core import bus
 from services.logger.mcap_io import read_mcap
@@ -69,21 +68,11 @@ def one(tmp: Path, kind: str, secure: bool) -> list[dict[str, Any]]:
     if certs is not None:
         subprocess.run([sys.executable, "-m", "services", "certs", str(certs), "--experiment",
                         "experiments/mrac_swap.toml"], cwd=REPO, check=True, capture_output=True)
-    cmd = [sys.executable, "-m", "services", "up", "experiments/mrac_swap.toml", "--timing",
-           "realtime", "--set", "loop.duration=600", "--set", "plant.events=[]", "--port", "0",
-           "--out", str(out)] + (["--routers", "2"] if "router" in kind else []) + (
-           ["--secure", "--certs", str(certs)] if certs else [])
-    up = subprocess.Popen(cmd, cwd=REPO, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                          stderr=subprocess.PIPE, text=True)
-    endpoints: list[str] = []
-    lines: list[str] = []
-    for line in up.stderr:  # type: ignore[union-attr]
-        lines.append(line)
-        if m := re.search(r"routers? (.*), logs in", line):
-            endpoints = m.group(1).split()
-            break
-    threading.Thread(target=lambda: lines.extend(up.stderr), daemon=True).start()  # type: ignore[arg-type]
-    assert endpoints, "".join(lines)
+    up, endpoints, _ = start_up(
+        ["experiments/mrac_swap.toml", "--timing", "realtime", "--set", "loop.duration=600", "--set",
+         "plant.events=[]", "--port", "0", "--out", str(out)]
+        + (["--routers", "2"] if "router" in kind else [])
+        + (["--secure", "--certs", str(certs)] if certs else []))
     seen = [-1]
     past = threading.Event()
     events: list[dict[str, Any]] = []
