@@ -71,11 +71,13 @@ def test_garbage_on_every_key_changes_no_number(tmp_path: Path, short_exp, route
                 for raw in GARBAGE + [msgpack.packb(m) for m in bad_maps(field, extra)]:
                     s.put(key, raw, congestion_control=BLOCK)  # a put's default may drop it
                     sent[key] += 1
-            # a u from somebody who does not own the actuator, and one on its own key claiming
-            # to be the owner's (the plant believes the key, not the payload: loop.accept)
-            for claims in ("intruder", "mrac"):
+            # a u from somebody who does not own the actuator, one on its own key claiming to
+            # be the owner's (the plant believes the key, not the payload: loop.accept), and one
+            # over u_inbox.MAX_U_BYTES (refused unread, a flood of big blobs costs the plant no
+            # to_bytes copy and no decode)
+            for claims, pad in (("intruder", {}), ("mrac", {}), ("intruder", {"pad": "x" * 5000})):
                 s.put(f"{root}/controller/intruder/u", msgpack.packb(
-                    {"k": 5, "t": 0.05, "u": 99.0, "controller": claims, "epoch": 0}),
+                    {"k": 5, "t": 0.05, "u": 99.0, "controller": claims, "epoch": 0, **pad}),
                     congestion_control=BLOCK)
                 sent[f"{root}/controller/intruder/u"] += 1
             for svc in ("plant", "reference", "controller/mrac"):
@@ -114,7 +116,7 @@ def test_garbage_on_every_key_changes_no_number(tmp_path: Path, short_exp, route
     r, rf, intruder = f"{root}/reference/r", f"{root}/precomp/p/rf", f"{root}/controller/intruder/state"
     forged, u_any = f"{root}/controller/intruder/u", f"{root}/controller/*/u"  # counted under the pattern
     per_round = len(GARBAGE) + len(bad_maps("x", {}))
-    assert sent == {u: 3 * per_round, forged: 3 * 2, y: 3 * per_round, clock: 3 * per_round,
+    assert sent == {u: 3 * per_round, forged: 3 * 3, y: 3 * per_round, clock: 3 * per_round,
                     r: 3 * per_round, rf: 3 * per_round, intruder: 3 * per_round}
     # A y_k the plant re-published (its --resend, when u_k was slow) is answered with u_k again:
     # the extra u_k reaches the plant after it moved on, a stale tick (none for the last tick:
@@ -133,6 +135,7 @@ def test_garbage_on_every_key_changes_no_number(tmp_path: Path, short_exp, route
                                          intruder: sent[intruder]}, rejects["controller/mrac"]
     assert rejects["plant"][(u_any, "not_owner")] == 3
     assert rejects["plant"][(u_any, "not_its_key")] == 3
+    assert rejects["plant"][(u_any, "too_large")] == 3
     assert rejects["plant"][(u_any, "stale_tick")] == 3 + resent
     assert rejects["plant"][(u_any, "non_finite")] == 3 * 2  # u = nan, u = inf
     assert rejects["controller/mrac"][(f"{root}/precomp/*/rf", "duplicate_tick")] == 2

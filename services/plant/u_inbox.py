@@ -24,6 +24,9 @@ from services.core.keys import Keys
 
 _NOT_U = {k: v for k, v in codec.U_FIELDS.items() if k != "u"}
 _WAKE = b"adaptlab-wake"  # attachment of the local sample that wakes a plant waiting for u
+# a u is five fields (~50 bytes and the controller's name): anything much larger is refused
+# unread, so a flood of big blobs on a u key costs the plant no copy and no decode
+MAX_U_BYTES = 4096
 
 
 class Woken:
@@ -89,6 +92,9 @@ class UInbox:
         return key[len(self._head):-len("/u")] if key.startswith(self._head) else ""
 
     def _owners(self, sample: zenoh.Sample, drive: loop.Drive) -> dict[str, Any] | None:
+        if len(sample.payload) > MAX_U_BYTES:
+            self.rejects.add(self.key, "too_large", f"{len(sample.payload)} bytes")
+            return None
         raw = sample.payload.to_bytes()
         sender = self._sender(sample)
         try:
