@@ -255,3 +255,39 @@ def test_every_robust_option_reaches_the_identifier_from_the_afrc_controller() -
     own = {f.name for f in dataclasses.fields(FrequencyIdentifier) if f.init}
     assert own - {"ts", "omega", "gamma", "mu"} == set(ROBUST_OPTIONS)
     assert set(ROBUST_OPTIONS) <= {f.name for f in dataclasses.fields(AfrcController)}
+
+
+def test_highpass_keeps_the_identity_and_cuts_a_slow_swing_out_of_band_1() -> None:
+    # (1 - q^-1)/|1 - z_k^-1| on both sides of band k's regression multiplies both by the same
+    # unit-modulus F_k(z_k) at ω_k: on sines at Ω the limit is still the plant's response. A slow
+    # sine (0.0628 rad/s, the section 3.4 reference), which H_1 passes (|H_1| = 1.7 there), enters
+    # band 1's regression through F_1 at |F_1| = 0.0157/0.247 = 0.064 only, so its bias shrinks.
+    ident = FrequencyIdentifier(TS, OMEGA, highpass=1)
+    assert ident.robust and ident.window == ident.filters.N + 2
+    n = 8000
+    u = sines(n, dc=1.0)
+    y = plant_out(u)
+    s = ident.initial_state()
+    for i in range(n):
+        s = ident.advance(s, u[i], y[i])
+    a, b = ident.response(s)
+    np.testing.assert_allclose(a + 1j * b, true_response(ident.filters.theta), atol=2e-3)
+    t = np.arange(n)
+    u_slow = 1.0 + 0.2 * np.sin(1.0 * TS * t) + 1.0 * np.sin(0.0628 * TS * t)  # band 1 + slow swing
+    y_slow = plant_out(u_slow)
+    g1 = true_response(ident.filters.theta)[1]
+    err = {}
+    for hp in (0, 1):
+        idn = FrequencyIdentifier(TS, OMEGA, highpass=hp)
+        s = idn.initial_state()
+        for i in range(n):
+            s = idn.advance(s, u_slow[i], y_slow[i])
+        a, b = idn.response(s)
+        err[hp] = abs(a[1] + 1j * b[1] - g1) / abs(g1)
+    assert err[1] < err[0] / 3, err
+
+
+@pytest.mark.parametrize("value", [[1, 1, 1, 1], [0, 0.5, 0, 0], -1, [0, 1, 1]])
+def test_bad_highpass_names_its_field(value: object) -> None:
+    with pytest.raises(ValueError, match="highpass"):
+        FrequencyIdentifier(TS, OMEGA, highpass=value)

@@ -72,6 +72,15 @@ design frequency, so the identity (and the limit on sines at Ω) is unchanged, w
 which the loop's controller puts on u as well, is cut on both sides; that noise, correlated
 between ``H_0 u`` and ``H'_0 y`` through the feedback, is what biases A(0) in closed loop.
 
+``highpass = 1`` (per band, k >= 1) multiplies band k's filters, ``H_k`` on u and ``H'_k`` on y
+alike, by ``F_k = (1 - q^-1)/|1 - e^{-jθ_k}|``: the same real filter on both sides, of modulus 1
+at ω_k, so the identity and the limit on sines at Ω are unchanged (tested), while what the band
+filter passes near DC is cut by ``|F_k(e^{jω})| ≈ ω Ts/|1 - e^{-jθ_k}|``: for band 1 (θ = 0.25)
+the section 3.4 reference at 0.0628 rad/s by 0.064 (``|H_1|`` is 1.7 there). It is the
+instrument-free way of removing a disturbance the regressor and the target share (Ioannou and
+Sun's "filtered" parametric model, ch. 4: any stable filter applied to both sides of a linear
+parametric model leaves the parameters unchanged). The windows grow by one sample.
+
 The monitor measures the input's amplitude at ω_k (a demodulation over two first-order windows in
 cascade, so that the input's mean and the slow reference leak into the bands at -40 dB/decade,
 not -20), in volts. A regressor power would not do: the band filters pass other frequencies
@@ -228,7 +237,8 @@ class IdentifierState:
 
 # the robust identifier's options, off at their defaults (a controller passes them on by name)
 ROBUST_OPTIONS = ("dead_zone", "noise_std", "leakage", "leak_to", "excitation_window",
-                  "excitation_min", "excitation_share", "normalization", "m0", "prefilter")
+                  "excitation_min", "excitation_share", "normalization", "m0", "prefilter",
+                  "highpass")
 
 
 @dataclass(frozen=True, slots=True)
@@ -242,7 +252,9 @@ class FrequencyIdentifier:
     ``normalization`` (κ >= 0, one or per band: ``m² = 1 + φᵀφ + κ P_off(k)``, P_off the power of u
     away from ω_k over the monitor's window; needs the monitor), ``m0`` (> 0, one or per band,
     the constant of ``m²``; eq. 3.21 has 1), ``prefilter`` (p in [0, 1): u and y both through
-    ``(1 - p)/(1 - p q^-1)`` before the band filters),
+    ``(1 - p)/(1 - p q^-1)`` before the band filters), ``highpass`` (0 or 1, one or per band, 0
+    for band 0: band k's filters times ``(1 - q^-1)/|1 - e^{-jθ_k}|``, unit gain at ω_k, on both
+    sides of its regression),
     ``excitation_window`` (samples, 0: no monitor), ``excitation_min`` (V, one or per band: the
     least amplitude of u at ω_k) and ``excitation_share`` (0..1, one or per band: the least share
     of u's power at ω_k).
@@ -263,6 +275,7 @@ class FrequencyIdentifier:
     normalization: float | Sequence[float] = 0.0
     m0: float | Sequence[float] = 1.0
     prefilter: float = 0.0
+    highpass: float | Sequence[float] = 0.0
     thresholds: np.ndarray = field(init=False, repr=False, compare=False)  # g(k), on |ε|/m
     noise_thresholds: np.ndarray = field(init=False, repr=False, compare=False)  # 3σ||H'_k||₂, on |ε|
     _amin: np.ndarray = field(init=False, repr=False, compare=False)
@@ -287,18 +300,34 @@ class FrequencyIdentifier:
         w = check_omega(self.omega, float(ts))
         gam = np.array(_gammas(self.gamma, len(w)))
         fl = band_filters(self.ts, w, self.mu)
-        n_b, W = fl.L + 1, fl.N + 1
-        f0, f1, g = np.zeros((n_b, W)), np.zeros((n_b, W)), np.zeros((n_b, fl.N))
+        n_b = fl.L + 1
+        hp = self._highpass(n_b)
+        W = fl.N + 1 + int(hp.any())  # the differencer is one tap more on each side
+        f0, f1, g = np.zeros((n_b, W)), np.zeros((n_b, W)), np.zeros((n_b, W - 1))
         for k in range(n_b):
-            h = fl.band[k]
+            h, hy = fl.band[k], fl.interp[k]
+            if hp[k]:  # the same real filter on u and y: eq. 3.21's identity at ω_k is kept
+                dk = np.array([1.0, -1.0]) / abs(1.0 - np.exp(-1j * fl.theta[k]))
+                h, hy = np.convolve(h, dk), np.convolve(hy, dk)
             f0[k, : h.size] = h
             if k > 0:  # the delayed regressor u_{t-1}(k); band 0 is scalar
                 f1[k, 1: h.size + 1] = h
-            g[k, : fl.interp[k].size] = fl.interp[k]
+            g[k, : hy.size] = hy
         for name, v in (("filters", fl), ("gammas", gam), ("_f0", f0), ("_f1", f1), ("_g", g),
                         ("_m", response_matrix(fl.weights, fl.theta))):
             object.__setattr__(self, name, v)
         self._check_robust(n_b)
+
+    def _highpass(self, n_b: int) -> np.ndarray:
+        if isinstance(self.highpass, (list, np.ndarray)):
+            object.__setattr__(self, "highpass", tuple(self.highpass))
+        hp = np.array(_per_band(self.highpass, "highpass", n_b))
+        if not isinstance(self.highpass, tuple):  # one number: the bands k >= 1
+            hp[0] = 0.0
+        if not np.all((hp == 0.0) | (hp == 1.0)) or hp[0] != 0.0:
+            raise ValueError(f"highpass = {self.highpass!r}: 0 or 1 per band (1: band k's filters "
+                             f"times (1 - q^-1)), and 0 for band 0 (a difference has no DC gain)")
+        return hp > 0.0
 
     def _check_robust(self, n_b: int) -> None:
         for name in ("dead_zone", "excitation_min", "excitation_share"):
@@ -360,7 +389,7 @@ class FrequencyIdentifier:
         return bool(np.any(self.thresholds > 0.0) or self.noise_std > 0.0 or self.leakage > 0.0
                     or self.excitation_window > 0
                     or bool(np.any(self._kappa > 0.0)) or bool(np.any(self._m0 != 1.0))
-                    or self.prefilter > 0.0)
+                    or self.prefilter > 0.0 or self.window != self.filters.N + 1)
 
     @property
     def n_bands(self) -> int:
@@ -368,8 +397,9 @@ class FrequencyIdentifier:
 
     @property
     def window(self) -> int:
-        """Inputs the regressor spans: ``u_t .. u_{t-N}`` (H_k has up to N taps, plus the delay)."""
-        return self.filters.N + 1
+        """Inputs the regressor spans: ``u_t .. u_{t-N}`` (H_k has up to N taps, plus the delay;
+        one more with ``highpass``)."""
+        return int(self._f0.shape[1])
 
     def coefficients(self, response: Sequence[complex] | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``ζ(k)`` that eq. 3.5 maps to ``response`` (eqs. 2.34, 2.37)."""
