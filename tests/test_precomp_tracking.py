@@ -107,3 +107,23 @@ def test_registered_for_the_service_and_the_experiment_loads() -> None:
     assert pre.with_params(gamma=0.3).params()["gamma"] == 0.3
     exp = load(REPO / "experiments" / "tracking_thermal.toml")
     assert exp.precomp_on is not None and exp.precomp_on.arith == "tracking"
+
+
+def test_no_admissible_input_beats_the_start_bound_and_a_null_event_costs_nothing() -> None:
+    # start_bound is the full heater's shortfall from rest: the heater power is monotone in u and
+    # the thermal dynamics positive, so any u in [0, 10] V leaves y below it and r - y larger
+    from services.offline.precomp_loop import replay, start_bound, step_bound
+
+    ts, n, params = 0.25, 120, {"throttle": 60.0}
+    r = 3.0 + 0.75 * np.sin(0.0628 * ts * np.arange(n))
+    bound = start_bound("pt326", ts, params, r, 10.0)
+    assert bound > 1.0  # y = 0 at t = 0 and the dead time: far from r at the start
+    rng = np.random.default_rng(5)
+    for _ in range(8):
+        u = np.clip(10.0 - rng.exponential(2.0, n), 0.0, 10.0)
+        y = replay("pt326", ts, params, u, {})
+        assert np.sum(np.maximum(r - y, 0.0) ** 2) * ts >= bound - 1e-12
+    u = np.full(n, 5.0)
+    (k0, same), = step_bound("pt326", ts, params, u, {60: {"throttle": 60.0}})
+    (_, real), = step_bound("pt326", ts, params, u, {60: {"throttle": 90.0}})
+    assert k0 == 60 and same == 0.0 and real > 0.0

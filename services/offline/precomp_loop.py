@@ -118,3 +118,51 @@ def section_4_4(with_precomp: bool = True, **overrides: Any) -> dict[str, np.nda
     n = round(c["duration"] / ts)
     events = {round(c["t_switch"] / ts): {"K": c["K_after"]}}
     return run_loop(plant, ctl, ref, n, pre, events)
+
+
+# ------------------------------------------------------------------ what no precompensator can do
+
+def replay(model: str, ts: float, params: Mapping[str, Any], u: np.ndarray,
+            events: Mapping[int, Mapping[str, Any]]) -> np.ndarray:
+    """y_k of the plant fed ``u`` (ticks 0..n-1) with ``events`` (tick -> parameter changes)."""
+    from services.algorithms.registry import build_plant
+
+    plant = build_plant(model, ts, dict(params))
+    s, ys = plant.initial_state(), []
+    for k in range(u.size):
+        if k in events:
+            plant = plant.with_params(**events[k])
+        ys.append(plant.output(s, k))
+        s = plant.step(s, float(u[k]), k)
+    return np.asarray(ys)
+
+
+def start_bound(model: str, ts: float, params: Mapping[str, Any], r: np.ndarray, u_max: float) -> float:
+    """``Σ (r - y)² ts`` [V²s] that every loop with ``u <= u_max`` has at least, from the plant's
+    initial state: the heater's power is monotone in u and the thermal dynamics are positive, so
+    no admissible u makes y rise faster than ``u = u_max`` from t = 0 does (while ``y_max < r``)."""
+    y = replay(model, ts, params, np.full(r.size, float(u_max)), {})
+    short = np.maximum(r - y, 0.0)
+    return float(np.sum(short ** 2) * ts)
+
+
+def step_bound(model: str, ts: float, params: Mapping[str, Any], u: np.ndarray,
+               events: Mapping[int, Mapping[str, Any]]) -> list[tuple[int, float]]:
+    """Per plant event at tick k0: ``Σ Δ² ts`` over the ticks k0 .. k0 + d + 1 (d the plant's dead
+    time in samples after the event), Δ the event's own effect on y with the logged ``u`` (the run
+    replayed with and without it). A causal precompensator first sees the event in y_{k0+1}; its
+    answer rf_{k0+1} reaches y at k0 + d + 2 at the earliest, so before that its error is r - y
+    with y shifted by Δ: were it tracking exactly before, Σ Δ² ts is what it must lose."""
+    from services.algorithms.registry import build_plant
+
+    ticks, out = sorted(events), []
+    full = replay(model, ts, params, u, events)
+    for i, k0 in enumerate(ticks):
+        without = replay(model, ts, params, u, {k: events[k] for k in ticks[:i]})
+        after = {**dict(params)}
+        for k in ticks[: i + 1]:
+            after.update(events[k])
+        d = int(build_plant(model, ts, after).delay_samples)
+        delta = (without - full)[k0: k0 + d + 2]
+        out.append((k0, float(np.sum(delta ** 2) * ts)))
+    return out

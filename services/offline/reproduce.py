@@ -1019,26 +1019,53 @@ def _probing(run: Run) -> Callable[[Runs, Reproduction], Outcome]:
 
 
 def _tracking(ctx: Runs, rep: Reproduction) -> Outcome:
-    """RMS of r - y with the tracking precompensator at most a third of the static one's."""
-    tr, st = ctx.sim(TRACKING), ctx.sim(TRACKING_STATIC)
+    """RMS of r - y with the tracking precompensator at most a third of the static one's, beside
+    the least RMS any causal precompensator can reach on this run (precomp_loop.start_bound,
+    step_bound): the start from rest with u <= 10 V and the throttle steps inside the loop's
+    dead time."""
+    from services.offline import precomp_loop as pl
 
-    def rms(res: SimResult, after: float = 0.0) -> float:
-        e = (res.r - res.y)[res.t >= after]
+    tr, st = ctx.sim(TRACKING), ctx.sim(TRACKING_STATIC)
+    exp = ctx.exp(TRACKING)
+
+    def rms(res: SimResult, after: float = 0.0, until: float = math.inf) -> float:
+        e = (res.r - res.y)[(res.t >= after) & (res.t < until)]
         return float(np.sqrt(np.mean(e * e)))
 
+    events = {int(round(ev.t / exp.ts)): ev.set for ev in exp.plant_events}
+    start = pl.start_bound(exp.plant_model, exp.ts, exp.plant_params, st.r, 10.0)
+    steps = pl.step_bound(exp.plant_model, exp.ts, exp.plant_params, st.u, events)
+    n, n20 = st.t.size, int(np.sum(st.t >= 20.0))
+    low = math.sqrt((start + sum(b for _, b in steps)) / (n * exp.ts))
+    low20 = math.sqrt(sum(b for _, b in steps) / (n20 * exp.ts))
     ratio, late = rms(tr) / rms(st), rms(tr, 20.0) / rms(st, 20.0)
+    best, best20 = low / rms(st), low20 / rms(st, 20.0)
+    settled = [(rms(tr, a, a + 15.0), rms(st, a, a + 15.0)) for a in (25.0, 65.0, 105.0)]
     rows = [("RMS of r - y, whole run: tracking / static [V]", f"{rms(tr):.4f} / {rms(st):.4f}",
-             "ratio at most 1/3"), ("ratio, whole run / after 20 s", f"{ratio:.3f} / {late:.3f}", "≤ 0.333"),
+             "ratio at most 1/3"),
+            ("ratio, whole run / after 20 s", f"{ratio:.3f} / {late:.3f}", "≤ 0.333"),
+            ("least RMS any precompensator can reach, whole run / after 20 s [V] (start from rest "
+             "with u <= 10 V; throttle steps within the loop's dead time)", f"{low:.4f} / {low20:.4f}",
+             ""),
+            ("so the least ratio to the static one, whole run / after 20 s", f"{best:.3f} / {best20:.3f}",
+             "above 1/3: the target cannot be met on this run"),
+            ("RMS over 25-40 / 65-80 / 105-120 s (settled), tracking / static [V]", " | ".join(
+                f"{a:.4f} / {b:.4f}" for a, b in settled), ""),
             ("â at the end of each throttle segment", " | ".join(
                 f"{tr.outputs['precomp.ahat'][j]:.3f}" for j in (159, 319, 479)), "")]
     a = ctx.arrays(TRACKING)
-    return Outcome(rows, f"RMS(r - y) tracking / static = {ratio:.3f} (after 20 s {late:.3f})",
-                   REPRODUCED if ratio <= 1 / 3 else PARTLY if ratio < 1.0 else NOT_REPRODUCED,
-                   "the target (at most a third) is " + ("met." if ratio <= 1 / 3 else "not met: the static "
-                   "precompensator already follows this slow reference (its look-ahead m covers the dead "
-                   "time); the error left is b̂'s re-adaptation after each throttle step, which the pole "
-                   "does not shorten (docs/precomp.md)."), plot=_thermal_plot(a, "tracking"),
-                   numbers={"ratio": ratio, "ratio_after_20s": late})
+    met = ratio <= 1 / 3
+    return Outcome(rows, f"RMS(r - y) tracking / static = {ratio:.3f} (after 20 s {late:.3f}); no "
+                   f"precompensator can go below {best:.3f} ({best20:.3f})",
+                   REPRODUCED if met else NOT_REPRODUCED,
+                   "the target (at most a third) is " + ("met." if met else "not met, and cannot be "
+                   f"on this run: the start from rest alone costs {start:.1f} V²s with the full heater, "
+                   f"the throttle steps {sum(b for _, b in steps):.3f} V²s before any answer can reach y, "
+                   f"so no causal precompensator does better than {best:.2f} ({best20:.2f} after 20 s) of "
+                   "the static one; the static one already follows this slow reference to 1-4 % of its "
+                   "amplitude once settled (docs/precomp.md)."), plot=_thermal_plot(a, "tracking"),
+                   numbers={"ratio": ratio, "ratio_after_20s": late, "least_ratio": best,
+                            "least_ratio_after_20s": best20})
 
 
 def _ch5_entries() -> list[Reproduction]:
