@@ -257,37 +257,40 @@ def test_every_robust_option_reaches_the_identifier_from_the_afrc_controller() -
     assert set(ROBUST_OPTIONS) <= {f.name for f in dataclasses.fields(AfrcController)}
 
 
-def test_highpass_keeps_the_identity_and_cuts_a_slow_swing_out_of_band_1() -> None:
-    # (1 - q^-1)/|1 - z_k^-1| on both sides of band k's regression multiplies both by the same
-    # unit-modulus F_k(z_k) at ω_k: on sines at Ω the limit is still the plant's response. A slow
-    # sine (0.0628 rad/s, the section 3.4 reference), which H_1 passes (|H_1| = 1.7 there), enters
-    # band 1's regression through F_1 at |F_1| = 0.0157/0.247 = 0.064 only, so its bias shrinks.
-    ident = FrequencyIdentifier(TS, OMEGA, highpass=1)
-    assert ident.robust and ident.window == ident.filters.N + 2
-    n = 8000
+def test_bandpass_keeps_the_identity_and_confines_the_fit_to_its_band() -> None:
+    # the same real resonator F_k on band k's regressor and target multiplies both sides of eq.
+    # 3.21's regression by F_k(z_k) (modulus 1) at ω_k: on sines at Ω the limit is the plant's
+    # response. Content away from ω_k that H_1 passes (a slow sine, as the section 3.4 reference,
+    # |H_1| = 1.7 there, and white noise, |H_1| up to 44.9) biases band 1 without it (the 2-tap
+    # band model is exact only at z_1), and F_1 (bandwidth ~ (1 - ρ)/Ts) cuts that bias down
+    ident = FrequencyIdentifier(TS, OMEGA, bandpass=0.95)
+    assert ident.robust
+    n = 6000
     u = sines(n, dc=1.0)
     y = plant_out(u)
     s = ident.initial_state()
     for i in range(n):
         s = ident.advance(s, u[i], y[i])
     a, b = ident.response(s)
-    np.testing.assert_allclose(a + 1j * b, true_response(ident.filters.theta), atol=2e-3)
+    np.testing.assert_allclose(a + 1j * b, true_response(ident.filters.theta), atol=1e-3)
     t = np.arange(n)
-    u_slow = 1.0 + 0.2 * np.sin(1.0 * TS * t) + 1.0 * np.sin(0.0628 * TS * t)  # band 1 + slow swing
-    y_slow = plant_out(u_slow)
+    rng = np.random.default_rng(0)
+    u_off = (1.0 + 0.2 * np.sin(1.0 * TS * t) + 1.0 * np.sin(0.0628 * TS * t)
+             + 0.3 * rng.standard_normal(n))
+    y_off = plant_out(u_off)
     g1 = true_response(ident.filters.theta)[1]
     err = {}
-    for hp in (0, 1):
-        idn = FrequencyIdentifier(TS, OMEGA, highpass=hp)
+    for rho in (0.0, 0.95):
+        idn = FrequencyIdentifier(TS, OMEGA, bandpass=rho)
         s = idn.initial_state()
         for i in range(n):
-            s = idn.advance(s, u_slow[i], y_slow[i])
+            s = idn.advance(s, u_off[i], y_off[i])
         a, b = idn.response(s)
-        err[hp] = abs(a[1] + 1j * b[1] - g1) / abs(g1)
-    assert err[1] < err[0] / 3, err
+        err[rho] = abs(a[1] + 1j * b[1] - g1) / abs(g1)
+    assert err[0.95] < err[0.0] / 3, err
 
 
-@pytest.mark.parametrize("value", [[1, 1, 1, 1], [0, 0.5, 0, 0], -1, [0, 1, 1]])
-def test_bad_highpass_names_its_field(value: object) -> None:
-    with pytest.raises(ValueError, match="highpass"):
-        FrequencyIdentifier(TS, OMEGA, highpass=value)
+@pytest.mark.parametrize("value", [[0.9, 0.9, 0.9, 0.9], 1.0, -0.1, [0, 0.9, 0.9]])
+def test_bad_bandpass_names_its_field(value: object) -> None:
+    with pytest.raises(ValueError, match="bandpass"):
+        FrequencyIdentifier(TS, OMEGA, bandpass=value)

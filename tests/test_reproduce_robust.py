@@ -15,7 +15,7 @@ EXPECTED = {
     "thesis-ch5-robust-range": REPRODUCED, "thesis-ch5-robust-throttle": REPRODUCED,
     "thesis-ch5-noise02-range": REPRODUCED, "thesis-ch5-noise02-throttle": REPRODUCED,
     "thesis-ch5-noise05-range": PARTLY, "thesis-ch5-noise05-throttle": REPRODUCED,
-    "thesis-ch5-probing-range": PARTLY, "thesis-ch5-probing-throttle": PARTLY,
+    "thesis-ch5-probing-range": REPRODUCED, "thesis-ch5-probing-throttle": REPRODUCED,
     "thesis-ch5-tracking": NOT_REPRODUCED,
     # the plain range run keeps its honest verdict
     "thesis-afrc-pt326-range": NOT_REPRODUCED,

@@ -88,7 +88,7 @@ FIELDS: tuple[Field, ...] = (
 _LISTS = ("plant_num", "plant_den", "desired_num", "desired_den", "omega")
 _BOUNDS = ("A_min", "A_max", "B_min", "B_max")
 _ROBUST_LISTS = ("gamma", "dead_zone", "excitation_min", "excitation_share", "normalization",
-                 "m0", "highpass", "probe_amplitude")
+                 "m0", "bandpass", "probe_amplitude")
 OK, UNSTABLE, INFEASIBLE = 0, 1, 2  # verdicts of a redesign
 STABILITY_MODELS = ("nominal", "identified")
 
@@ -141,7 +141,7 @@ class AfrcController(ControllerBase):
     number or one per band; ``A_min``/``A_max`` (L + 1 values, k = 0..L) and ``B_min``/``B_max``
     (L values, k = 1..L; B(0) = 0): the a-priori bounds of eq. 3.29, each pair optional.
     ``dead_zone``, ``noise_std``, ``leakage``, ``leak_to``, ``excitation_window``, ``excitation_min``,
-    ``excitation_share``, ``normalization``, ``m0``, ``prefilter``, ``highpass``: the identifier's
+    ``excitation_share``, ``normalization``, ``m0``, ``prefilter``, ``bandpass``: the identifier's
     robust options (thesis ch. V; FrequencyIdentifier, docs/afrc.md), all off by default;
     ``probe_amplitude``: V of a sine at each ``omega[k]``, k >= 1 (one number or L), added to u
     while active (0: none).
@@ -180,7 +180,7 @@ class AfrcController(ControllerBase):
     normalization: float | Sequence[float] = 0.0
     m0: float | Sequence[float] = 1.0
     prefilter: float = 0.0
-    highpass: float | Sequence[float] = 0.0  # 1: band k's filters times (1 - q^-1) (frequency.py)
+    bandpass: float | Sequence[float] = 0.0  # ρ: band k's regression through a resonator at ω_k
     probe_amplitude: float | Sequence[float] = 0.0  # V, a sine at each omega[k], k >= 1, added to u
     algorithm: str = "afrc"
     identifier: FrequencyIdentifier = field(init=False, repr=False, compare=False)

@@ -72,14 +72,17 @@ design frequency, so the identity (and the limit on sines at Ω) is unchanged, w
 which the loop's controller puts on u as well, is cut on both sides; that noise, correlated
 between ``H_0 u`` and ``H'_0 y`` through the feedback, is what biases A(0) in closed loop.
 
-``highpass = 1`` (per band, k >= 1) multiplies band k's filters, ``H_k`` on u and ``H'_k`` on y
-alike, by ``F_k = (1 - q^-1)/|1 - e^{-jθ_k}|``: the same real filter on both sides, of modulus 1
-at ω_k, so the identity and the limit on sines at Ω are unchanged (tested), while what the band
-filter passes near DC is cut by ``|F_k(e^{jω})| ≈ ω Ts/|1 - e^{-jθ_k}|``: for band 1 (θ = 0.25)
-the section 3.4 reference at 0.0628 rad/s by 0.064 (``|H_1|`` is 1.7 there). It is the
-instrument-free way of removing a disturbance the regressor and the target share (Ioannou and
-Sun's "filtered" parametric model, ch. 4: any stable filter applied to both sides of a linear
-parametric model leaves the parameters unchanged). The windows grow by one sample.
+``bandpass = ρ`` (per band, k >= 1) passes band k's regressor ``H_k u`` and target ``H'_k y``
+both through the same resonator ``F_k = g_k (1 - q^-2)/(1 - 2ρ cos θ_k q^-1 + ρ² q^-2)``, unit gain
+at ω_k (``g_k``): the same real filter on both sides of a linear parametric model leaves its
+parameters unchanged (Ioannou and Sun, ch. 4, filtered parametric models), so the identity and the
+limit on sines at Ω are kept (tested), while the estimate's bias distribution, which for a
+prediction-error fit is weighted by ``|F|² Φ_u`` (Ljung, *System Identification*, ch. 8 and 14), is
+confined to ω_k ± (1 - ρ)/Ts: the band filter's gain away from ω_k (``|H_1|`` is 1.7 at the
+section 3.4 reference's 0.0628 rad/s, 44.9 at its peak) no longer brings the slow reference and
+the loop's own transients into band k's regression. ``F_k(q^-1 x) = q^-1 F_k(x)``, so the delayed
+regressor is the previous filtered one; the resonators start at rest when the windows are full
+(at the start, and again after a take-over); ``noise_std``'s threshold is sized on ``F_k H'_k``.
 
 The monitor measures the input's amplitude at ω_k (a demodulation over two first-order windows in
 cascade, so that the input's mean and the slow reference leak into the bands at -40 dB/decade,
@@ -98,6 +101,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
+from scipy.signal import lfilter
 
 from services.algorithms.design.lagrange import DiscreteTF, check_omega, design_lagrange
 
@@ -233,12 +237,13 @@ class IdentifierState:
     anchor: tuple[tuple[float, ...], tuple[float, ...]] | None = None  # ζ° = (c°, d°); None: initial
     frozen: int = 0  # samples at which at least one band was frozen by the excitation monitor
     pre: tuple[float, float] | None = None  # the prefilter's last (u, y) (robust option only)
+    bp: tuple[float, ...] = ()  # the band-pass filters' states, 8 per band (robust option only)
 
 
 # the robust identifier's options, off at their defaults (a controller passes them on by name)
 ROBUST_OPTIONS = ("dead_zone", "noise_std", "leakage", "leak_to", "excitation_window",
                   "excitation_min", "excitation_share", "normalization", "m0", "prefilter",
-                  "highpass")
+                  "bandpass")
 
 
 @dataclass(frozen=True, slots=True)
@@ -252,9 +257,9 @@ class FrequencyIdentifier:
     ``normalization`` (κ >= 0, one or per band: ``m² = 1 + φᵀφ + κ P_off(k)``, P_off the power of u
     away from ω_k over the monitor's window; needs the monitor), ``m0`` (> 0, one or per band,
     the constant of ``m²``; eq. 3.21 has 1), ``prefilter`` (p in [0, 1): u and y both through
-    ``(1 - p)/(1 - p q^-1)`` before the band filters), ``highpass`` (0 or 1, one or per band, 0
-    for band 0: band k's filters times ``(1 - q^-1)/|1 - e^{-jθ_k}|``, unit gain at ω_k, on both
-    sides of its regression),
+    ``(1 - p)/(1 - p q^-1)`` before the band filters), ``bandpass`` (ρ in [0, 1), one or per
+    band, 0 for band 0: band k's regressor and target both through a resonator at ω_k with poles
+    of radius ρ, unit gain there),
     ``excitation_window`` (samples, 0: no monitor), ``excitation_min`` (V, one or per band: the
     least amplitude of u at ω_k) and ``excitation_share`` (0..1, one or per band: the least share
     of u's power at ω_k).
@@ -275,7 +280,7 @@ class FrequencyIdentifier:
     normalization: float | Sequence[float] = 0.0
     m0: float | Sequence[float] = 1.0
     prefilter: float = 0.0
-    highpass: float | Sequence[float] = 0.0
+    bandpass: float | Sequence[float] = 0.0
     thresholds: np.ndarray = field(init=False, repr=False, compare=False)  # g(k), on |ε|/m
     noise_thresholds: np.ndarray = field(init=False, repr=False, compare=False)  # 3σ||H'_k||₂, on |ε|
     _amin: np.ndarray = field(init=False, repr=False, compare=False)
@@ -288,6 +293,7 @@ class FrequencyIdentifier:
     _f1: np.ndarray = field(init=False, repr=False, compare=False)
     _g: np.ndarray = field(init=False, repr=False, compare=False)
     _m: np.ndarray = field(init=False, repr=False, compare=False)
+    _bp: tuple = field(init=False, repr=False, compare=False)  # (on, gain, a1, a2) per band
 
     def __post_init__(self) -> None:
         if isinstance(self.omega, (list, np.ndarray)):
@@ -300,36 +306,37 @@ class FrequencyIdentifier:
         w = check_omega(self.omega, float(ts))
         gam = np.array(_gammas(self.gamma, len(w)))
         fl = band_filters(self.ts, w, self.mu)
-        n_b = fl.L + 1
-        hp = self._highpass(n_b)
-        W = fl.N + 1 + int(hp.any())  # the differencer is one tap more on each side
-        f0, f1, g = np.zeros((n_b, W)), np.zeros((n_b, W)), np.zeros((n_b, W - 1))
+        n_b, W = fl.L + 1, fl.N + 1
+        f0, f1, g = np.zeros((n_b, W)), np.zeros((n_b, W)), np.zeros((n_b, fl.N))
         for k in range(n_b):
-            h, hy = fl.band[k], fl.interp[k]
-            if hp[k]:  # the same real filter on u and y: eq. 3.21's identity at ω_k is kept
-                dk = np.array([1.0, -1.0]) / abs(1.0 - np.exp(-1j * fl.theta[k]))
-                h, hy = np.convolve(h, dk), np.convolve(hy, dk)
+            h = fl.band[k]
             f0[k, : h.size] = h
             if k > 0:  # the delayed regressor u_{t-1}(k); band 0 is scalar
                 f1[k, 1: h.size + 1] = h
-            g[k, : hy.size] = hy
+            g[k, : fl.interp[k].size] = fl.interp[k]
         for name, v in (("filters", fl), ("gammas", gam), ("_f0", f0), ("_f1", f1), ("_g", g),
                         ("_m", response_matrix(fl.weights, fl.theta))):
             object.__setattr__(self, name, v)
         self._check_robust(n_b)
 
-    def _highpass(self, n_b: int) -> np.ndarray:
-        if isinstance(self.highpass, (list, np.ndarray)):
-            object.__setattr__(self, "highpass", tuple(self.highpass))
-        hp = np.array(_per_band(self.highpass, "highpass", n_b))
-        if not isinstance(self.highpass, tuple):  # one number: the bands k >= 1
-            hp[0] = 0.0
-        if not np.all((hp == 0.0) | (hp == 1.0)) or hp[0] != 0.0:
-            raise ValueError(f"highpass = {self.highpass!r}: 0 or 1 per band (1: band k's filters "
-                             f"times (1 - q^-1)), and 0 for band 0 (a difference has no DC gain)")
-        return hp > 0.0
+    def _check_bandpass(self, n_b: int) -> None:
+        if isinstance(self.bandpass, (list, np.ndarray)):
+            object.__setattr__(self, "bandpass", tuple(self.bandpass))
+        rho = np.array(_per_band(self.bandpass, "bandpass", n_b))
+        if not isinstance(self.bandpass, tuple):  # one number: the bands k >= 1
+            rho[0] = 0.0
+        if np.any(rho >= 1.0) or rho[0] != 0.0:
+            raise ValueError(f"bandpass = {self.bandpass!r}: the resonators' pole radius, each in "
+                             f"[0, 1) (0: none), and 0 for band 0 (the resonator has no DC gain)")
+        th = self.filters.theta
+        a1, a2 = 2.0 * rho * np.cos(th), -rho * rho  # out = g (in - in_2) + a1 out_1 + a2 out_2
+        z = np.exp(-1j * th)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            gain = np.where(rho > 0.0, np.abs((1.0 - a1 * z - a2 * z * z) / (1.0 - z * z)), 0.0)
+        object.__setattr__(self, "_bp", (rho > 0.0, gain, a1, a2))
 
     def _check_robust(self, n_b: int) -> None:
+        self._check_bandpass(n_b)
         for name in ("dead_zone", "excitation_min", "excitation_share"):
             if isinstance(getattr(self, name), (list, np.ndarray)):
                 object.__setattr__(self, name, tuple(getattr(self, name)))
@@ -376,6 +383,11 @@ class FrequencyIdentifier:
             raise ValueError(f"excitation_share = {self.excitation_share!r}: a share of the input's "
                              f"power, each in [0, 1]")
         norms = np.sqrt(np.sum(self._g ** 2, axis=1))  # ||H'_k||₂: white noise's gain through it
+        on, gain, a1, a2 = self._bp
+        for k in np.flatnonzero(on):  # through the resonator as well: ||F_k H'_k||₂
+            imp = lfilter([gain[k], 0.0, -gain[k]], [1.0, -a1[k], -a2[k]],
+                          np.concatenate([self._g[k], np.zeros(4000)]))
+            norms[k] = float(np.sqrt(np.sum(imp ** 2)))
         object.__setattr__(self, "noise_std", float(noise))
         object.__setattr__(self, "leakage", float(sigma))
         object.__setattr__(self, "thresholds", dz)
@@ -389,7 +401,7 @@ class FrequencyIdentifier:
         return bool(np.any(self.thresholds > 0.0) or self.noise_std > 0.0 or self.leakage > 0.0
                     or self.excitation_window > 0
                     or bool(np.any(self._kappa > 0.0)) or bool(np.any(self._m0 != 1.0))
-                    or self.prefilter > 0.0 or self.window != self.filters.N + 1)
+                    or self.prefilter > 0.0 or bool(np.any(self._bp[0])))
 
     @property
     def n_bands(self) -> int:
@@ -397,9 +409,8 @@ class FrequencyIdentifier:
 
     @property
     def window(self) -> int:
-        """Inputs the regressor spans: ``u_t .. u_{t-N}`` (H_k has up to N taps, plus the delay;
-        one more with ``highpass``)."""
-        return int(self._f0.shape[1])
+        """Inputs the regressor spans: ``u_t .. u_{t-N}`` (H_k has up to N taps, plus the delay)."""
+        return self.filters.N + 1
 
     def coefficients(self, response: Sequence[complex] | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``ζ(k)`` that eq. 3.5 maps to ``response`` (eqs. 2.34, 2.37)."""
@@ -440,18 +451,37 @@ class FrequencyIdentifier:
         W = len(uw)
         known = min(state.known + 1, W) if u_known else 0
         if known < W:
-            return replace(state, u_win=uw, y_win=yw, known=known, pre=pre)
+            return replace(state, u_win=uw, y_win=yw, known=known, pre=pre, bp=())
         ua = np.array(uw)
         p0 = self._f0 @ ua  # u_t(k)
         p1 = self._f1 @ ua  # u_{t-1}(k), 0 for band 0
         c, d = np.array(state.c), np.array(state.d)
-        eps = self._g @ np.array(yw) - (p0 * c + p1 * d)  # ε_t(k), eq. 3.23
+        target = self._g @ np.array(yw)
+        bp = state.bp
+        if np.any(self._bp[0]):  # the same resonator on both sides of band k's regression
+            p0, p1, target, bp = self._bandpass(bp, p0, p1, target)
+        eps = target - (p0 * c + p1 * d)  # ε_t(k), eq. 3.23
         if self.robust:
-            return replace(self._robust_update(state, uw, yw, known, p0, p1, c, d, eps), pre=pre)
+            return replace(self._robust_update(state, uw, yw, known, p0, p1, c, d, eps), pre=pre,
+                           bp=bp)
         gain = self.gammas * eps / (1.0 + p0 * p0 + p1 * p1)
         c += gain * p0
         d += gain * p1
         return IdentifierState(tuple(c.tolist()), tuple(d.tolist()), uw, yw, known, state.updates + 1)
+
+    def _bandpass(self, bp: tuple[float, ...], p0: np.ndarray, p1: np.ndarray, target: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[float, ...]]:
+        """``F_k`` on band k's regressor and target, ``F_k = g_k (1 - q^-2)/(1 - 2ρ cos θ_k q^-1 +
+        ρ² q^-2)``; ``F_k(q^-1 p0) = q^-1 F_k(p0)``, so the delayed regressor is the last output."""
+        on, gain, a1, a2 = self._bp
+        n = self.n_bands
+        st = np.array(bp).reshape(n, 8) if len(bp) == 8 * n else np.zeros((n, 8))
+        # per band: p0 in_1, in_2, out_1, out_2; target in_1, in_2, out_1, out_2
+        f0 = gain * (p0 - st[:, 1]) + a1 * st[:, 2] + a2 * st[:, 3]
+        ft = gain * (target - st[:, 5]) + a1 * st[:, 6] + a2 * st[:, 7]
+        new = np.column_stack([p0, st[:, 0], f0, st[:, 2], target, st[:, 4], ft, st[:, 6]])
+        return (np.where(on, f0, p0), np.where(on, st[:, 2], p1), np.where(on, ft, target),
+                tuple(new.ravel().tolist()))
 
     def _robust_update(self, state: IdentifierState, uw: tuple[float, ...], yw: tuple[float, ...],
                        known: int, p0: np.ndarray, p1: np.ndarray, c: np.ndarray, d: np.ndarray,
