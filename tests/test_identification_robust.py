@@ -294,3 +294,29 @@ def test_bandpass_keeps_the_identity_and_confines_the_fit_to_its_band() -> None:
 def test_bad_bandpass_names_its_field(value: object) -> None:
     with pytest.raises(ValueError, match="bandpass"):
         FrequencyIdentifier(TS, OMEGA, bandpass=value)
+
+
+def test_lag0_makes_band_0_exact_on_a_delayed_plant_under_a_slow_input() -> None:
+    # y_t = g u_{t-d} and u = 1 + sin(0.3 t) (below ω_1, not in Ω): band 0's regression H'_0 y_t
+    # = c(0) H_0 u_{t-δ} is exact for every input when δ = d (H'_0 = H_0 here, A(0) = c(0)); with
+    # δ = 0 the normalized gradient reads y's lag behind u as a gain that swings along the sine
+    g, dl, n = 0.8, 6, 3000
+    t = np.arange(n)
+    u = 1.0 + np.sin(0.3 * TS * t)
+    y = np.concatenate([np.zeros(dl), g * u[:-dl]])
+    worst = {}
+    for lag in (0, dl):
+        ident = FrequencyIdentifier(TS, OMEGA, lag0=lag)
+        assert ident.robust == (lag > 0)
+        s, a0 = ident.initial_state(), []
+        for i in range(n):
+            s = ident.advance(s, u[i], y[i])
+            a0.append(ident.response(s)[0][0])
+        worst[lag] = float(np.max(np.abs(np.array(a0[-1000:]) - g)))
+    assert worst[dl] < 1e-9 and worst[0] > 0.05, worst
+
+
+@pytest.mark.parametrize("value", [-1, 1.5, "x", True])
+def test_bad_lag0_names_its_field(value: object) -> None:
+    with pytest.raises(ValueError, match="lag0"):
+        FrequencyIdentifier(TS, OMEGA, lag0=value)

@@ -85,7 +85,7 @@ def segment_recovery(res: SimResult, y: np.ndarray | None = None) -> list[tuple[
 
 # the plain identifier on a robust file: the monitor and the dynamic normalization off
 ROBUST_OFF = {"controller.params.excitation_window": 0, "controller.params.normalization": 0.0,
-              "controller.params.prefilter": 0.0}
+              "controller.params.prefilter": 0.0, "controller.params.lag0": 0}
 PROBE_OFF = {"controller.params.probe_amplitude": 0.0}
 CYCLE_S = 30.0  # s: the end of a segment over which A(0)'s swing is measured
 CYCLE_SLACK = 0.05  # A(0) may swing this much more than the plant's secant without a limit cycle

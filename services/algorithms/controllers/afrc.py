@@ -141,8 +141,8 @@ class AfrcController(ControllerBase):
     number or one per band; ``A_min``/``A_max`` (L + 1 values, k = 0..L) and ``B_min``/``B_max``
     (L values, k = 1..L; B(0) = 0): the a-priori bounds of eq. 3.29, each pair optional.
     ``dead_zone``, ``noise_std``, ``leakage``, ``leak_to``, ``excitation_window``, ``excitation_min``,
-    ``excitation_share``, ``normalization``, ``m0``, ``prefilter``, ``bandpass``: the identifier's
-    robust options (thesis ch. V; FrequencyIdentifier, docs/afrc.md), all off by default;
+    ``excitation_share``, ``normalization``, ``m0``, ``prefilter``, ``bandpass``, ``lag0``: the
+    identifier's robust options (thesis ch. V; FrequencyIdentifier, docs/afrc.md), all off by default;
     ``probe_amplitude``: V of a sine at each ``omega[k]``, k >= 1 (one number or L), added to u
     while active (0: none).
     ``with_params`` re-validates; the state carries over (other bands restart the estimates).
@@ -181,6 +181,7 @@ class AfrcController(ControllerBase):
     m0: float | Sequence[float] = 1.0
     prefilter: float = 0.0
     bandpass: float | Sequence[float] = 0.0  # ρ: band k's regression through a resonator at ω_k
+    lag0: int = 0  # δ samples: band 0's regressor H_0 u_{t-δ} (frequency.py)
     probe_amplitude: float | Sequence[float] = 0.0  # V, a sine at each omega[k], k >= 1, added to u
     algorithm: str = "afrc"
     identifier: FrequencyIdentifier = field(init=False, repr=False, compare=False)

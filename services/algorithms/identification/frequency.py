@@ -84,6 +84,15 @@ the loop's own transients into band k's regression. ``F_k(q^-1 x) = q^-1 F_k(x)`
 regressor is the previous filtered one; the resonators start at rest when the windows are full
 (at the start, and again after a take-over); ``noise_std``'s threshold is sized on ``F_k H'_k``.
 
+``lag0 = δ`` makes band 0 regress ``H'_0 y_t`` on ``H_0 u_{t-δ}``. At ω = 0 the delay is 1, so
+the identity at DC and the limit for a constant input (or sines at Ω, which ``H_0`` nulls) are
+unchanged; but band 0 is fed the slow reference as well, and there a plant with low-frequency
+behaviour ``G(e^{jω}) ≈ G(1) e^{-jω T_g}`` (``T_g`` its group delay at DC) makes the undelayed
+regression wrong to first order in ω: y answers u ``T_g`` later, and the fast normalized gradient
+reads the lag as a gain change. With ``δ = T_g/Ts`` the regression is exact to first order (for a
+pure delay of δ samples, exactly: tested). The nominal model gives ``T_g``: for ``b q^-d/(1 - a
+q^-1)``, ``d + a/(1 - a)`` samples.
+
 The monitor measures the input's amplitude at ω_k (a demodulation over two first-order windows in
 cascade, so that the input's mean and the slow reference leak into the bands at -40 dB/decade,
 not -20), in volts. A regressor power would not do: the band filters pass other frequencies
@@ -238,12 +247,13 @@ class IdentifierState:
     frozen: int = 0  # samples at which at least one band was frozen by the excitation monitor
     pre: tuple[float, float] | None = None  # the prefilter's last (u, y) (robust option only)
     bp: tuple[float, ...] = ()  # the band-pass filters' states, 8 per band (robust option only)
+    h0: tuple[float, ...] = ()  # band 0's last regressors H_0 u, newest first (``lag0`` only)
 
 
 # the robust identifier's options, off at their defaults (a controller passes them on by name)
 ROBUST_OPTIONS = ("dead_zone", "noise_std", "leakage", "leak_to", "excitation_window",
                   "excitation_min", "excitation_share", "normalization", "m0", "prefilter",
-                  "bandpass")
+                  "bandpass", "lag0")
 
 
 @dataclass(frozen=True, slots=True)
@@ -259,7 +269,8 @@ class FrequencyIdentifier:
     the constant of ``m²``; eq. 3.21 has 1), ``prefilter`` (p in [0, 1): u and y both through
     ``(1 - p)/(1 - p q^-1)`` before the band filters), ``bandpass`` (ρ in [0, 1), one or per
     band, 0 for band 0: band k's regressor and target both through a resonator at ω_k with poles
-    of radius ρ, unit gain there),
+    of radius ρ, unit gain there), ``lag0`` (δ samples, 0: none: band 0's regressor is
+    ``H_0 u_{t-δ}``, the same at DC, the plant's low-frequency lag taken out of the fit),
     ``excitation_window`` (samples, 0: no monitor), ``excitation_min`` (V, one or per band: the
     least amplitude of u at ω_k) and ``excitation_share`` (0..1, one or per band: the least share
     of u's power at ω_k).
@@ -281,6 +292,7 @@ class FrequencyIdentifier:
     m0: float | Sequence[float] = 1.0
     prefilter: float = 0.0
     bandpass: float | Sequence[float] = 0.0
+    lag0: int = 0
     thresholds: np.ndarray = field(init=False, repr=False, compare=False)  # g(k), on |ε|/m
     noise_thresholds: np.ndarray = field(init=False, repr=False, compare=False)  # 3σ||H'_k||₂, on |ε|
     _amin: np.ndarray = field(init=False, repr=False, compare=False)
@@ -337,6 +349,10 @@ class FrequencyIdentifier:
 
     def _check_robust(self, n_b: int) -> None:
         self._check_bandpass(n_b)
+        lag = self.lag0
+        if isinstance(lag, bool) or not isinstance(lag, (int, np.integer)) or lag < 0:
+            raise ValueError(f"lag0 = {lag!r}: band 0's regressor delay, a whole number of samples "
+                             f">= 0 (0: none)")
         for name in ("dead_zone", "excitation_min", "excitation_share"):
             if isinstance(getattr(self, name), (list, np.ndarray)):
                 object.__setattr__(self, name, tuple(getattr(self, name)))
@@ -401,7 +417,7 @@ class FrequencyIdentifier:
         return bool(np.any(self.thresholds > 0.0) or self.noise_std > 0.0 or self.leakage > 0.0
                     or self.excitation_window > 0
                     or bool(np.any(self._kappa > 0.0)) or bool(np.any(self._m0 != 1.0))
-                    or self.prefilter > 0.0 or bool(np.any(self._bp[0])))
+                    or self.prefilter > 0.0 or bool(np.any(self._bp[0])) or self.lag0 > 0)
 
     @property
     def n_bands(self) -> int:
@@ -451,7 +467,7 @@ class FrequencyIdentifier:
         W = len(uw)
         known = min(state.known + 1, W) if u_known else 0
         if known < W:
-            return replace(state, u_win=uw, y_win=yw, known=known, pre=pre, bp=())
+            return replace(state, u_win=uw, y_win=yw, known=known, pre=pre, bp=(), h0=())
         ua = np.array(uw)
         p0 = self._f0 @ ua  # u_t(k)
         p1 = self._f1 @ ua  # u_{t-1}(k), 0 for band 0
@@ -460,10 +476,15 @@ class FrequencyIdentifier:
         bp = state.bp
         if np.any(self._bp[0]):  # the same resonator on both sides of band k's regression
             p0, p1, target, bp = self._bandpass(bp, p0, p1, target)
+        h0 = state.h0
+        if self.lag0 > 0:  # band 0 regresses H'_0 y_t on H_0 u_{t-δ} (no update before δ samples)
+            h0 = (float(p0[0]), *h0)[: self.lag0 + 1]
+            p0 = p0.copy()
+            p0[0] = h0[-1] if len(h0) > self.lag0 else 0.0
         eps = target - (p0 * c + p1 * d)  # ε_t(k), eq. 3.23
         if self.robust:
             return replace(self._robust_update(state, uw, yw, known, p0, p1, c, d, eps), pre=pre,
-                           bp=bp)
+                           bp=bp, h0=h0)
         gain = self.gammas * eps / (1.0 + p0 * p0 + p1 * p1)
         c += gain * p0
         d += gain * p1
