@@ -127,3 +127,55 @@ def test_no_admissible_input_beats_the_start_bound_and_a_null_event_costs_nothin
     (k0, same), = step_bound("pt326", ts, params, u, {60: {"throttle": 60.0}})
     (_, real), = step_bound("pt326", ts, params, u, {60: {"throttle": 90.0}})
     assert k0 == 60 and same == 0.0 and real > 0.0
+
+
+def affine_loop(pre: TrackingPrecompensator, a: float, B: float, C: float, m: int, r, n: int,
+                ) -> tuple[np.ndarray, np.ndarray, object]:
+    """``y_t = a y_{t-1} + (1 - a)(B rf_{t-m} + C)``: a loop whose static curve is the line
+    ``y = B rf + C`` (its secant y/rf changes with the level, its tangent B does not)."""
+    s = pre.initial_state()
+    rf = [0.0] * (m + 1)
+    y, ys, rs = C, [], []
+    for t in range(n):
+        s, out = pre.step(s, r(t + m), y)
+        ys.append(y)
+        rs.append(r(t))
+        rf = [out["rf"], *rf[:-1]]
+        y = a * y + (1.0 - a) * (B * rf[m - 1] + C)
+    return np.array(ys), np.array(rs), s
+
+
+def test_around_the_operating_point_it_finds_the_tangent_and_tracks_an_affine_loop() -> None:
+    # e = y° + b̂ (x - x°) - y = (b̂ - B)(x - x°) once y° = B x° + C: the gradient drives b̂ to the
+    # tangent B and the inverse is then exact, so the error decays by a per sample on a sine; the
+    # secant model (center = 0) needs b = y/rf, which moves along the sine, and keeps an error
+    a, B, C, m, n = 0.7, 0.5, -1.0, 3, 3000
+
+    def r(t: int) -> float:
+        return 2.0 + 0.5 * math.sin(0.02 * t)
+
+    kw = dict(gamma=0.3, b0=1.0, bmin=0.05, bmax=2.0, m=m, a0=a, gamma_a=0.0)
+    y, rr, s = affine_loop(TrackingPrecompensator(**kw, center=0.9), a, B, C, m, r, n)
+    assert abs(s.bhat - B) < 1e-4
+    late = slice(n - 1000, n)
+    rms_c = float(np.sqrt(np.mean((rr[late] - y[late]) ** 2)))
+    y2, _, s2 = affine_loop(TrackingPrecompensator(**kw), a, B, C, m, r, n)
+    rms_s = float(np.sqrt(np.mean((rr[late] - y2[late]) ** 2)))
+    assert rms_c < 1e-4 and rms_s > 100 * rms_c, (rms_c, rms_s)
+
+
+@pytest.mark.parametrize("ratio", [0.3, 1.0, 1.8])
+def test_the_operating_point_regulates_to_r_for_any_gain_with_b_over_bhat_below_2(ratio: float) -> None:
+    # a constant r, b̂ held (x - x° -> 0 leaves the gradient nothing): the fixed point of
+    # rf = x° + (r - y°)/b̂ is y = r, and the loop through x° has gain |1 - B/b̂| < 1 (stable)
+    B, C, m = 0.6, 0.4, 2
+    pre = TrackingPrecompensator(gamma=1e-9, b0=B / ratio, bmin=0.05, bmax=5.0, m=m, center=0.9,
+                                 gamma_a=0.0)
+    y, rr, _ = affine_loop(pre, 0.0, B, C, m, lambda t: 3.0, 600)
+    assert abs(y[-1] - 3.0) < 1e-6
+
+
+def test_bad_center_names_its_field() -> None:
+    for v in (-0.1, 1.0, math.nan):
+        with pytest.raises(ValueError, match="center"):
+            TrackingPrecompensator(center=v)

@@ -906,7 +906,8 @@ ROBUST_RANGE, ROBUST_THROTTLE = Run("afrc_pt326_range_robust.toml"), Run("afrc_p
 PLAIN_RANGE, PLAIN_THROTTLE = Run("afrc_pt326_range.toml"), Run("afrc_pt326_throttle.toml")
 FIXED_RANGE = Run("pt326_range_fixed.toml")
 TRACKING, TRACKING_STATIC = Run("tracking_thermal.toml"), Run(
-    "tracking_thermal.toml", (("precomp.arith", "float64"),), "the static precompensator")
+    "tracking_thermal.toml", (("precomp.center", 0.0), ("precomp.a0", 0.0), ("precomp.gamma_a", 0.0)),
+    "the static precompensator: eqs. 4.7-4.16, which the tracking one is bit for bit with these")
 
 
 def _noisy(file: str) -> tuple[Run, Run]:
@@ -1050,9 +1051,10 @@ def _tracking(ctx: Runs, rep: Reproduction) -> Outcome:
             ("so the least ratio to the static one, whole run / after 20 s", f"{best:.3f} / {best20:.3f}",
              "above 1/3: the target cannot be met on this run"),
             ("RMS over 25-40 / 65-80 / 105-120 s (settled), tracking / static [V]", " | ".join(
-                f"{a:.4f} / {b:.4f}" for a, b in settled), ""),
-            ("â at the end of each throttle segment", " | ".join(
-                f"{tr.outputs['precomp.ahat'][j]:.3f}" for j in (159, 319, 479)), "")]
+                f"{a:.4f} / {b:.4f} ({a / b:.2f})" for a, b in settled), ""),
+            ("b̂ (the loop's incremental gain) / â at the end of each throttle segment", " | ".join(
+                f"{tr.outputs['precomp.bhat'][j]:.3f} / {tr.outputs['precomp.ahat'][j]:.3f}"
+                for j in (159, 319, 479)), "")]
     a = ctx.arrays(TRACKING)
     met = ratio <= 1 / 3
     return Outcome(rows, f"RMS(r - y) tracking / static = {ratio:.3f} (after 20 s {late:.3f}); no "
@@ -1062,10 +1064,12 @@ def _tracking(ctx: Runs, rep: Reproduction) -> Outcome:
                    f"on this run: the start from rest alone costs {start:.1f} V²s with the full heater, "
                    f"the throttle steps {sum(b for _, b in steps):.3f} V²s before any answer can reach y, "
                    f"so no causal precompensator does better than {best:.2f} ({best20:.2f} after 20 s) of "
-                   "the static one; the static one already follows this slow reference to 1-4 % of its "
-                   "amplitude once settled (docs/precomp.md)."), plot=_thermal_plot(a, "tracking"),
+                   "the static one. Once settled, the tracking one's error is "
+                   + " / ".join(f"{x / y:.2f}" for x, y in settled)
+                   + " of the static one's (docs/precomp.md)."), plot=_thermal_plot(a, "tracking"),
                    numbers={"ratio": ratio, "ratio_after_20s": late, "least_ratio": best,
-                            "least_ratio_after_20s": best20})
+                            "least_ratio_after_20s": best20,
+                            "settled_ratios": [x / y for x, y in settled]})
 
 
 def _ch5_entries() -> list[Reproduction]:
