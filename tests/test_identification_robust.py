@@ -255,3 +255,68 @@ def test_every_robust_option_reaches_the_identifier_from_the_afrc_controller() -
     own = {f.name for f in dataclasses.fields(FrequencyIdentifier) if f.init}
     assert own - {"ts", "omega", "gamma", "mu"} == set(ROBUST_OPTIONS)
     assert set(ROBUST_OPTIONS) <= {f.name for f in dataclasses.fields(AfrcController)}
+
+
+def test_bandpass_keeps_the_identity_and_confines_the_fit_to_its_band() -> None:
+    # the same real resonator F_k on band k's regressor and target multiplies both sides of eq.
+    # 3.21's regression by F_k(z_k) (modulus 1) at ω_k: on sines at Ω the limit is the plant's
+    # response. Content away from ω_k that H_1 passes (a slow sine, as the section 3.4 reference,
+    # |H_1| = 1.7 there, and white noise, |H_1| up to 44.9) biases band 1 without it (the 2-tap
+    # band model is exact only at z_1), and F_1 (bandwidth ~ (1 - ρ)/Ts) cuts that bias down
+    ident = FrequencyIdentifier(TS, OMEGA, bandpass=0.95)
+    assert ident.robust
+    n = 6000
+    u = sines(n, dc=1.0)
+    y = plant_out(u)
+    s = ident.initial_state()
+    for i in range(n):
+        s = ident.advance(s, u[i], y[i])
+    a, b = ident.response(s)
+    np.testing.assert_allclose(a + 1j * b, true_response(ident.filters.theta), atol=1e-3)
+    t = np.arange(n)
+    rng = np.random.default_rng(0)
+    u_off = (1.0 + 0.2 * np.sin(1.0 * TS * t) + 1.0 * np.sin(0.0628 * TS * t)
+             + 0.3 * rng.standard_normal(n))
+    y_off = plant_out(u_off)
+    g1 = true_response(ident.filters.theta)[1]
+    err = {}
+    for rho in (0.0, 0.95):
+        idn = FrequencyIdentifier(TS, OMEGA, bandpass=rho)
+        s = idn.initial_state()
+        for i in range(n):
+            s = idn.advance(s, u_off[i], y_off[i])
+        a, b = idn.response(s)
+        err[rho] = abs(a[1] + 1j * b[1] - g1) / abs(g1)
+    assert err[0.95] < err[0.0] / 3, err
+
+
+@pytest.mark.parametrize("value", [[0.9, 0.9, 0.9, 0.9], 1.0, -0.1, [0, 0.9, 0.9]])
+def test_bad_bandpass_names_its_field(value: object) -> None:
+    with pytest.raises(ValueError, match="bandpass"):
+        FrequencyIdentifier(TS, OMEGA, bandpass=value)
+
+
+def test_lag0_makes_band_0_exact_on_a_delayed_plant_under_a_slow_input() -> None:
+    # y_t = g u_{t-d} and u = 1 + sin(0.3 t) (below ω_1, not in Ω): band 0's regression H'_0 y_t
+    # = c(0) H_0 u_{t-δ} is exact for every input when δ = d (H'_0 = H_0 here, A(0) = c(0)); with
+    # δ = 0 the normalized gradient reads y's lag behind u as a gain that swings along the sine
+    g, dl, n = 0.8, 6, 3000
+    t = np.arange(n)
+    u = 1.0 + np.sin(0.3 * TS * t)
+    y = np.concatenate([np.zeros(dl), g * u[:-dl]])
+    worst = {}
+    for lag in (0, dl):
+        ident = FrequencyIdentifier(TS, OMEGA, lag0=lag)
+        assert ident.robust == (lag > 0)
+        s, a0 = ident.initial_state(), []
+        for i in range(n):
+            s = ident.advance(s, u[i], y[i])
+            a0.append(ident.response(s)[0][0])
+        worst[lag] = float(np.max(np.abs(np.array(a0[-1000:]) - g)))
+    assert worst[dl] < 1e-9 and worst[0] > 0.05, worst
+
+
+@pytest.mark.parametrize("value", [-1, 1.5, "x", True])
+def test_bad_lag0_names_its_field(value: object) -> None:
+    with pytest.raises(ValueError, match="lag0"):
+        FrequencyIdentifier(TS, OMEGA, lag0=value)

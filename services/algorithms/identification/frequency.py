@@ -72,6 +72,27 @@ design frequency, so the identity (and the limit on sines at Ω) is unchanged, w
 which the loop's controller puts on u as well, is cut on both sides; that noise, correlated
 between ``H_0 u`` and ``H'_0 y`` through the feedback, is what biases A(0) in closed loop.
 
+``bandpass = ρ`` (per band, k >= 1) passes band k's regressor ``H_k u`` and target ``H'_k y``
+both through the same resonator ``F_k = g_k (1 - q^-2)/(1 - 2ρ cos θ_k q^-1 + ρ² q^-2)``, unit gain
+at ω_k (``g_k``): the same real filter on both sides of a linear parametric model leaves its
+parameters unchanged (Ioannou and Sun, ch. 4, filtered parametric models), so the identity and the
+limit on sines at Ω are kept (tested), while the estimate's bias distribution, which for a
+prediction-error fit is weighted by ``|F|² Φ_u`` (Ljung, *System Identification*, ch. 8 and 14), is
+confined to ω_k ± (1 - ρ)/Ts: the band filter's gain away from ω_k (``|H_1|`` is 1.7 at the
+section 3.4 reference's 0.0628 rad/s, 44.9 at its peak) no longer brings the slow reference and
+the loop's own transients into band k's regression. ``F_k(q^-1 x) = q^-1 F_k(x)``, so the delayed
+regressor is the previous filtered one; the resonators start at rest when the windows are full
+(at the start, and again after a take-over); ``noise_std``'s threshold is sized on ``F_k H'_k``.
+
+``lag0 = δ`` makes band 0 regress ``H'_0 y_t`` on ``H_0 u_{t-δ}``. At ω = 0 the delay is 1, so
+the identity at DC and the limit for a constant input (or sines at Ω, which ``H_0`` nulls) are
+unchanged; but band 0 is fed the slow reference as well, and there a plant with low-frequency
+behaviour ``G(e^{jω}) ≈ G(1) e^{-jω T_g}`` (``T_g`` its group delay at DC) makes the undelayed
+regression wrong to first order in ω: y answers u ``T_g`` later, and the fast normalized gradient
+reads the lag as a gain change. With ``δ = T_g/Ts`` the regression is exact to first order (for a
+pure delay of δ samples, exactly: tested). The nominal model gives ``T_g``: for ``b q^-d/(1 - a
+q^-1)``, ``d + a/(1 - a)`` samples.
+
 The monitor measures the input's amplitude at ω_k (a demodulation over two first-order windows in
 cascade, so that the input's mean and the slow reference leak into the bands at -40 dB/decade,
 not -20), in volts. A regressor power would not do: the band filters pass other frequencies
@@ -89,6 +110,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
+from scipy.signal import lfilter
 
 from services.algorithms.design.lagrange import DiscreteTF, check_omega, design_lagrange
 
@@ -224,11 +246,14 @@ class IdentifierState:
     anchor: tuple[tuple[float, ...], tuple[float, ...]] | None = None  # ζ° = (c°, d°); None: initial
     frozen: int = 0  # samples at which at least one band was frozen by the excitation monitor
     pre: tuple[float, float] | None = None  # the prefilter's last (u, y) (robust option only)
+    bp: tuple[float, ...] = ()  # the band-pass filters' states, 8 per band (robust option only)
+    h0: tuple[float, ...] = ()  # band 0's last regressors H_0 u, newest first (``lag0`` only)
 
 
 # the robust identifier's options, off at their defaults (a controller passes them on by name)
 ROBUST_OPTIONS = ("dead_zone", "noise_std", "leakage", "leak_to", "excitation_window",
-                  "excitation_min", "excitation_share", "normalization", "m0", "prefilter")
+                  "excitation_min", "excitation_share", "normalization", "m0", "prefilter",
+                  "bandpass", "lag0")
 
 
 @dataclass(frozen=True, slots=True)
@@ -242,7 +267,10 @@ class FrequencyIdentifier:
     ``normalization`` (κ >= 0, one or per band: ``m² = 1 + φᵀφ + κ P_off(k)``, P_off the power of u
     away from ω_k over the monitor's window; needs the monitor), ``m0`` (> 0, one or per band,
     the constant of ``m²``; eq. 3.21 has 1), ``prefilter`` (p in [0, 1): u and y both through
-    ``(1 - p)/(1 - p q^-1)`` before the band filters),
+    ``(1 - p)/(1 - p q^-1)`` before the band filters), ``bandpass`` (ρ in [0, 1), one or per
+    band, 0 for band 0: band k's regressor and target both through a resonator at ω_k with poles
+    of radius ρ, unit gain there), ``lag0`` (δ samples, 0: none: band 0's regressor is
+    ``H_0 u_{t-δ}``, the same at DC, the plant's low-frequency lag taken out of the fit),
     ``excitation_window`` (samples, 0: no monitor), ``excitation_min`` (V, one or per band: the
     least amplitude of u at ω_k) and ``excitation_share`` (0..1, one or per band: the least share
     of u's power at ω_k).
@@ -263,6 +291,8 @@ class FrequencyIdentifier:
     normalization: float | Sequence[float] = 0.0
     m0: float | Sequence[float] = 1.0
     prefilter: float = 0.0
+    bandpass: float | Sequence[float] = 0.0
+    lag0: int = 0
     thresholds: np.ndarray = field(init=False, repr=False, compare=False)  # g(k), on |ε|/m
     noise_thresholds: np.ndarray = field(init=False, repr=False, compare=False)  # 3σ||H'_k||₂, on |ε|
     _amin: np.ndarray = field(init=False, repr=False, compare=False)
@@ -275,6 +305,7 @@ class FrequencyIdentifier:
     _f1: np.ndarray = field(init=False, repr=False, compare=False)
     _g: np.ndarray = field(init=False, repr=False, compare=False)
     _m: np.ndarray = field(init=False, repr=False, compare=False)
+    _bp: tuple = field(init=False, repr=False, compare=False)  # (on, gain, a1, a2) per band
 
     def __post_init__(self) -> None:
         if isinstance(self.omega, (list, np.ndarray)):
@@ -300,7 +331,28 @@ class FrequencyIdentifier:
             object.__setattr__(self, name, v)
         self._check_robust(n_b)
 
+    def _check_bandpass(self, n_b: int) -> None:
+        if isinstance(self.bandpass, (list, np.ndarray)):
+            object.__setattr__(self, "bandpass", tuple(self.bandpass))
+        rho = np.array(_per_band(self.bandpass, "bandpass", n_b))
+        if not isinstance(self.bandpass, tuple):  # one number: the bands k >= 1
+            rho[0] = 0.0
+        if np.any(rho >= 1.0) or rho[0] != 0.0:
+            raise ValueError(f"bandpass = {self.bandpass!r}: the resonators' pole radius, each in "
+                             f"[0, 1) (0: none), and 0 for band 0 (the resonator has no DC gain)")
+        th = self.filters.theta
+        a1, a2 = 2.0 * rho * np.cos(th), -rho * rho  # out = g (in - in_2) + a1 out_1 + a2 out_2
+        z = np.exp(-1j * th)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            gain = np.where(rho > 0.0, np.abs((1.0 - a1 * z - a2 * z * z) / (1.0 - z * z)), 0.0)
+        object.__setattr__(self, "_bp", (rho > 0.0, gain, a1, a2))
+
     def _check_robust(self, n_b: int) -> None:
+        self._check_bandpass(n_b)
+        lag = self.lag0
+        if isinstance(lag, bool) or not isinstance(lag, (int, np.integer)) or lag < 0:
+            raise ValueError(f"lag0 = {lag!r}: band 0's regressor delay, a whole number of samples "
+                             f">= 0 (0: none)")
         for name in ("dead_zone", "excitation_min", "excitation_share"):
             if isinstance(getattr(self, name), (list, np.ndarray)):
                 object.__setattr__(self, name, tuple(getattr(self, name)))
@@ -347,6 +399,11 @@ class FrequencyIdentifier:
             raise ValueError(f"excitation_share = {self.excitation_share!r}: a share of the input's "
                              f"power, each in [0, 1]")
         norms = np.sqrt(np.sum(self._g ** 2, axis=1))  # ||H'_k||₂: white noise's gain through it
+        on, gain, a1, a2 = self._bp
+        for k in np.flatnonzero(on):  # through the resonator as well: ||F_k H'_k||₂
+            imp = lfilter([gain[k], 0.0, -gain[k]], [1.0, -a1[k], -a2[k]],
+                          np.concatenate([self._g[k], np.zeros(4000)]))
+            norms[k] = float(np.sqrt(np.sum(imp ** 2)))
         object.__setattr__(self, "noise_std", float(noise))
         object.__setattr__(self, "leakage", float(sigma))
         object.__setattr__(self, "thresholds", dz)
@@ -360,7 +417,7 @@ class FrequencyIdentifier:
         return bool(np.any(self.thresholds > 0.0) or self.noise_std > 0.0 or self.leakage > 0.0
                     or self.excitation_window > 0
                     or bool(np.any(self._kappa > 0.0)) or bool(np.any(self._m0 != 1.0))
-                    or self.prefilter > 0.0)
+                    or self.prefilter > 0.0 or bool(np.any(self._bp[0])) or self.lag0 > 0)
 
     @property
     def n_bands(self) -> int:
@@ -410,18 +467,42 @@ class FrequencyIdentifier:
         W = len(uw)
         known = min(state.known + 1, W) if u_known else 0
         if known < W:
-            return replace(state, u_win=uw, y_win=yw, known=known, pre=pre)
+            return replace(state, u_win=uw, y_win=yw, known=known, pre=pre, bp=(), h0=())
         ua = np.array(uw)
         p0 = self._f0 @ ua  # u_t(k)
         p1 = self._f1 @ ua  # u_{t-1}(k), 0 for band 0
         c, d = np.array(state.c), np.array(state.d)
-        eps = self._g @ np.array(yw) - (p0 * c + p1 * d)  # ε_t(k), eq. 3.23
+        target = self._g @ np.array(yw)
+        bp = state.bp
+        if np.any(self._bp[0]):  # the same resonator on both sides of band k's regression
+            p0, p1, target, bp = self._bandpass(bp, p0, p1, target)
+        h0 = state.h0
+        if self.lag0 > 0:  # band 0 regresses H'_0 y_t on H_0 u_{t-δ} (no update before δ samples)
+            h0 = (float(p0[0]), *h0)[: self.lag0 + 1]
+            p0 = p0.copy()
+            p0[0] = h0[-1] if len(h0) > self.lag0 else 0.0
+        eps = target - (p0 * c + p1 * d)  # ε_t(k), eq. 3.23
         if self.robust:
-            return replace(self._robust_update(state, uw, yw, known, p0, p1, c, d, eps), pre=pre)
+            return replace(self._robust_update(state, uw, yw, known, p0, p1, c, d, eps), pre=pre,
+                           bp=bp, h0=h0)
         gain = self.gammas * eps / (1.0 + p0 * p0 + p1 * p1)
         c += gain * p0
         d += gain * p1
         return IdentifierState(tuple(c.tolist()), tuple(d.tolist()), uw, yw, known, state.updates + 1)
+
+    def _bandpass(self, bp: tuple[float, ...], p0: np.ndarray, p1: np.ndarray, target: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[float, ...]]:
+        """``F_k`` on band k's regressor and target, ``F_k = g_k (1 - q^-2)/(1 - 2ρ cos θ_k q^-1 +
+        ρ² q^-2)``; ``F_k(q^-1 p0) = q^-1 F_k(p0)``, so the delayed regressor is the last output."""
+        on, gain, a1, a2 = self._bp
+        n = self.n_bands
+        st = np.array(bp).reshape(n, 8) if len(bp) == 8 * n else np.zeros((n, 8))
+        # per band: p0 in_1, in_2, out_1, out_2; target in_1, in_2, out_1, out_2
+        f0 = gain * (p0 - st[:, 1]) + a1 * st[:, 2] + a2 * st[:, 3]
+        ft = gain * (target - st[:, 5]) + a1 * st[:, 6] + a2 * st[:, 7]
+        new = np.column_stack([p0, st[:, 0], f0, st[:, 2], target, st[:, 4], ft, st[:, 6]])
+        return (np.where(on, f0, p0), np.where(on, st[:, 2], p1), np.where(on, ft, target),
+                tuple(new.ravel().tolist()))
 
     def _robust_update(self, state: IdentifierState, uw: tuple[float, ...], yw: tuple[float, ...],
                        known: int, p0: np.ndarray, p1: np.ndarray, c: np.ndarray, d: np.ndarray,
