@@ -61,7 +61,8 @@ from services.algorithms.shapes import Field, Params
 FIELDS: tuple[Field, ...] = (
     Field("bhat", "num", "V/V, b̂: the loop model's static gain"),
     Field("ahat", "num", "â: the loop model's pole"),
-    Field("yhat", "num", "V, the model's y: b̂ x_t, or centred y° + b̂ (x_t - x°)"), Field("e", "num", "V, yhat - y"),
+    Field("yhat", "num", "V, the model's y: b̂ x_t, or centred y° + b̂ (x_t - x°)"),
+    Field("e", "num", "V, yhat - y"),
     Field("regressor", "num", "V, x_t: the rf of m samples ago through the model's pole"),
     Field("clamped", "int", "1 when â or b̂ was cut at a bound this step"),
     Field("bound", "int", "-1 cut at a lower bound, +1 at an upper one, 0 inside (b̂ first)"),
