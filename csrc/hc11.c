@@ -5,6 +5,7 @@
 #include <stddef.h>
 #include <stdint.h>
 #include "cdefs/hc11.h"
+#include "cdefs/hc11_tracking.h"
 
 /* E-cycles by instruction and addressing mode, as used by this program */
 enum {
@@ -556,4 +557,339 @@ uint32_t hc11_sm_add(uint32_t a, uint32_t b, int *saturated)
 uint32_t hc11_sm_sub(uint32_t a, uint32_t b, int *saturated)
 {
     return hc11_sm_add(a, b ^ 0x800000u, saturated);
+}
+
+/* ==== The tracking precompensator on the same chip (docs/precomp.md "Tracking on the 68HC11").
+   Not a thesis listing: the float64 tracking precompensator (services/algorithms/precomp/
+   tracking.py), centred, fixed pole (gamma_a = 0), written in the listing's style, with its
+   instructions and 3-byte 8.8 sign-magnitude numbers, one helper call per instruction. */
+
+static void eora_imm(hc11_state *s, uint8_t m) { s->a ^= m; nz8(s, s->a); cyc(s, T_EORA_IMM); }
+
+/* ldd src; std dst; ldaa src+2; staa dst+2: a 3-byte copy (14 E-cycles) */
+static void t_ld3(hc11_state *s, int dst, int src)
+{
+    ldd_dir(s, src);
+    std_dir(s, dst);
+    ldaa_dir(s, src + 2);
+    staa_dir(s, dst + 2);
+}
+/* ldaa src; eora #$80; staa dst; ldd src+1; std dst+1: a negated copy (16) */
+static void t_ld3neg(hc11_state *s, int dst, int src)
+{
+    ldaa_dir(s, src);
+    eora_imm(s, 0x80);
+    staa_dir(s, dst);
+    ldd_dir(s, src + 1);
+    std_dir(s, dst + 1);
+}
+/* ldd src; std dst+1; ldaa #sign; staa dst: a 16-bit magnitude word as a 3-byte number (13) */
+static void t_ld16(hc11_state *s, int dst, int src, uint8_t sign)
+{
+    ldd_dir(s, src);
+    std_dir(s, dst + 1);
+    ldaa_imm(s, sign);
+    staa_dir(s, dst);
+}
+
+/* SBRSUMA: SalMult = AA + BB in sign-magnitude, magnitudes saturating to $FFFF (same signs);
+   different signs subtract the smaller magnitude from the larger and take its sign (AA's on a
+   tie): 39 (same signs), 42 (saturated), 36 (|AA| >= |BB|), 48 E-cycles, RTS included. */
+long hc11t_sbrsuma(hc11t_state *t)
+{
+    hc11_state *s = &t->cpu;
+    long c0 = s->cnt.cycles;
+    const int AA = HC11_AA, BB = HC11_BB, SM = HC11_SALMULT;
+    ldaa_dir(s, AA);
+    eora_dir(s, BB);
+    if (!br(s, s->n)) { /* bmi Resta not taken: same signs */
+        ldd_dir(s, AA + 1);
+        addd_val(s, rd16(s, BB + 1), T_ADDD_DIR);
+        if (!br(s, !s->c)) { /* bcc Sum1 not taken */
+            ++t->add_sat;
+            ldd_imm(s, 0xFFFF);
+        }
+        std_dir(s, SM + 1); /* Sum1 */
+        ldaa_dir(s, AA);
+        (void)br(s, 1);     /* bra FinSuma */
+    } else {                /* Resta */
+        ldd_dir(s, AA + 1);
+        subd_val(s, rd16(s, BB + 1), T_SUBD_DIR);
+        if (br(s, !s->c)) { /* bcc Res1: |AA| >= |BB| */
+            std_dir(s, SM + 1);
+            ldaa_dir(s, AA);
+        } else {
+            ldd_dir(s, BB + 1);
+            subd_val(s, rd16(s, AA + 1), T_SUBD_DIR);
+            std_dir(s, SM + 1);
+            ldaa_dir(s, BB);
+            (void)br(s, 1); /* bra FinSuma */
+        }
+    }
+    staa_dir(s, SM);        /* FinSuma */
+    rts(s);
+    return s->cnt.cycles - c0;
+}
+
+static void call_suma(hc11t_state *t) { jsr(&t->cpu); hc11t_sbrsuma(t); }
+
+/* dst = c1 v1 + c2 v2 on 3-byte variables (v2 the 16-bit word yy when v2_word): two SBRMULT,
+   one SBRSUMA, the first product parked in T1. */
+static void t_lin2(hc11t_state *t, int c1, int v1, int c2, int v2, int v2_word, int dst)
+{
+    hc11_state *s = &t->cpu;
+    t_ld3(s, HC11_AA, c1);
+    t_ld3(s, HC11_BB, v1);
+    call_mult(s);
+    t_ld3(s, HC11T_T1, HC11_SALMULT);
+    t_ld3(s, HC11_AA, c2);
+    if (v2_word) t_ld16(s, HC11_BB, v2, 0x00);
+    else t_ld3(s, HC11_BB, v2);
+    call_mult(s);
+    t_ld3(s, HC11_AA, HC11_SALMULT);
+    t_ld3(s, HC11_BB, HC11T_T1);
+    call_suma(t);
+    t_ld3(s, dst, HC11_SALMULT);
+}
+
+/* SBRRADIN: rr = ADR2 * $0013 (r_{t+m}, the second channel of SBRADIN's conversion scan). */
+long hc11t_sbrradin(hc11t_state *t, uint8_t adr2)
+{
+    hc11_state *s = &t->cpu;
+    long c0 = s->cnt.cycles;
+    t->adr2 = adr2;
+    s->a = adr2; cyc(s, T_LDAA_EXT); /* ldaa ADR2 */
+    ldab_imm(s, 0x00);
+    std_dir(s, HC11_AA + 1);
+    ldd_imm(s, HC11_AD_FACTOR);
+    std_dir(s, HC11_BB + 1);
+    stab_dir(s, HC11_AA);
+    stab_dir(s, HC11_BB);
+    call_mult(s);
+    ldd_dir(s, HC11_SALMULT + 1);
+    std_dir(s, HC11T_RR);
+    rts(s);
+    return s->cnt.cycles - c0;
+}
+
+/* SBRFILT: x = a x + (1 - a) rfm, rf of m = 4 samples ago through the model's unit-gain pole. */
+long hc11t_sbrfilt(hc11t_state *t)
+{
+    long c0 = t->cpu.cnt.cycles;
+    t_lin2(t, HC11T_APOLE, HC11T_X, HC11T_A1, HC11_RFM, 0, HC11T_X);
+    rts(&t->cpu);
+    return t->cpu.cnt.cycles - c0;
+}
+
+/* SBRADAPTT: dx = x - x0; yhat = y0 + b dx; e = yhat - yy;
+   b(t+1) = b + gamma dx e/(1 + dx^2) (gamma = $80:mag < 0), clamped to PMin/PMax: SBRADAPTA's
+   normalisation, division, sign and clamp code, on the deviation dx. */
+long hc11t_sbradapta(hc11t_state *t)
+{
+    hc11_state *s = &t->cpu;
+    long c0 = s->cnt.cycles;
+    const int AA = HC11_AA, BB = HC11_BB, SM = HC11_SALMULT, AUX = HC11_AUX;
+    t_ld3(s, AA, HC11T_X);
+    t_ld3neg(s, BB, HC11T_X0);
+    call_suma(t);
+    t_ld3(s, HC11T_DX, SM);      /* dx = x - x0 */
+    t_ld16(s, AA, HC11_PARB, 0x00);
+    t_ld3(s, BB, HC11T_DX);
+    call_mult(s);                /* SalMult = b dx */
+    t_ld3(s, AA, SM);
+    t_ld3(s, BB, HC11T_Y0);
+    call_suma(t);
+    t_ld3(s, HC11T_YHAT, SM);    /* yhat = y0 + b dx */
+    t_ld3(s, AA, SM);
+    t_ld16(s, BB, HC11_YY, 0x80);
+    call_suma(t);
+    t_ld3(s, HC11T_ERR, SM);     /* e = yhat - yy */
+    t_ld3(s, AA, HC11T_DX);
+    t_ld3(s, BB, SM);
+    call_mult(s);                /* SalMult = dx e */
+    t_ld3(s, AA, SM);
+    t_ld3(s, BB, HC11_GAMMA);
+    call_mult(s);                /* SalMult = gamma dx e */
+    t_ld3(s, AUX, SM);
+    ldd_dir(s, HC11T_DX + 1);    /* SalMult = dx^2 */
+    std_dir(s, AA + 1);
+    std_dir(s, BB + 1);
+    ldaa_imm(s, 0x00);
+    staa_dir(s, AA);
+    staa_dir(s, BB);
+    call_mult(s);
+    /* inc SalMult+1: 1 + dx^2 on the integer byte, as SBRADAPTA */
+    if (s->ram[SM + 1] == 0xFF) ++s->cnt.inc_wrap;
+    s->ram[SM + 1] = (uint8_t)(s->ram[SM + 1] + 1);
+    nz8(s, s->ram[SM + 1]);
+    cyc(s, T_INC_EXT);
+    ldd_dir(s, AUX + 1);
+    ldx_dir(s, SM + 1);
+    if (div88(s, AUX)) {
+        ldd_imm(s, 0xFFFF);
+        std_dir(s, AUX + 1);
+    } else {
+        ldx_dir(s, SM + 1);
+        fdiv(s);
+        xgdx(s);
+        staa_dir(s, AUX + 2);
+        (void)br(s, 1);
+    }
+    ldaa_dir(s, AUX);            /* Signo */
+    eora_dir(s, SM);
+    staa_dir(s, AUX);
+    cmpa_imm(s, 0x00);
+    if (!br(s, s->z)) {
+        ldd_dir(s, HC11_PARB);
+        subd_val(s, rd16(s, AUX + 1), T_SUBD_DIR);
+        std_dir(s, HC11_PARB);
+        (void)br(s, 1);
+    } else {
+        ldd_dir(s, HC11_PARB);
+        addd_val(s, rd16(s, AUX + 1), T_ADDD_DIR);
+        std_dir(s, HC11_PARB);
+    }
+    cpd_val(s, rd16(s, HC11T_PMIN), T_CPD_DIR); /* the bounds live in RAM: cpd/ldd direct */
+    if (!br(s, !s->n)) {
+        ++s->cnt.clamp_min;
+        ldd_dir(s, HC11T_PMIN);
+        std_dir(s, HC11_PARB);
+    }
+    ldd_dir(s, HC11_PARB);
+    cpd_val(s, rd16(s, HC11T_PMAX), T_CPD_DIR);
+    if (!br(s, s->n)) {
+        ++s->cnt.clamp_max;
+        ldd_dir(s, HC11T_PMAX);
+        std_dir(s, HC11_PARB);
+    }
+    rts(s);
+    return s->cnt.cycles - c0;
+}
+
+/* SBROPER: the operating point, x0 = lam x0 + (1 - lam) x, y0 = lam y0 + (1 - lam) yy. */
+long hc11t_sbroper(hc11t_state *t)
+{
+    long c0 = t->cpu.cnt.cycles;
+    t_lin2(t, HC11T_LAM, HC11T_X0, HC11T_LAM1, HC11T_X, 0, HC11T_X0);
+    t_lin2(t, HC11T_LAM, HC11T_Y0, HC11T_LAM1, HC11_YY, 1, HC11T_Y0);
+    rts(&t->cpu);
+    return t->cpu.cnt.cycles - c0;
+}
+
+/* SBRINV: rf1 = x0 + ((rr - a rprev) KInv - y0)/b (KInv = 1/(1 - a) in 8.8); rprev = rr. */
+long hc11t_sbrinv(hc11t_state *t)
+{
+    hc11_state *s = &t->cpu;
+    long c0 = s->cnt.cycles;
+    const int AA = HC11_AA, BB = HC11_BB, SM = HC11_SALMULT, T1 = HC11T_T1;
+    t_ld3(s, AA, HC11T_APOLE);
+    t_ld16(s, BB, HC11T_RPREV, 0x00);
+    call_mult(s);                /* a rprev */
+    t_ld16(s, AA, HC11T_RR, 0x00);
+    t_ld3neg(s, BB, SM);
+    call_suma(t);                /* rr - a rprev */
+    t_ld3(s, AA, SM);
+    t_ld3(s, BB, HC11T_KINV);
+    call_mult(s);                /* rt = (rr - a rprev)/(1 - a) */
+    t_ld3(s, AA, SM);
+    t_ld3neg(s, BB, HC11T_Y0);
+    call_suma(t);                /* rt - y0 */
+    ldd_dir(s, SM + 1);          /* T1 = (rt - y0)/b: IDIV + FDIV as SBRBINV */
+    ldx_dir(s, HC11_PARB);
+    if (div88(s, T1)) {
+        ldd_imm(s, 0xFFFF);
+        std_dir(s, T1 + 1);
+    } else {
+        ldx_dir(s, HC11_PARB);
+        fdiv(s);
+        xgdx(s);
+        staa_dir(s, T1 + 2);
+        (void)br(s, 1);
+    }
+    ldaa_dir(s, SM);             /* b > 0: the quotient has the sign of rt - y0 */
+    staa_dir(s, T1);
+    t_ld3(s, AA, HC11T_X0);
+    t_ld3(s, BB, T1);
+    call_suma(t);
+    t_ld3(s, HC11_RF1, SM);      /* rf1 = x0 + (rt - y0)/b */
+    ldd_dir(s, HC11T_RR);
+    std_dir(s, HC11T_RPREV);
+    rts(s);
+    return s->cnt.cycles - c0;
+}
+
+void hc11t_init(hc11t_state *t, uint16_t gamma_mag, uint16_t parb0, uint16_t pmin, uint16_t pmax,
+                uint16_t a_mag, uint16_t kinv_mag, uint16_t lam_mag)
+{
+    int conv = t->cpu.adc_conv_cycles, entry = t->cpu.isr_entry_cycles;
+    hc11t_state z = {0};
+    *t = z;
+    t->cpu.adc_conv_cycles = conv;
+    t->cpu.isr_entry_cycles = entry;
+    hc11_init(&t->cpu);
+    hc11_state *s = &t->cpu;
+    hc11_put3(s, HC11_GAMMA, 0x800000u | gamma_mag);
+    wr16(s, HC11_PARB, parb0);
+    wr16(s, HC11T_PMIN, pmin);
+    wr16(s, HC11T_PMAX, pmax);
+    hc11_put3(s, HC11T_APOLE, a_mag);
+    hc11_put3(s, HC11T_A1, (uint32_t)(0x0100 - a_mag) & 0xFFFF);
+    hc11_put3(s, HC11T_KINV, kinv_mag);
+    hc11_put3(s, HC11T_LAM, lam_mag);
+    hc11_put3(s, HC11T_LAM1, (uint32_t)(0x0100 - lam_mag) & 0xFFFF);
+}
+
+long hc11t_step(hc11t_state *t, uint8_t adr1, uint8_t adr2)
+{
+    hc11_state *s = &t->cpu;
+    long c0 = s->cnt.cycles;
+    cyc(s, s->isr_entry_cycles);
+    /* SVTOC1 as the static program: ldd TCNT; ldaa #$80; staa TFLG1; ldd TOC1; addd; std TOC1 */
+    cyc(s, T_LDD_EXT + T_LDAA_IMM + T_STAA_EXT + T_LDD_EXT + T_ADDD_IMM + T_STD_EXT);
+    long c = s->cnt.cycles;
+    jsr(s);
+    hc11_sbradin(s, adr1);       /* (ADCTL = $30 scans AN0, AN1 into ADR1, ADR2: same timing) */
+    ldd_dir(s, HC11_EAD);
+    std_dir(s, HC11_YY);
+    jsr(s);
+    hc11t_sbrradin(t, adr2);
+    t->cyc_adin = s->cnt.cycles - c;
+    c = s->cnt.cycles;
+    jsr(s);
+    hc11t_sbrfilt(t);
+    t->cyc_filt = s->cnt.cycles - c;
+    c = s->cnt.cycles;
+    jsr(s);
+    hc11t_sbradapta(t);
+    t->cyc_adapta = s->cnt.cycles - c;
+    c = s->cnt.cycles;
+    jsr(s);
+    hc11t_sbroper(t);
+    t->cyc_oper = s->cnt.cycles - c;
+    c = s->cnt.cycles;
+    jsr(s);
+    hc11t_sbrinv(t);
+    t->cyc_inv = s->cnt.cycles - c;
+    /* SDA = rf1, or 0 when rf1 < 0 (the D/A has no negative words): ldaa rf1; bmi; ldd; std */
+    ldaa_dir(s, HC11_RF1);
+    if (br(s, s->n)) {
+        ++t->rf_neg;
+        ldd_imm(s, 0x0000);
+    } else {
+        ldd_dir(s, HC11_RF1 + 1);
+        (void)br(s, 1);
+    }
+    std_dir(s, HC11_SDA);
+    c = s->cnt.cycles;
+    jsr(s);
+    hc11_sbrcorr(s);
+    t->cyc_corr = s->cnt.cycles - c;
+    c = s->cnt.cycles;
+    jsr(s);
+    hc11_sbrdaout(s);
+    t->cyc_daout = s->cnt.cycles - c;
+    cyc(s, T_RTI);
+    ++s->steps;
+    t->cyc_isr = s->cnt.cycles - c0;
+    return t->cyc_isr;
 }
