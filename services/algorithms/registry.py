@@ -182,6 +182,18 @@ def _precomp_hc11_twin(ts: float, p: dict[str, Any]) -> Any:
     return Hc11PrecompF64(**p)
 
 
+def _precomp_tracking_hc11(ts: float, p: dict[str, Any]) -> Any:
+    from services.algorithms.chips.hc11_tracking import Hc11TrackingAlgo
+
+    return Hc11TrackingAlgo(ts=ts, **p)
+
+
+def _precomp_tracking_hc11_twin(ts: float, p: dict[str, Any]) -> Any:
+    from services.algorithms.chips.hc11_tracking_f64 import Hc11TrackingF64
+
+    return Hc11TrackingF64(ts=ts, **p)
+
+
 # arith -> Entry
 PRECOMPS: dict[str, Entry] = {
     "float64": Entry(_precomp_float, about="normalized-gradient b̂, rf = r_{t+m}/b̂ (thesis eqs. 4.7-4.16)",
@@ -192,6 +204,9 @@ PRECOMPS: dict[str, Entry] = {
     "hc11": Entry(_precomp_hc11, twin=_precomp_hc11_twin,
                   about="the thesis's Appendix A program on an emulated 68HC11",
                   declares="services.algorithms.chips.hc11_precomp:FIELDS"),
+    "tracking_hc11": Entry(_precomp_tracking_hc11, twin=_precomp_tracking_hc11_twin,
+                           about="the tracking one (centred, fixed pole) in 8.8 on an emulated 68HC11",
+                           declares="services.algorithms.chips.hc11_tracking:FIELDS"),
 }
 
 
