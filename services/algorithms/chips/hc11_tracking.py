@@ -75,9 +75,9 @@ def _word(name: str, v: object, lo: int, hi: int, what: str) -> int:
 
 
 def rf_word(rf_volts: float, vref: float) -> int:
-    """8.8 magnitude of rf1 whose D/A word is that of ``rf_volts`` (a monitor's preload)."""
+    """The smallest 8.8 rf1 whose D/A word (SBRDAOUT) is that of ``rf_volts``: a monitor's preload."""
     w = min(max(math.floor(float(rf_volts) * 256 / vref), 0), 255)
-    return w * 65536 // hc11.DA_FACTOR
+    return -(-w * 65536 // hc11.DA_FACTOR)
 
 
 @dataclass(frozen=True)
