@@ -908,6 +908,7 @@ FIXED_RANGE = Run("pt326_range_fixed.toml")
 TRACKING, TRACKING_STATIC = Run("tracking_thermal.toml"), Run(
     "tracking_thermal.toml", (("precomp.center", 0.0), ("precomp.a0", 0.0), ("precomp.gamma_a", 0.0)),
     "the static precompensator: eqs. 4.7-4.16, which the tracking one is bit for bit with these")
+TRACKING_HC11 = Run("tracking_hc11.toml")  # the same run, the tracking one as a 68HC11 8.8 program
 
 
 def _noisy(file: str) -> tuple[Run, Run]:
@@ -1026,7 +1027,7 @@ def _tracking(ctx: Runs, rep: Reproduction) -> Outcome:
     dead time."""
     from services.offline import precomp_loop as pl
 
-    tr, st = ctx.sim(TRACKING), ctx.sim(TRACKING_STATIC)
+    tr, st, hc = ctx.sim(TRACKING), ctx.sim(TRACKING_STATIC), ctx.sim(TRACKING_HC11)
     exp = ctx.exp(TRACKING)
 
     def rms(res: SimResult, after: float = 0.0, until: float = math.inf) -> float:
@@ -1054,7 +1055,11 @@ def _tracking(ctx: Runs, rep: Reproduction) -> Outcome:
                 f"{a:.4f} / {b:.4f} ({a / b:.2f})" for a, b in settled), ""),
             ("b̂ (the loop's incremental gain) / â at the end of each throttle segment", " | ".join(
                 f"{tr.outputs['precomp.bhat'][j]:.3f} / {tr.outputs['precomp.ahat'][j]:.3f}"
-                for j in (159, 319, 479)), "")]
+                for j in (159, 319, 479)), ""),
+            ("the same on the 68HC11 in 8.8 (tracking_hc11.toml): RMS whole run | 25-40 / 65-80 / "
+             "105-120 s [V]", f"{rms(hc):.4f} | " + " / ".join(f"{rms(hc, a, a + 15.0):.4f}"
+                                                      for a in (25.0, 65.0, 105.0)),
+             "within the converters' 40 mV steps of the float one")]
     a = ctx.arrays(TRACKING)
     met = ratio <= 1 / 3
     return Outcome(rows, f"RMS(r - y) tracking / static = {ratio:.3f} (after 20 s {late:.3f}); no "
@@ -1101,7 +1106,7 @@ def _ch5_entries() -> list[Reproduction]:
                        (r,), _probing(r)))
     out.append(rep("thesis-ch5-tracking", "ch. V", "tracking precompensator", CH5_TRACKING,
                    "RMS of r - y, tracking against the static precompensator on the same run",
-                   (TRACKING, TRACKING_STATIC), _tracking))
+                   (TRACKING, TRACKING_STATIC, TRACKING_HC11), _tracking))
     return out
 
 
