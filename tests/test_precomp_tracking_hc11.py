@@ -281,3 +281,25 @@ def test_registry_entry_face_and_live_preload() -> None:
         s, o = p.step(s, 3.0, 3.0)
         rf.append(o["rf"])
     assert max(round(abs(v - 3.0) * 256 / 10.24) for v in rf) <= 1, rf
+
+
+@pytest.mark.bus
+def test_up_lockstep_equals_simulate_bit_for_bit(tmp_path, short_exp) -> None:
+    """The chip program as a live service (precomp/precomp over Zenoh) is the simulation's."""
+    from conftest import adaptlab
+
+    from services.logger.mcap_io import read_mcap
+
+    exp_path = short_exp("tracking_hc11.toml", loop={"duration": 5.0})  # 20 ticks
+    out = tmp_path / "t.mcap"
+    adaptlab("up", str(exp_path), "--port", "0", "--out", str(out))
+    log = read_mcap(out)
+    sim = simulate(load(exp_path))
+    root = "adaptlab/tracking_hc11"
+    st = {m["k"]: m for m in log[f"{root}/precomp/precomp/state"]}
+    rf = {m["k"]: m["rf"] for m in log[f"{root}/precomp/precomp/rf"]}
+    n = len(sim.u)
+    assert n == 20 and sorted(st) == sorted(rf) == list(range(n))
+    assert np.array_equal([rf[k] for k in range(n)], sim.outputs["precomp.rf"])
+    for f in ("rf", "bhat", "parb", "cycles", "portc", "rr", "yy"):
+        assert np.array_equal([st[k][f] for k in range(n)], sim.outputs[f"precomp.{f}"]), f
