@@ -37,6 +37,24 @@ def test_closed_form_zoh_equals_scipy(a: float, b: float, ts: float):
     assert phi == pytest.approx(sphi, rel=1e-14) and gam == pytest.approx(sgam, rel=1e-9)
 
 
+def test_the_plants_zoh_is_scipy_cont2discrete_to_the_bit():
+    """zoh_first_order_scipy calls the matrix exponential cont2discrete(method="zoh") takes,
+    without importing scipy.signal: the same bits, for the experiments' plants and a seeded
+    spread of a (stable, unstable, ~0), b and ts."""
+    from scipy.signal import cont2discrete
+
+    rng = np.random.default_rng(20261223)
+    cases = [(0.7142857142857143, 1.01, 1e-4), (0.7142857142857143, 1.01, 0.01), (5.0, 2.0, 0.1),
+             (1e-9, 1.0, 0.01), (0.0, 1.0, 0.1), (-2.0, 3.0, 0.5)]
+    cases += [(float(s * 10.0 ** e), float(10.0 ** f), float(10.0 ** g)) for s, e, f, g in zip(
+        rng.choice([-1.0, 1.0], 200), rng.uniform(-9, 2, 200), rng.uniform(-6, 3, 200),
+        rng.uniform(-6, -1, 200), strict=True)]
+    for a, b, ts in cases:
+        ad, bd, _, _, _ = cont2discrete(
+            (np.array([[-a]]), np.array([[b]]), np.eye(1), np.zeros((1, 1))), ts, method="zoh")
+        assert zoh_first_order_scipy.__wrapped__(a, b, ts) == (float(ad[0, 0]), float(bd[0, 0])), (a, b, ts)
+
+
 def test_load_disturbance_shifts_the_steady_state_by_b_over_a():
     p = FirstOrderPlant(ts=0.01, a=2.0, b=3.0, load=0.5)
     s = p.initial_state()

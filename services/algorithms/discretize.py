@@ -17,10 +17,11 @@ def zoh_first_order(a: float, b: float, ts: float) -> tuple[float, float]:
 
 @functools.lru_cache(maxsize=4096)  # a pure function, ~1 ms of scipy a call: a sweep asks it often
 def zoh_first_order_scipy(a: float, b: float, ts: float) -> tuple[float, float]:
-    """The same through ``scipy.signal.cont2discrete`` (what the LTI plant uses once)."""
-    from scipy import signal  # 0.8 s to import: only where a plant is stepped, not checked
+    """The same as ``scipy.signal.cont2discrete(..., method="zoh")`` (what the LTI plant uses
+    once), bit for bit: the matrix exponential of ``ts [[-a, b], [0, 0]]`` that cont2discrete
+    takes, called directly (scipy.linalg is 0.3 s of import, scipy.signal 1 s: every plant
+    process paid it at start). tests/test_plant_reference_codec.py holds the two equal to the bit."""
+    from scipy.linalg import expm  # only where a plant is stepped, not checked
 
-    ad, bd, _, _, _ = signal.cont2discrete(
-        (np.array([[-a]]), np.array([[b]]), np.eye(1), np.zeros((1, 1))), ts, method="zoh"
-    )
-    return float(ad[0, 0]), float(bd[0, 0])
+    ms = expm(ts * np.array([[-a, b], [0.0, 0.0]]))
+    return float(ms[0, 0]), float(ms[0, 1])
