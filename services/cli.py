@@ -277,12 +277,17 @@ COMMANDS: tuple[Command, ...] = (
 BY_NAME = {c.name: c for c in COMMANDS}
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The whole command line; with ``only`` (a command's name), just that command's arguments:
+    declaring every command imports every service's module (0.15 s of CPU in each process
+    started), and a line that starts with a command's name is parsed by its subparser alone."""
     ap = argparse.ArgumentParser(prog="adaptlab", description=DESCRIPTION,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("-V", "--version", action="version", version=f"adaptlab {__version__}")
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for c in COMMANDS:
+        if only is not None and c.name != only:
+            continue
         if c.own:  # listed in --help; the rest of the line goes to its own parser
             p = sub.add_parser(c.name, help=c.help, add_help=False)
             p.add_argument("rest", nargs=argparse.REMAINDER)
@@ -299,7 +304,7 @@ def main(argv: list[str] | None = None) -> int:
     if c is not None and c.own:
         with quiet_numpy() if c.quiet else contextlib.nullcontext():
             return import_module(c.own).main(argv[1:])
-    args = build_parser().parse_args(argv)
+    args = build_parser(argv[0] if c is not None else None).parse_args(argv)
     c = BY_NAME[args.command]
     assert c.run is not None
     with quiet_numpy() if c.quiet else contextlib.nullcontext():

@@ -49,6 +49,23 @@ def test_the_commands_are_one_table_of_short_functions() -> None:
     assert long == []
 
 
+def test_one_commands_parser_is_that_command_of_the_whole_one() -> None:
+    """main() declares only the command it runs (build_parser(only=...)): each command's
+    arguments, help and defaults are those of the whole parser's."""
+    def subparsers(ap) -> dict:
+        return next(a for a in ap._actions if a.dest == "command").choices  # noqa: SLF001
+
+    whole = subparsers(cli.build_parser())
+    for c in cli.COMMANDS:
+        (name, one), = subparsers(cli.build_parser(c.name)).items()
+        assert name == c.name
+        assert one.format_help() == whole[name].format_help(), name
+        assert [(a.dest, a.option_strings, a.default, a.nargs, a.choices, a.required)
+                for a in one._actions] == [  # noqa: SLF001
+                (a.dest, a.option_strings, a.default, a.nargs, a.choices, a.required)
+                for a in whole[name]._actions], name  # noqa: SLF001
+
+
 def test_ups_progress_shows_the_rate_of_the_last_second(monkeypatch: pytest.MonkeyPatch,
                                                        capsys: pytest.CaptureFixture[str]) -> None:
     """100 ticks/s for 10 s, then 1000 ticks/s: the line says 1000, not the mean since launch."""
