@@ -17,22 +17,6 @@ REPO = Path(__file__).resolve().parents[1]
 EXPERIMENTS = REPO / "experiments"
 
 
-# `pytest -n 2` distributes with --dist worksteal (pyproject): a worker that runs out of tests
-# takes half of the other's queue. The modules with long tests go first, whole (their module
-# fixtures stay on one worker), so both workers end on the many short unit tests instead of one
-# finishing a 20-30 s test alone. Long: every module with a bus test, and these, measured with
-# --durations (a test over 5 s, no bus marker).
-LONG_WITHOUT_BUS = ("test_reproduce_robust.py", "test_sweep.py", "test_user_input.py",
-                    "test_c31_controller.py", "test_viewer_schemas.py", "test_resolved_experiment.py",
-                    "test_report_browser.py", "test_actuator_range.py")
-
-
-def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    long = {it.path for it in items
-            if it.get_closest_marker("bus") or it.path.name in LONG_WITHOUT_BUS}
-    items.sort(key=lambda it: it.path not in long)  # stable: each module keeps its order
-
-
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
