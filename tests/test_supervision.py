@@ -201,6 +201,30 @@ def test_a_late_joiner_takes_r_of_any_tick_of_the_run_and_refuses_forged_ones() 
     assert rejects.counts[("adaptlab/l/reference/r", "overflow")] > 0
 
 
+def test_an_r_refused_for_room_is_lost_not_waited_for() -> None:
+    """A restarted controller behind a free-running lockstep plant: its buffer full of ticks it is
+    still working through, r_k after them refused for room. Reaching k it must ask the
+    reference's history at once (lost), not wait R_WAIT_S for an r_k that already came."""
+    import logging
+    import time
+
+    from services.controller.inbox import CAP, ReferenceBuffer
+    from services.core.codec import Rejects
+    from services.core.keys import Keys
+
+    rejects = Rejects(logging.getLogger("t"))
+    buf = ReferenceBuffer(Keys("l"), rejects, 100_000)
+    for k in range(22_000, 22_000 + CAP + 30):
+        buf.on_sample(_Sample({"k": k, "t": 0.01 * k, "r": 1.0}))
+    k_refused = 22_000 + CAP
+    assert rejects.counts[("adaptlab/l/reference/r", "overflow")] == 30
+    assert buf.get(k_refused - 1, 0.0) == 1.0  # worked through what it kept
+    t0 = time.monotonic()
+    assert buf.lost(k_refused) and buf.get(k_refused, 5.0) is None
+    assert time.monotonic() - t0 < 1.0
+    assert buf.last == k_refused + 29  # the history is asked up to the last one that came
+
+
 def test_a_death_is_dated_by_the_plant_clock_not_the_lagging_status() -> None:
     """The supervisor's "died at tick N" (issue 23): the plant's tick when the token went, from
     its clock messages (every 10 ticks), not the progress status up to 0.5 s behind."""

@@ -54,6 +54,11 @@ class ReferenceBuffer:
                 far = max(self._r)
                 if msg["k"] > far:
                     self._rejects.add(self._key, "overflow", str(msg["k"]))
+                    # it came and had no room: ``lost`` says so, and the controller asks the
+                    # reference's history for it when it gets there, instead of waiting for it
+                    # (a restarted controller behind a free-running lockstep plant waited for
+                    # every such tick, R_WAIT_S each, and never caught up)
+                    self.last = msg["k"] if self.last is None else max(self.last, msg["k"])
                     return
                 del self._r[far]
                 self._rejects.add(self._key, "overflow", str(far))
