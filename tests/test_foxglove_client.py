@@ -121,8 +121,9 @@ def test_the_official_client_reads_and_is_told_of_changes(router: str, tmp_path:
                     channels.update({c["topic"]: c for c in e["channels"]})
                 return want in channels
 
-            client.until(lambda e: advertised(e, f"{ROOT}/plant/y"), "plant/y advertised")
-            client.until(lambda e: advertised(e, f"{ROOT}/controller/slow/state"), "state advertised")
+            for want in (f"{ROOT}/plant/y", f"{ROOT}/controller/slow/state"):
+                if want not in channels:  # one advertise may carry both: do not wait for another
+                    client.until(lambda e, want=want: advertised(e, want), f"{want} advertised")
             client.send(op="subscribe", topic=f"{ROOT}/plant/y")
             ys = [client.until(lambda e: e["ev"] == "message" and e["topic"].endswith("/plant/y"), "y")
                   for _ in range(10)]

@@ -62,8 +62,38 @@ FIELDS: tuple[Field, ...] = (
     Field("adc_saturated", "int", "1 when the A/D saturated this step"))
 
 
+def check_vref(v: object) -> None:
+    """One ``vref`` for both converters (A/D VRH, D/A full scale), a positive number of volts."""
+    if isinstance(v, bool) or not isinstance(v, int | float) or not (math.isfinite(v) and v > 0):
+        raise ValueError(f"vref: expected a positive number of volts, got {v!r}")
+
+
+class ChipFace:
+    """The Precompensator face of a 68HC11 program, in the loop's units, from its RAM words
+    (``gamma_mag``, ``parb0``): its fixed look-ahead M (SBRCorr) and its gain in V/V."""
+
+    gamma_mag: int
+    parb0: int
+
+    @property
+    def m(self) -> int:
+        return M
+
+    @property
+    def lag(self) -> int:
+        return M
+
+    @property
+    def gamma(self) -> float:
+        return self.gamma_mag / 256
+
+    @property
+    def b0(self) -> float:
+        return self.parb0 / 256 / CHIP_GAIN
+
+
 @dataclass(frozen=True)
-class Hc11PrecompAlgo(Params):
+class Hc11PrecompAlgo(ChipFace, Params):
     JOIN_HOLD = False  # it starts from its reset: nothing to hand over
     NOT_PARAMS = ("arith",)
 
@@ -82,27 +112,9 @@ class Hc11PrecompAlgo(Params):
         if isinstance(p, bool) or not isinstance(p, int) or not hc11.PARB_MIN <= p <= hc11.PARB_MAX:
             raise ValueError(f"parb0: expected a whole number in {hc11.PARB_MIN}..{hc11.PARB_MAX} "
                              f"(the SBRADAPTA clamps, 8.8), got {p!r}")
-        v = self.vref
-        if isinstance(v, bool) or not isinstance(v, int | float) or not (math.isfinite(v) and v > 0):
-            raise ValueError(f"vref: expected a positive number of volts, got {v!r}")
+        check_vref(self.vref)
 
-    # --- the Precompensator face, in the loop's units (V/V) ---------------------------------
-    @property
-    def m(self) -> int:
-        return M
-
-    @property
-    def lag(self) -> int:
-        return M
-
-    @property
-    def gamma(self) -> float:
-        return self.gamma_mag / 256
-
-    @property
-    def b0(self) -> float:
-        return self.parb0 / 256 / CHIP_GAIN
-
+    # --- the Precompensator face, in the loop's units (V/V): ChipFace's, and the clamps ----
     @property
     def bmin(self) -> float:
         return hc11.PARB_MIN / 256 / CHIP_GAIN

@@ -17,7 +17,7 @@ import math
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
-from services.algorithms.chips.hc11_precomp import CHIP_GAIN, HALF_PERIOD, LEVELS, M
+from services.algorithms.chips.hc11_precomp import CHIP_GAIN, HALF_PERIOD, LEVELS, ChipFace, M
 from services.algorithms.shapes import Params
 from services.kernels import hc11
 
@@ -32,7 +32,7 @@ class TwinState(NamedTuple):
 
 
 @dataclass(frozen=True)
-class Hc11PrecompF64(Params):
+class Hc11PrecompF64(ChipFace, Params):
     JOIN_HOLD = False  # it starts from its reset: nothing to hand over
     NOT_PARAMS = ("arith",)
 
@@ -40,14 +40,6 @@ class Hc11PrecompF64(Params):
     parb0: int = 0x0100
     vref: float = 5.0
     arith: str = "float64-listing"
-
-    @property
-    def m(self) -> int:
-        return M
-
-    @property
-    def lag(self) -> int:
-        return M
 
     def initial_state(self, rf0: float = 0.0) -> TwinState:
         """The chip's reset, in float; ``rf0`` is ignored as on the chip."""

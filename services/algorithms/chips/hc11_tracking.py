@@ -38,12 +38,11 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from services.algorithms.chips.hc11_precomp import CHIP_GAIN, M
+from services.algorithms.chips.hc11_precomp import CHIP_GAIN, COUNTERS, ChipFace, check_vref
 from services.algorithms.shapes import Field, Params
 from services.kernels import hc11
 from services.kernels._ckernels import ffi, lib
 
-COUNTERS = ("mult_sat", "div_sat", "clamp_min", "clamp_max", "inc_wrap", "div_zero", "fdiv_ovf")
 OWN_COUNTERS = ("add_sat", "rf_neg")
 PARB_LIMIT = 0x4000  # ParB's clamps test bit 15 of ParB - bound: keep the bounds far below $8000
 TOC1_PRESCALE = 16
@@ -81,7 +80,7 @@ def rf_word(rf_volts: float, vref: float) -> int:
 
 
 @dataclass(frozen=True)
-class Hc11TrackingAlgo(Params):
+class Hc11TrackingAlgo(ChipFace, Params):
     JOIN_HOLD = False  # a monitor preloads it at a live join: no held estimates
     NOT_PARAMS = ("arith", "ts")
 
@@ -104,30 +103,12 @@ class Hc11TrackingAlgo(Params):
         _word("a_mag", self.a_mag, 0, 255, "the fixed pole a = a_mag/256 in [0, 1)")
         _word("lam_mag", self.lam_mag, 1, 255,
               "the operating point's pole lam = lam_mag/256 in (0, 1): the centred model")
-        v = self.vref
-        if isinstance(v, bool) or not isinstance(v, int | float) or not (math.isfinite(v) and v > 0):
-            raise ValueError(f"vref: expected a positive number of volts, got {v!r}")
+        check_vref(self.vref)
         t = self.ts
         if isinstance(t, bool) or not isinstance(t, int | float) or not (math.isfinite(t) and t >= 0):
             raise ValueError(f"ts: expected a period >= 0 s, got {t!r}")
 
-    # --- the Precompensator face, in the loop's units (V/V) ---------------------------------
-    @property
-    def m(self) -> int:
-        return M
-
-    @property
-    def lag(self) -> int:
-        return M
-
-    @property
-    def gamma(self) -> float:
-        return self.gamma_mag / 256
-
-    @property
-    def b0(self) -> float:
-        return self.parb0 / 256 / CHIP_GAIN
-
+    # --- the Precompensator face, in the loop's units (V/V): ChipFace's, and the clamps ----
     @property
     def bmin(self) -> float:
         return self.parb_min / 256 / CHIP_GAIN

@@ -15,7 +15,7 @@ import math
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
-from services.algorithms.chips.hc11_precomp import CHIP_GAIN, M
+from services.algorithms.chips.hc11_precomp import CHIP_GAIN, ChipFace, M
 from services.algorithms.chips.hc11_tracking import kinv_word, rf_word
 from services.algorithms.shapes import Params
 from services.kernels import hc11
@@ -33,7 +33,7 @@ class TwinState(NamedTuple):
 
 
 @dataclass(frozen=True)
-class Hc11TrackingF64(Params):
+class Hc11TrackingF64(ChipFace, Params):
     JOIN_HOLD = False
     NOT_PARAMS = ("arith", "ts")
 
@@ -46,14 +46,6 @@ class Hc11TrackingF64(Params):
     vref: float = 10.24
     ts: float = 0.0
     arith: str = "float64-listing"
-
-    @property
-    def m(self) -> int:
-        return M
-
-    @property
-    def lag(self) -> int:
-        return M
 
     def initial_state(self, rf0: float = 0.0) -> TwinState:
         """The chip's reset, or the monitor's preload for ``rf0`` (in the chip's own words)."""
