@@ -52,3 +52,16 @@ def start_up(args: list[str]) -> tuple[subprocess.Popen, list[str], list[str]]:
     threading.Thread(target=lambda: lines.extend(up.stderr), daemon=True).start()  # type: ignore[arg-type]
     assert endpoints, "".join(lines)
     return up, endpoints, lines
+
+
+def pids(*texts: str) -> list[int]:
+    """Processes whose command line holds every one of ``texts`` (a service `up` started)."""
+    out = []
+    for pid in os.listdir("/proc"):
+        try:
+            cmd = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+        except OSError:
+            continue
+        if all(t in cmd for t in texts):
+            out.append(int(pid))
+    return out

@@ -19,24 +19,12 @@ from pathlib import Path
 
 import msgpack
 import zenoh
-from _doc import start_up
+from _doc import pids, start_up
 
 from services.core import bus
 from services.logger.mcap_io import read_mcap
 
 ROOT = "adaptlab/mrac"
-
-
-def _pids(*texts: str) -> list[int]:
-    out = []
-    for pid in os.listdir("/proc"):
-        try:
-            cmd = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
-        except OSError:
-            continue
-        if all(t in cmd for t in texts):
-            out.append(int(pid))
-    return out
 
 
 def one(tmp: Path, timing: str, ticks: int, at: int) -> dict[str, int]:
@@ -52,7 +40,7 @@ def one(tmp: Path, timing: str, ticks: int, at: int) -> dict[str, int]:
 
         sub = s.declare_subscriber(f"{ROOT}/plant/y", on_y)
         assert past.wait(120), "the loop did not start"
-        (pid,) = _pids("services logger", str(out.with_suffix(".logs")))
+        (pid,) = pids("services logger", str(out.with_suffix(".logs")))
         k_kill = seen[0]
         os.kill(pid, signal.SIGKILL)
         code = up.wait(ticks * 0.01 + 180)

@@ -31,7 +31,7 @@ from typing import Any
 import msgpack
 import numpy as np
 import zenoh
-from _doc import REPO, start_up
+from _doc import REPO, pids, start_up
 
 from services.core import bus
 from services.logger.mcap_io import read_mcap
@@ -42,18 +42,6 @@ ROOT = "adaptlab/mrac_swap"
 AT = 300  # the fault once the loop is past this tick
 HELD_MAX = 50  # the bump is the largest |Δu| per tick in this many ticks from the fault
 AFTER = 500  # ticks the run goes on after the fault (and after the restart, for a router)
-
-
-def _pids(*texts: str) -> list[int]:
-    out = []
-    for pid in os.listdir("/proc"):
-        try:
-            cmd = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
-        except OSError:
-            continue
-        if all(t in cmd for t in texts):
-            out.append(int(pid))
-    return out
 
 
 def _client(endpoints: list[str], certs: Path | None) -> zenoh.Session:
@@ -100,11 +88,11 @@ def one(tmp: Path, kind: str, secure: bool) -> list[dict[str, Any]]:
             if fault in ("owner", "single"):
                 fault = "slow" if fault == "owner" else "router"
             if fault == "slow":
-                (pid,) = _pids("controller", "--name slow", logs)
+                (pid,) = pids("controller", "--name slow", logs)
             else:
                 ep = endpoints[0 if fault in ("router", "router1") else 1]
                 name = "router" if ep == endpoints[0] else "router2"
-                (pid,) = _pids("services router", f"{logs}/{name}.json5" if secure else f"-l {ep}")
+                (pid,) = pids("services router", f"{logs}/{name}.json5" if secure else f"-l {ep}")
             restarted.clear()
             os.kill(pid, signal.SIGKILL)
             assert restarted.wait(60), events
