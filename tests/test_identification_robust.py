@@ -255,6 +255,10 @@ def test_every_robust_option_reaches_the_identifier_from_the_afrc_controller() -
     own = {f.name for f in dataclasses.fields(FrequencyIdentifier) if f.init}
     assert own - {"ts", "omega", "gamma", "mu"} == set(ROBUST_OPTIONS)
     assert set(ROBUST_OPTIONS) <= {f.name for f in dataclasses.fields(AfrcController)}
+    # the controller declares them again (its parameters): off by the same defaults
+    ident = {f.name: f.default for f in dataclasses.fields(FrequencyIdentifier)}
+    ctrl = {f.name: f.default for f in dataclasses.fields(AfrcController)}
+    assert {n: ctrl[n] for n in ROBUST_OPTIONS} == {n: ident[n] for n in ROBUST_OPTIONS}
 
 
 def test_bandpass_keeps_the_identity_and_confines_the_fit_to_its_band() -> None:

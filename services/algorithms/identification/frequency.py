@@ -105,7 +105,7 @@ u had been at its first value for ever.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -114,43 +114,45 @@ from scipy.signal import lfilter
 
 from services.algorithms.design.lagrange import DiscreteTF, check_omega, design_lagrange
 
-
-def _gammas(gamma: Any, n_bands: int) -> tuple[float, ...]:
-    """γ(k) for k = 0..L from one number or one per band, each in (0, 2) (eqs. 3.19, 3.21)."""
-    many = isinstance(gamma, (list, tuple, np.ndarray))
-    values = list(gamma) if many else [gamma]
-    if many and len(values) != n_bands:
-        raise ValueError(f"gamma has {len(values)} values but omega has {n_bands} bands (k = 0.."
-                         f"{n_bands - 1}): give one gain per band or a single number")
-    out = []
-    for i, g in enumerate(values):
-        name = f"gamma[{i}]" if many else "gamma"
-        if isinstance(g, bool) or not isinstance(g, (int, float, np.integer, np.floating)):
-            raise ValueError(f"{name} = {g!r}: must be a number in (0, 2)")
-        g = float(g)
-        if not (math.isfinite(g) and 0.0 < g < 2.0):
-            raise ValueError(f"{name} = {g!r}: must be in (0, 2) (thesis eqs. 3.19, 3.21: the "
-                             f"normalized gradient converges only for 0 < γ(k) < 2)")
-        out.append(g)
-    return tuple(out * n_bands) if not many else tuple(out)
+_NUMBER = (int, float, np.integer, np.floating)
 
 
-def _per_band(value: Any, name: str, n_bands: int) -> tuple[float, ...]:
-    """One finite number >= 0 for every band, from one number or a list of one per band."""
+def _gain(label: str, g: Any) -> float:
+    """One γ(k) in (0, 2) (eqs. 3.19, 3.21)."""
+    if isinstance(g, bool) or not isinstance(g, _NUMBER):
+        raise ValueError(f"{label} = {g!r}: must be a number in (0, 2)")
+    g = float(g)
+    if not (math.isfinite(g) and 0.0 < g < 2.0):
+        raise ValueError(f"{label} = {g!r}: must be in (0, 2) (thesis eqs. 3.19, 3.21: the "
+                         f"normalized gradient converges only for 0 < γ(k) < 2)")
+    return g
+
+
+def _non_negative(label: str, v: Any) -> float:
+    if isinstance(v, bool) or not isinstance(v, _NUMBER):
+        raise ValueError(f"{label} = {v!r}: must be a number >= 0")
+    if not (math.isfinite(float(v)) and float(v) >= 0.0):
+        raise ValueError(f"{label} = {v!r}: must be a finite number >= 0")
+    return float(v)
+
+
+def _per_band(value: Any, name: str, n_bands: int,
+              check: Callable[[str, Any], float] = _non_negative,
+              each: str = "one per band") -> tuple[float, ...]:
+    """One checked number for every band, from one number or a list of one per band (a finite
+    number >= 0 unless ``check`` says otherwise)."""
     many = isinstance(value, (list, tuple, np.ndarray))
     values = list(value) if many else [value]
     if many and len(values) != n_bands:
         raise ValueError(f"{name} has {len(values)} values but omega has {n_bands} bands (k = 0.."
-                         f"{n_bands - 1}): give one per band or a single number")
-    out = []
-    for i, v in enumerate(values):
-        label = f"{name}[{i}]" if many else name
-        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
-            raise ValueError(f"{label} = {v!r}: must be a number >= 0")
-        if not (math.isfinite(float(v)) and float(v) >= 0.0):
-            raise ValueError(f"{label} = {v!r}: must be a finite number >= 0")
-        out.append(float(v))
+                         f"{n_bands - 1}): give {each} or a single number")
+    out = [check(f"{name}[{i}]" if many else name, v) for i, v in enumerate(values)]
     return tuple(out) if many else tuple(out * n_bands)
+
+
+def _gammas(gamma: Any, n_bands: int) -> tuple[float, ...]:
+    """γ(k) for k = 0..L from one number or one per band, each in (0, 2) (eqs. 3.19, 3.21)."""
+    return _per_band(gamma, "gamma", n_bands, _gain, "one gain per band")
 
 
 LEAK_TO = ("initial", "trusted")
