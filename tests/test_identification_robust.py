@@ -38,6 +38,14 @@ def sines(n: int, dc: float = 1.0) -> np.ndarray:
     return dc + sum(np.sin(w * TS * t) for w in OMEGA[1:])
 
 
+def run(ident: FrequencyIdentifier, u: np.ndarray, y: np.ndarray):
+    """The identifier's state after every sample of (u, y), from its initial one."""
+    s = ident.initial_state()
+    for uk, yk in zip(u, y, strict=True):
+        s = ident.advance(s, uk, yk)
+    return s
+
+
 def test_off_is_the_plain_update_bit_for_bit() -> None:
     u = sines(600) + np.random.default_rng(3).uniform(0, 0.5, 600)
     y = plant_out(u)
@@ -194,9 +202,7 @@ def test_prefilter_keeps_the_identity_at_the_design_frequencies() -> None:
     n = 30000  # |F(z_3)| = 0.34 at 10 rad/s: band 3's regressor is a third, its convergence slower
     u = sines(n, dc=1.0)
     y = plant_out(u)
-    s = ident.initial_state()
-    for i in range(n):
-        s = ident.advance(s, u[i], y[i])
+    s = run(ident, u, y)
     a, b = ident.response(s)
     np.testing.assert_allclose(a + 1j * b, true_response(ident.filters.theta), atol=2e-3)
 
@@ -272,9 +278,7 @@ def test_bandpass_keeps_the_identity_and_confines_the_fit_to_its_band() -> None:
     n = 6000
     u = sines(n, dc=1.0)
     y = plant_out(u)
-    s = ident.initial_state()
-    for i in range(n):
-        s = ident.advance(s, u[i], y[i])
+    s = run(ident, u, y)
     a, b = ident.response(s)
     np.testing.assert_allclose(a + 1j * b, true_response(ident.filters.theta), atol=1e-3)
     t = np.arange(n)
@@ -286,9 +290,7 @@ def test_bandpass_keeps_the_identity_and_confines_the_fit_to_its_band() -> None:
     err = {}
     for rho in (0.0, 0.95):
         idn = FrequencyIdentifier(TS, OMEGA, bandpass=rho)
-        s = idn.initial_state()
-        for i in range(n):
-            s = idn.advance(s, u_off[i], y_off[i])
+        s = run(idn, u_off, y_off)
         a, b = idn.response(s)
         err[rho] = abs(a[1] + 1j * b[1] - g1) / abs(g1)
     assert err[0.95] < err[0.0] / 3, err
