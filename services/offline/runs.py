@@ -158,10 +158,11 @@ def loop_arrays(
         if not names:
             return {"k": np.zeros(0, np.int64), "t": np.zeros(0)}
         loop = names[0]
+    u_all = commanded_u(log, loop)
     if controller is None:
-        controller = _last_driver(log, loop)
+        controller = _last_driver(log, loop, u_all)
     chosen: dict[str, tuple[str, str]] = {}
-    log = {**log, _U_MERGED.format(loop=loop): commanded_u(log, loop)}
+    log = {**log, _U_MERGED.format(loop=loop): u_all}
     for out, (pattern, field) in _LOOP_SOURCES.items():
         name = precomp if pattern.startswith("precomp") else controller
         key = (_U_MERGED.format(loop=loop) if out == "u"
@@ -237,9 +238,9 @@ def commanded_u(log: Mapping[str, list[dict[str, Any]]], loop: str) -> list[dict
     return [first[kk] for kk in sorted(first)]
 
 
-def _last_driver(log: dict[str, list[dict[str, Any]]], loop: str) -> str | None:
-    """The controller whose u is the run's last, if its state is in the log."""
-    u = commanded_u(log, loop)
+def _last_driver(log: dict[str, list[dict[str, Any]]], loop: str,
+                 u: list[dict[str, Any]]) -> str | None:
+    """The controller whose u (``commanded_u``) is the run's last, if its state is in the log."""
     name = u[-1]["controller"] if u else None
     return name if name and log.get(f"adaptlab/{loop}/controller/{name}/state") else None
 
