@@ -3,11 +3,8 @@ no traceback, and the command line is one table whose functions stay short."""
 
 from __future__ import annotations
 
-import ast
-from pathlib import Path
-
 import pytest
-from conftest import EXPERIMENTS, REPO, adaptlab
+from conftest import EXPERIMENTS, adaptlab
 
 import services
 from services import cli
@@ -36,17 +33,13 @@ def test_every_bad_argument_exits_2_in_one_line(args: list[str]) -> None:
     assert last.startswith("adaptlab"), p.stderr
 
 
-def test_the_commands_are_one_table_of_short_functions() -> None:
-    """Every command the parser knows is in COMMANDS, runs through it, and no function of the
-    CLI is over 60 lines (issue 22)."""
+def test_the_commands_are_one_table() -> None:
+    """Every command the parser knows is in COMMANDS and runs through it (issue 22; the length
+    of its functions is test_imports' rule for all of services/)."""
     names = {c.name for c in cli.COMMANDS}
     sub = next(a for a in cli.build_parser()._actions if a.dest == "command")  # noqa: SLF001
     assert set(sub.choices) == names
     assert all((c.run is None) != (not c.own) for c in cli.COMMANDS)
-    tree = ast.parse(Path(REPO / "services" / "cli.py").read_text())
-    long = [(f.name, f.end_lineno - f.lineno + 1) for f in ast.walk(tree)
-            if isinstance(f, ast.FunctionDef) and f.end_lineno - f.lineno + 1 > 60]
-    assert long == []
 
 
 def test_one_commands_parser_is_that_command_of_the_whole_one() -> None:

@@ -248,3 +248,43 @@ def test_each_metric_is_written_once():
                 if not called & own:
                     copies.append(f"{name}.{node.name} (its home: {home})")
     assert not copies, "a metric computed again instead of called:\n" + "\n".join(copies)
+
+
+MAX_FUNCTION_LINES = 60  # issue 22: a function a reader takes in at once
+MAX_PLANT_SERVICE_LINES = 250  # issue 22: the loop's service a thin shell around the kernel
+
+
+def long_functions(tree: ast.AST, limit: int) -> list[tuple[int, str, int]]:
+    """(line, name, length) of every function or method longer than ``limit`` lines."""
+    return sorted((n.lineno, n.name, n.end_lineno - n.lineno + 1) for n in ast.walk(tree)
+                  if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))
+                  and n.end_lineno - n.lineno + 1 > limit)
+
+
+def test_no_function_in_services_is_over_60_lines():
+    found = [f"{p.relative_to(ROOT.parent)}:{line}: {name} ({n} lines)"
+             for p in sorted(ROOT.rglob("*.py"))
+             for line, name, n in long_functions(ast.parse(p.read_text(), str(p)),
+                                                 MAX_FUNCTION_LINES)]
+    assert not found, "functions over 60 lines:\n" + "\n".join(found)
+
+
+def test_the_long_function_finder_finds_one():
+    body = "\n".join(f"        x{i} = {i}" for i in range(60))
+    tree = ast.parse(f"def short():\n    pass\n\nclass C:\n    def long(self):\n{body}\n")
+    assert long_functions(tree, MAX_FUNCTION_LINES) == [(5, "long", 61)]
+
+
+def test_the_plant_service_is_a_thin_shell():
+    text = (ROOT / "plant" / "service.py").read_text()
+    assert len(text.splitlines()) < MAX_PLANT_SERVICE_LINES
+    # the kernel decides: the plant service imports it and never moves the owner's epoch itself
+    assert re.search(r"^from services\.core import .*\bloop\b", text, re.M), "no kernel import"
+
+
+def test_the_owners_epoch_moves_in_the_kernel_only():
+    """One file advances the epoch (services/core/loop.py); the executors read what it decides."""
+    moves = re.compile(r"epoch\s*(\+=|=\s*[\w.]*epoch\s*\+)")
+    where = sorted(str(p.relative_to(ROOT.parent)) for p in ROOT.rglob("*.py")
+                   if moves.search(p.read_text()))
+    assert where == ["services/core/loop.py"], where

@@ -135,6 +135,22 @@ def tick_problem(k: Any, limit: int = MAX_TICK) -> str | None:
     return None
 
 
+def _sources(log: dict[str, list[dict[str, Any]]], loop: str, controller: str | None,
+             precomp: str | None) -> dict[str, tuple[str, str]]:
+    """Where each of loop_arrays' outputs is read: (topic, field); the fixed ones first, then
+    the fields the loop's algorithms declare."""
+    chosen: dict[str, tuple[str, str]] = {}
+    for out, (pattern, field) in _LOOP_SOURCES.items():
+        name = precomp if pattern.startswith("precomp") else controller
+        key = (_U_MERGED.format(loop=loop) if out == "u"
+               else _pick_topic(log, loop, pattern, name))
+        if key and any(field in m for m in log[key]):
+            chosen[out] = (key, field)
+    chosen.update({n: src for n, src in _declared(log, loop, controller, precomp).items()
+                   if n not in chosen})
+    return chosen
+
+
 def loop_arrays(
     path: str | Path | dict[str, list[dict[str, Any]]],
     loop: str | None = None,
@@ -161,16 +177,8 @@ def loop_arrays(
     u_all = commanded_u(log, loop)
     if controller is None:
         controller = _last_driver(log, loop, u_all)
-    chosen: dict[str, tuple[str, str]] = {}
     log = {**log, _U_MERGED.format(loop=loop): u_all}
-    for out, (pattern, field) in _LOOP_SOURCES.items():
-        name = precomp if pattern.startswith("precomp") else controller
-        key = (_U_MERGED.format(loop=loop) if out == "u"
-               else _pick_topic(log, loop, pattern, name))
-        if key and any(field in m for m in log[key]):
-            chosen[out] = (key, field)
-    chosen.update({n: src for n, src in _declared(log, loop, controller, precomp).items()
-                   if n not in chosen})
+    chosen = _sources(log, loop, controller, precomp)
     used = {key for key, _ in chosen.values()} | {f"adaptlab/{loop}/plant/y"}
     # the loop's ticks are the plant's; the reference publishes ahead of it, so its last
     # ticks (and anything else past the plant's last y) are not ticks of the run

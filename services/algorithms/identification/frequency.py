@@ -351,14 +351,39 @@ class FrequencyIdentifier:
 
     def _check_robust(self, n_b: int) -> None:
         self._check_bandpass(n_b)
+        noise, sigma = self._check_robust_scalars()
+        for name in ("dead_zone", "excitation_min", "excitation_share", "normalization", "m0"):
+            if isinstance(getattr(self, name), (list, np.ndarray)):
+                object.__setattr__(self, name, tuple(getattr(self, name)))
+        dz = np.array(_per_band(self.dead_zone, "dead_zone", n_b))
+        kappa = np.array(_per_band(self.normalization, "normalization", n_b))
+        if np.any(kappa > 0.0) and self.excitation_window == 0:
+            raise ValueError("normalization > 0 needs excitation_window > 0 (the window over which "
+                             "the input's power away from each band is measured)")
+        m0 = np.array(_per_band(self.m0, "m0", n_b))
+        if not np.all(m0 > 0.0):
+            raise ValueError(f"m0 = {self.m0!r}: the normalization's constant must be > 0 (eq. "
+                             f"3.21 has 1: m² = m0 + φᵀφ)")
+        amin = np.array(_per_band(self.excitation_min, "excitation_min", n_b))
+        share = np.array(_per_band(self.excitation_share, "excitation_share", n_b))
+        if np.any(share > 1.0):
+            raise ValueError(f"excitation_share = {self.excitation_share!r}: a share of the input's "
+                             f"power, each in [0, 1]")
+        object.__setattr__(self, "_kappa", kappa)
+        object.__setattr__(self, "_m0", m0)
+        object.__setattr__(self, "noise_std", noise)
+        object.__setattr__(self, "leakage", sigma)
+        object.__setattr__(self, "thresholds", dz)
+        object.__setattr__(self, "noise_thresholds", 3.0 * noise * self._noise_norms())
+        object.__setattr__(self, "_amin", amin)
+        object.__setattr__(self, "_share", share * np.where(np.arange(n_b) == 0, 1.0, 2.0))
+
+    def _check_robust_scalars(self) -> tuple[float, float]:
+        """The robust options that are one number each: (noise_std, leakage) as floats."""
         lag = self.lag0
         if isinstance(lag, bool) or not isinstance(lag, (int, np.integer)) or lag < 0:
             raise ValueError(f"lag0 = {lag!r}: band 0's regressor delay, a whole number of samples "
                              f">= 0 (0: none)")
-        for name in ("dead_zone", "excitation_min", "excitation_share"):
-            if isinstance(getattr(self, name), (list, np.ndarray)):
-                object.__setattr__(self, name, tuple(getattr(self, name)))
-        dz = np.array(_per_band(self.dead_zone, "dead_zone", n_b))
         noise = _per_band(self.noise_std, "noise_std", 1)[0] if not isinstance(
             self.noise_std, (list, tuple, np.ndarray)) else None
         if noise is None:
@@ -368,21 +393,6 @@ class FrequencyIdentifier:
         if sigma is None or float(np.max(self.gammas)) * sigma >= 1.0:
             raise ValueError(f"leakage = {self.leakage!r}: must be one number >= 0 with gamma * "
                              f"leakage < 1 (the σ-modification must contract, not overshoot)")
-        w = self.excitation_window
-        if isinstance(self.normalization, (list, np.ndarray)):
-            object.__setattr__(self, "normalization", tuple(self.normalization))
-        kappa = np.array(_per_band(self.normalization, "normalization", n_b))
-        if np.any(kappa > 0.0) and w == 0:
-            raise ValueError("normalization > 0 needs excitation_window > 0 (the window over which "
-                             "the input's power away from each band is measured)")
-        object.__setattr__(self, "_kappa", kappa)
-        if isinstance(self.m0, (list, np.ndarray)):
-            object.__setattr__(self, "m0", tuple(self.m0))
-        m0 = np.array(_per_band(self.m0, "m0", n_b))
-        if not np.all(m0 > 0.0):
-            raise ValueError(f"m0 = {self.m0!r}: the normalization's constant must be > 0 (eq. "
-                             f"3.21 has 1: m² = m0 + φᵀφ)")
-        object.__setattr__(self, "_m0", m0)
         pf = self.prefilter
         if isinstance(pf, bool) or not isinstance(pf, (int, float)) or not (math.isfinite(pf)
                                                                           and 0.0 <= pf < 1.0):
@@ -395,23 +405,18 @@ class FrequencyIdentifier:
         if isinstance(w, bool) or not isinstance(w, (int, np.integer)) or w < 0:
             raise ValueError(f"excitation_window = {w!r}: must be a whole number of samples >= 0 "
                              f"(0: no excitation monitor)")
-        amin = np.array(_per_band(self.excitation_min, "excitation_min", n_b))
-        share = np.array(_per_band(self.excitation_share, "excitation_share", n_b))
-        if np.any(share > 1.0):
-            raise ValueError(f"excitation_share = {self.excitation_share!r}: a share of the input's "
-                             f"power, each in [0, 1]")
-        norms = np.sqrt(np.sum(self._g ** 2, axis=1))  # ||H'_k||₂: white noise's gain through it
+        return float(noise), float(sigma)
+
+    def _noise_norms(self) -> np.ndarray:
+        """||H'_k||₂ per band, white noise's gain through it (through the resonator as well
+        where a band has one: ||F_k H'_k||₂)."""
+        norms = np.sqrt(np.sum(self._g ** 2, axis=1))
         on, gain, a1, a2 = self._bp
-        for k in np.flatnonzero(on):  # through the resonator as well: ||F_k H'_k||₂
+        for k in np.flatnonzero(on):
             imp = lfilter([gain[k], 0.0, -gain[k]], [1.0, -a1[k], -a2[k]],
                           np.concatenate([self._g[k], np.zeros(4000)]))
             norms[k] = float(np.sqrt(np.sum(imp ** 2)))
-        object.__setattr__(self, "noise_std", float(noise))
-        object.__setattr__(self, "leakage", float(sigma))
-        object.__setattr__(self, "thresholds", dz)
-        object.__setattr__(self, "noise_thresholds", 3.0 * noise * norms)
-        object.__setattr__(self, "_amin", amin)
-        object.__setattr__(self, "_share", share * np.where(np.arange(n_b) == 0, 1.0, 2.0))
+        return norms
 
     @property
     def robust(self) -> bool:
