@@ -112,7 +112,8 @@ def test_registry_entries_are_complete_and_their_files_load() -> None:
         assert s.verdict == report.SKIPPED and s.reason
 
 
-# the verdicts of docs/report.md; a change here is a change of a reproduced result (afrc: in progress)
+# regression pins: the verdicts of docs/report.md as measured when each entry was written; a
+# change here is a change of a reproduced result, to be looked at before the pin is moved
 EXPECTED = {
     "paper-fig10": report.REPRODUCED, "paper-fig11": report.PARTLY, "paper-fig12": report.REPRODUCED,
     "paper-fig7-9": report.REPRODUCED, "paper-fig13": report.REPRODUCED, "paper-bm-range": report.PARTLY,
@@ -135,10 +136,14 @@ def test_every_reproduction_runs_to_its_verdict(tmp_path: Path) -> None:
     doc = json.loads((tmp_path / "reproduce.json").read_text())
     assert [d["name"] for d in doc] == list(got)
     by_name = {d["name"]: d for d in doc}
-    # a few numbers the docs quote (docs/experiments.md, docs/lagrange.md, docs/precomp.md)
-    assert "14.7 %" in by_name["paper-fig13"]["headline"]
+    # the headlines carry the numbers their entries measure. Derived: the listing's share of
+    # T = 100 µs, 45 single-cycle instructions (Figs. 7 + 9, counted in tests/test_kernels_c31.py)
+    # at 40 ns; the 2.3.5 loop's overshoot, 13.04 % from its difference equations
+    # (tests/test_lagrange_experiments.py). A regression pin, measured 2026-12-16: Fig. 13's
+    # overshoot, an adaptive transient with no closed form (docs/experiments.md quotes it).
+    assert f"{100 * 45 * 40e-9 / 100e-6:.1f} %" in by_name["paper-fig7-9"]["headline"]
     assert "13.0 %" in by_name["thesis-ilustr3"]["headline"]
-    assert "1.8 %" in by_name["paper-fig7-9"]["headline"]
+    assert "14.7 %" in by_name["paper-fig13"]["headline"]  # regression pin
     text = path.read_text()
     assert text.count("<section id=") == len(chosen)
     assert text.count("class='plot'") == len(chosen)  # one interactive plot per figure

@@ -89,14 +89,17 @@ def test_a_router_loss_is_complete_within_the_settle_time() -> None:
         with bus.session(conf, "watcher", 10.0) as a, bus.session(conf, "tokens", 10.0) as b:
             tokens = [b.liveliness().declare_token(f"test/alive/{i}") for i in range(8)]
             deletes: list[float] = []  # monotonic time of each DELETE
+            puts: set[str] = set()  # the tokens the watcher has heard declared
 
             def on(sample: object) -> None:
                 if "DELETE" in str(sample.kind):  # type: ignore[attr-defined]
                     deletes.append(time.monotonic())
+                else:
+                    puts.add(str(sample.key_expr))  # type: ignore[attr-defined]
 
             sub = a.liveliness().declare_subscriber("test/alive/*", on, history=True)
             wait_until(lambda: bus.routed(a), 10, "the watcher's router")
-            time.sleep(0.5)  # the PUTs of the history are in
+            wait_until(lambda: len(puts) == len(tokens), 10, "every token's PUT")
             router.kill()
             router.wait(10)
             t0 = time.monotonic()
