@@ -347,6 +347,9 @@ def test_the_layout_is_a_layout_file_of_the_demo_loop() -> None:
         if not pid.startswith("Plot!"):
             continue
         assert cfg["xAxisVal"] == "timestamp"
+        # the whole log on the axis: with a following width Lichtblick's web build drew no
+        # curve of runs/demo.mcap in headless Chromium (docs/foxglove.md)
+        assert "followingViewWidth" not in cfg, pid
         for path in cfg["paths"]:
             if path["value"].replace(".", "", 1).isdigit():  # a reference line (θ*)
                 continue
