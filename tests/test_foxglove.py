@@ -59,6 +59,7 @@ class Client:
         self.services: dict[str, dict[str, Any]] = {}
         self.statuses: list[dict[str, Any]] = []
         self.times: list[int] = []
+        self.pushes: list[dict[str, Any]] = []  # parameterValues frames no request asked for
         self.subs: dict[int, str] = {}
         self._next_sub = 1
 
@@ -89,6 +90,8 @@ class Client:
                                                                         "channelId": int(gone.group(1))}])
             elif f["kind"] == "time":
                 self.times.append(f["ts"])
+            elif f["kind"] == "json" and f["op"] == "parameterValues" and "id" not in f:
+                self.pushes.append(f)
             if pred(f):
                 return f
 
@@ -163,6 +166,33 @@ async def _session(port: int, endpoint: str) -> dict[str, Any]:
                      id="set-bad")
         out["set_bad"] = _params(await c.until(lambda f: f.get("id") == "set-bad", "refused set"))
         out["statuses"] = list(c.statuses)
+
+        # pushed parameters name the service of their key: a forged <service>/params naming
+        # another service is refused; one on its own key goes out (plain mode trusts the bus,
+        # secure mode's ACL guards the key). One session's puts arrive in order: once a push of
+        # the first valid one shows the subscription is in, the forgery behind it is judged
+        # before the second valid one is pushed.
+        await c.send(op="subscribeParameterUpdates",
+                     parameterNames=["plant.b", "controller/slow.gamma"])
+
+        def pushed(gamma: float) -> Callable[[dict[str, Any]], bool]:
+            return lambda f: (f.get("op") == "parameterValues" and "id" not in f
+                              and _params(f).get("controller/slow.gamma") == gamma)
+
+        with client_session(endpoint) as zs:
+            key = f"{ROOT}/controller/slow/params"
+            for _ in range(100):
+                zs.put(key, msgpack.packb({"service": "controller/slow", "gamma": 7.0}))
+                try:
+                    await c.until(pushed(7.0), "a push of gamma 7.0", 0.3)
+                    break
+                except AssertionError:
+                    pass
+            c.pushes.clear()
+            zs.put(key, msgpack.packb({"service": "plant", "b": 99.0}))
+            zs.put(key, msgpack.packb({"service": "controller/slow", "gamma": 7.5}))
+            await c.until(pushed(7.5), "the pushed gamma 7.5")
+        out["pushes"] = [_params(f) for f in c.pushes]
 
         # the actuator service: a controller that is not there, then the standby one
         name = f"{ROOT}/plant/set_owner"
@@ -278,6 +308,9 @@ def test_live_view_over_the_foxglove_protocol(router: str, tmp_path: Path) -> No
     assert out["truth"]["b"] == 0.6  # the plant applied it
     assert out["set_bad"] == {"controller/slow.gamma": 0.5}
     assert any(st["level"] == 2 and "gamma" in st["message"] for st in out["statuses"])
+
+    assert out["pushes"] and not any(p.get("plant.b") == 99.0 for p in out["pushes"]), out["pushes"]
+    assert re.search(rf"{ROOT}/controller/slow/params: 1 not_its_key payloads dropped", err), err
 
     # the actuator service: refused with the plant's reason, then handed over
     bad = out["call_bad"]

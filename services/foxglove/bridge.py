@@ -314,7 +314,7 @@ class Bridge(ServerListener):
             return
         ns = self.clocks[loop].of(rest, msg)
         if rest.endswith("/params"):  # a service applied a change (or started): tell the viewers
-            self._push(loop, msg)
+            self._push(loop, key, rest.removesuffix("/params"), msg)
         if thin is not None and rest == "run/status" and msg.get("service") == "plant" \
                 and isinstance(msg.get("k"), int):
             lt = self.clocks[loop].time
@@ -495,11 +495,15 @@ class Bridge(ServerListener):
     def on_parameters_unsubscribe(self, param_names: list[str]) -> None:
         self.param_subs.difference_update(param_names)
 
-    def _push(self, loop: str, msg: dict[str, Any]) -> None:
+    def _push(self, loop: str, key: str, service: str, msg: dict[str, Any]) -> None:
         """A ``<service>/params`` message (core/runtime.ConfigEndpoint.applied): its values go to
-        the clients subscribed to them, within the tick the change reached the bus."""
-        service = msg.get("service")
-        if not isinstance(service, str) or self.server is None or not self.param_subs:
+        the clients subscribed to them, within the tick the change reached the bus. The service
+        is the key's, which the ACL guards in secure mode: a payload naming another one is
+        refused (counted), or a controller's certificate could show viewers the plant's b."""
+        if msg.get("service") != service:
+            self.rejects.add(key, "not_its_key")
+            return
+        if self.server is None or not self.param_subs:
             return
         values = [to_parameter(self._name(loop, service, str(p)), v) for p, v in msg.items()
                   if p not in ("service", "k") and self._name(loop, service, str(p)) in self.param_subs]
