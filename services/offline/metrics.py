@@ -197,8 +197,9 @@ def ise(t: np.ndarray, y: np.ndarray, ym: np.ndarray) -> float:
     ok = np.isfinite(t) & np.isfinite(y) & np.isfinite(ym)
     if ok.sum() < 2:
         return math.nan
-    e2 = (y[ok] - ym[ok]) ** 2
-    return float(np.sum(0.5 * (e2[1:] + e2[:-1]) * np.diff(t[ok])))
+    with np.errstate(over="ignore"):  # a diverged run's ISE is inf, said without a warning
+        e2 = (y[ok] - ym[ok]) ** 2
+        return float(np.sum(0.5 * (e2[1:] + e2[:-1]) * np.diff(t[ok])))
 
 
 def _crossing(t: np.ndarray, s: np.ndarray, level: float) -> float:
