@@ -1,5 +1,6 @@
 """What the benchmarks share: the machine line of a section and putting a section into
-docs/benchmarks.md (replacing an older one under the same heading)."""
+docs/benchmarks.md (replacing an older one under the same heading); starting `up`, finding its
+processes, and following the loop's tick."""
 
 from __future__ import annotations
 
@@ -11,7 +12,9 @@ import sys
 import threading
 from pathlib import Path
 
+import msgpack
 import numpy as np
+import zenoh
 
 REPO = Path(__file__).resolve().parents[1]
 DOC = REPO / "docs" / "benchmarks.md"
@@ -65,3 +68,32 @@ def pids(*texts: str) -> list[int]:
         if all(t in cmd for t in texts):
             out.append(int(pid))
     return out
+
+
+class TickWatch:
+    """The newest tick ``k`` of a loop's ``plant/y`` as a session hears it, and a wait until the
+    loop is past a tick. Payloads that are not a y are ignored (a flood's junk, say)."""
+
+    def __init__(self, s: zenoh.Session, root: str) -> None:
+        self.k = -1
+        self._cv = threading.Condition()
+        self._sub = s.declare_subscriber(f"{root}/plant/y", self._on_y)
+
+    def _on_y(self, smp: zenoh.Sample) -> None:
+        try:
+            k = int(msgpack.unpackb(smp.payload.to_bytes())["k"])
+        except Exception:
+            return
+        with self._cv:
+            if k > self.k:
+                self.k = k
+                self._cv.notify_all()
+
+    def past(self, k: int, timeout: float, what: str = "the loop did not start") -> int:
+        """Wait until a y of a tick after ``k`` came; the newest tick then."""
+        with self._cv:
+            assert self._cv.wait_for(lambda: self.k > k, timeout), what
+            return self.k
+
+    def close(self) -> None:
+        self._sub.undeclare()

@@ -26,7 +26,7 @@ from typing import Any
 
 import msgpack
 import zenoh
-from _doc import start_up
+from _doc import TickWatch, start_up
 
 from services.core import bus
 from services.logger.mcap_io import read_mcap
@@ -49,14 +49,14 @@ def _payloads(rng: random.Random, k: int) -> list[bytes]:
             msgpack.packb({"k": k + 1, "t": 0.0, "u": 9.0, "controller": "mrac", "epoch": 7})]
 
 
-def _flood(s: zenoh.Session, rate: float, stop: threading.Event, seen: list[int],
+def _flood(s: zenoh.Session, rate: float, stop: threading.Event, watch: TickWatch,
            sent: list[int]) -> None:
     rng = random.Random(20261223)
     keys = [f"{ROOT}/controller/mrac/u", f"{ROOT}/reference/r", f"{ROOT}/plant/config"]
     pubs = [s.declare_publisher(k) for k in keys]
     period, i, t_next = 1.0 / rate, 0, time.monotonic()
     while not stop.is_set():
-        for raw in _payloads(rng, seen[0]):
+        for raw in _payloads(rng, watch.k):
             pubs[i % 3].put(raw)
             if i % 10 == 0:
                 s.get(f"{ROOT}/plant/config", payload=raw, timeout=0.5)  # the reply not awaited
@@ -70,26 +70,18 @@ def one(tmp: Path, ticks: int, rate: float | None) -> dict[str, Any]:
     out = tmp / "run.mcap"
     up, endpoints, lines = start_up(["experiments/mrac_demo.toml", "--timing", "realtime", "--set",
                                      f"loop.duration={ticks * 0.01}", "--port", "0", "--out", str(out)])
-    seen, sent, stop, past = [-1], [0], threading.Event(), threading.Event()
+    sent, stop = [0], threading.Event()
     with zenoh.open(bus.make_config(connect=endpoints)) as s:
-        def on_y(smp: zenoh.Sample) -> None:
-            try:
-                seen[0] = max(seen[0], int(msgpack.unpackb(smp.payload.to_bytes())["k"]))
-            except Exception:  # the flood's own junk on no key of ours: not expected, ignored
-                return
-            if seen[0] > START:
-                past.set()
-
-        sub = s.declare_subscriber(f"{ROOT}/plant/y", on_y)
-        assert past.wait(120), "the loop did not start"
-        flooder = threading.Thread(target=_flood, args=(s, rate, stop, seen, sent)) if rate else None
+        watch = TickWatch(s, ROOT)
+        watch.past(START, 120)
+        flooder = threading.Thread(target=_flood, args=(s, rate, stop, watch, sent)) if rate else None
         if flooder is not None:
             flooder.start()
         code = up.wait(ticks * 0.01 + 120)
         stop.set()
         if flooder is not None:
             flooder.join()
-        sub.undeclare()
+        watch.close()
     assert code == 0, "".join(lines[-20:])
     log = read_mcap(out)
     done = [m for m in log[f"{ROOT}/run/status"] if m.get("state") == "done" and m.get("service") == "plant"]

@@ -26,7 +26,6 @@ import socket
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 import tomllib
 from pathlib import Path
@@ -35,8 +34,9 @@ from typing import Any
 import msgpack
 import numpy as np
 import zenoh
-from _doc import REPO, machine
+from _doc import REPO, TickWatch, machine
 
+from services.core import bus
 from services.logger.mcap_io import read_mcap
 from services.offline.runs import u_by_controller
 
@@ -79,31 +79,19 @@ def one(tmp: Path, timing: str, ts: float, kind: str, max_missed: int) -> dict[s
              "slow": _spawn("controller", *common, "--name", "slow"),
              "fast": _spawn("controller", *common, "--name", "fast"),
              "reference": _spawn("reference", *common)}
-    seen = [-1]
-    past = threading.Event()
     k_sig = -1
     try:
         procs["plant"] = plant = _spawn("plant", *common, "--wait-logger", log=tmp / "plant.log")
-        conf = zenoh.Config()
-        conf.insert_json5("mode", '"client"')
-        conf.insert_json5("connect/endpoints", f'["{ep}"]')
-        conf.insert_json5("scouting/multicast/enabled", "false")
-        with zenoh.open(conf) as s:
-            def on_y(smp: zenoh.Sample) -> None:
-                seen[0] = max(seen[0], msgpack.unpackb(smp.payload.to_bytes())["k"])
-                if seen[0] > AT:
-                    past.set()
-
-            sub = s.declare_subscriber(f"{ROOT}/plant/y", on_y)
-            assert past.wait(120), "the loop did not start"
-            k_sig = seen[0]
+        with zenoh.open(bus.make_config(connect=[ep])) as s:
+            watch = TickWatch(s, ROOT)
+            k_sig = watch.past(AT, 120)
             if kind == "requested":
                 (reply,) = list(s.get(f"{ROOT}/plant/config", payload=msgpack.packb({"owner": "fast"}),
                                       timeout=5.0))
                 assert reply.ok is not None
             elif kind in ("SIGKILL", "SIGSTOP"):
                 procs["slow"].send_signal(signal.SIGKILL if kind == "SIGKILL" else signal.SIGSTOP)
-            sub.undeclare()
+            watch.close()
         down_s = 0.0
         if kind == "router":  # killed, and on the same endpoint again DOWN_S later
             router.kill()

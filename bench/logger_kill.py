@@ -14,12 +14,10 @@ import argparse
 import os
 import signal
 import tempfile
-import threading
 from pathlib import Path
 
-import msgpack
 import zenoh
-from _doc import pids, start_up
+from _doc import TickWatch, pids, start_up
 
 from services.core import bus
 from services.logger.mcap_io import read_mcap
@@ -31,20 +29,14 @@ def one(tmp: Path, timing: str, ticks: int, at: int) -> dict[str, int]:
     out = tmp / "run.mcap"
     up, endpoints, lines = start_up(["experiments/mrac_demo.toml", "--timing", timing, "--set",
                                      f"loop.duration={ticks * 0.01}", "--port", "0", "--out", str(out)])
-    seen, past = [-1], threading.Event()
     with zenoh.open(bus.make_config(connect=endpoints)) as s:
-        def on_y(smp: zenoh.Sample) -> None:
-            seen[0] = max(seen[0], msgpack.unpackb(smp.payload.to_bytes())["k"])
-            if seen[0] > at:
-                past.set()
-
-        sub = s.declare_subscriber(f"{ROOT}/plant/y", on_y)
-        assert past.wait(120), "the loop did not start"
+        watch = TickWatch(s, ROOT)
+        watch.past(at, 120)
         (pid,) = pids("services logger", str(out.with_suffix(".logs")))
-        k_kill = seen[0]
+        k_kill = watch.k
         os.kill(pid, signal.SIGKILL)
         code = up.wait(ticks * 0.01 + 180)
-        sub.undeclare()
+        watch.close()
     assert code == 0, "".join(lines[-20:])
     got = {m["k"] for m in read_mcap(out)[f"{ROOT}/plant/y"] if "owner" in m}
     return {"k_kill": k_kill, "lost": sum(1 for k in range(ticks) if k not in got)}

@@ -31,7 +31,7 @@ from typing import Any
 import msgpack
 import numpy as np
 import zenoh
-from _doc import REPO, pids, start_up
+from _doc import REPO, TickWatch, pids, start_up
 
 from services.core import bus
 from services.logger.mcap_io import read_mcap
@@ -61,30 +61,22 @@ def one(tmp: Path, kind: str, secure: bool) -> list[dict[str, Any]]:
          "plant.events=[]", "--port", "0", "--out", str(out)]
         + (["--routers", "2"] if "router" in kind else [])
         + (["--secure", "--certs", str(certs)] if certs else []))
-    seen = [-1]
-    past = threading.Event()
     events: list[dict[str, Any]] = []
     restarted = threading.Event()
-    target = [AT]
     with _client(endpoints, certs) as s:
-        def on_y(smp: zenoh.Sample) -> None:
-            seen[0] = max(seen[0], msgpack.unpackb(smp.payload.to_bytes())["k"])
-            if seen[0] > target[0]:
-                past.set()
-
         def on_sup(smp: zenoh.Sample) -> None:
             ev = msgpack.unpackb(smp.payload.to_bytes())
             events.append(ev)
             if ev.get("state") == "restart":
                 restarted.set()
 
-        subs = [s.declare_subscriber(f"{ROOT}/plant/y", on_y),
-                s.declare_subscriber(f"{ROOT}/run/supervisor", on_sup)]
-        assert past.wait(180), "the loop did not start"
+        sup = s.declare_subscriber(f"{ROOT}/run/supervisor", on_sup)
+        watch = TickWatch(s, ROOT)
+        watch.past(AT, 180)
         logs = str(out.with_suffix(".logs"))
         k_sigs = []
         for fault in kind.split("+"):  # router1+router2: the second once the first is back
-            k_sigs.append(seen[0])
+            k_sigs.append(watch.k)
             if fault in ("owner", "single"):
                 fault = "slow" if fault == "owner" else "router"
             if fault == "slow":
@@ -96,11 +88,9 @@ def one(tmp: Path, kind: str, secure: bool) -> list[dict[str, Any]]:
             restarted.clear()
             os.kill(pid, signal.SIGKILL)
             assert restarted.wait(60), events
-            past.clear()
-            target[0] = seen[0] + AFTER
-            assert past.wait(120), "the loop did not go on"
-        for sub in subs:
-            sub.undeclare()
+            watch.past(watch.k + AFTER, 120, "the loop did not go on")
+        watch.close()
+        sup.undeclare()
     up.send_signal(signal.SIGINT)
     up.wait(120)
     log = read_mcap(out)
