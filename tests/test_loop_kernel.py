@@ -173,3 +173,15 @@ def test_a_far_ahead_y_is_the_plants_only_after_a_silence() -> None:
     assert not loop.y_follows(1859, 305, loop.Y_SILENCE_S / 2, limit)
     assert loop.y_follows(1859, 305, loop.Y_SILENCE_S, limit)  # after the router's return
     assert not loop.y_follows(limit + 1, 305, 60.0, limit)  # no tick of the run
+
+
+def test_a_u_key_names_one_controller_and_only_its_own_loop() -> None:
+    """Keys.u_sender, what the plant's inbox and the run views read a u's sender from: the
+    name of ``controller/<name>/u`` of this loop; nothing for the pattern, a deeper key, an
+    empty name, another loop or another topic (a u judged by it is then not_its_key)."""
+    from services.core.keys import Keys
+
+    k = Keys("l")
+    assert k.u_sender(k.u("slow")) == "slow"
+    assert [k.u_sender(key) for key in (k.u(), "adaptlab/l/controller/a/b/u", "adaptlab/l/controller//u",
+                                        Keys("m").u("slow"), k.state("slow"))] == [""] * 5

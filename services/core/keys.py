@@ -51,6 +51,13 @@ class Keys:
         certificate put there, and the plant takes u only from its owner's key (docs/topics.md)."""
         return f"{self.root}/controller/{controller}/u"
 
+    def u_sender(self, key: str) -> str:
+        """The controller a u key belongs to (``controller/<name>/u`` -> ``name``); "" for any
+        other key, a pattern among them."""
+        head, tail = f"{self.root}/controller/", "/u"
+        name = key[len(head):-len(tail)] if key.startswith(head) and key.endswith(tail) else ""
+        return name if name and "/" not in name and "*" not in name else ""
+
     @property
     def clock(self) -> str:
         return f"{self.root}/plant/clock"

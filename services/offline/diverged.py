@@ -9,6 +9,8 @@ import math
 from collections.abc import Iterable, Mapping
 from typing import Any
 
+from services.core.keys import Keys
+
 BOUND = 1e6  # |y| or |u| beyond this: diverged (sweep_run.DEFAULT_BOUND)
 THETA_BOUND = 1e6  # |θ| beyond this: the adaptation ran away
 ADAPTED = ("theta1", "theta2", "bhat")
@@ -54,7 +56,7 @@ def divergence(log: Mapping[str, list[dict[str, Any]]], loop: str, ts: float | N
         hit = _first(log.get(root + rest, []), fields, b, rest)
         if hit is not None:
             found.append(hit)
-    u_key = f"{root}controller/*/u:non_finite"  # counted under the pattern (plant/u_inbox.py)
+    u_key = f"{Keys(loop).u()}:non_finite"  # counted under the pattern (plant/u_inbox.py)
     for m in log.get(f"{root}rejects/plant", []):
         n = m.get(u_key)
         if isinstance(n, int) and n > 0 and isinstance(m.get("k"), int):

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from services.core.keys import MAX_TICK, run_tick_limit
+from services.core.keys import MAX_TICK, Keys, run_tick_limit
 from services.logger.mcap_io import read_mcap
 from services.offline.metrics import forward_fill, loop_static_gain
 
@@ -142,7 +142,7 @@ def _sources(log: dict[str, list[dict[str, Any]]], loop: str, controller: str | 
     chosen: dict[str, tuple[str, str]] = {}
     for out, (pattern, field) in _LOOP_SOURCES.items():
         name = precomp if pattern.startswith("precomp") else controller
-        key = (_U_MERGED.format(loop=loop) if out == "u"
+        key = (Keys(loop).u() if out == "u"
                else _pick_topic(log, loop, pattern, name))
         if key and any(field in m for m in log[key]):
             chosen[out] = (key, field)
@@ -177,7 +177,7 @@ def loop_arrays(
     u_all = commanded_u(log, loop)
     if controller is None:
         controller = _last_driver(log, loop, u_all)
-    log = {**log, _U_MERGED.format(loop=loop): u_all}
+    log = {**log, Keys(loop).u(): u_all}  # under the pattern, which no one puts on
     chosen = _sources(log, loop, controller, precomp)
     used = {key for key, _ in chosen.values()} | {f"adaptlab/{loop}/plant/y"}
     # the loop's ticks are the plant's; the reference publishes ahead of it, so its last
@@ -215,17 +215,14 @@ def _times(log: dict[str, list[dict[str, Any]]], loop: str, used: set[str],
     return t
 
 
-_U_MERGED = "adaptlab/{loop}/controller/*/u"  # not a key anyone puts on: every u key merged
-
 
 def u_by_controller(log: Mapping[str, list[dict[str, Any]]], loop: str) -> dict[str, list[dict[str, Any]]]:
     """Each controller's u, from its own key ``controller/<name>/u``. A payload naming another
     controller than its key is a forgery the plant refused (services/core/loop.accept): left out."""
-    head = f"adaptlab/{loop}/controller/"
+    keys = Keys(loop)
     out: dict[str, list[dict[str, Any]]] = {}
     for key, msgs in log.items():
-        name = key[len(head):-len("/u")] if key.startswith(head) and key.endswith("/u") else ""
-        if name and "/" not in name and "*" not in name:
+        if name := keys.u_sender(key):
             out[name] = [m for m in msgs if m.get("controller") == name]
     return out
 

@@ -39,8 +39,8 @@ WOKEN: Final = Woken()
 class UInbox:
     def __init__(self, s: zenoh.Session, keys: Keys, rejects: codec.Rejects) -> None:
         self.s = s
+        self.keys = keys
         self.key = keys.u()  # the pattern: counted under it
-        self._head = keys.u("")[: -len("/u")]  # ``adaptlab/<loop>/controller/``
         self._wake_key = keys.u("_wake")
         self.rejects = rejects
         self.sub = s.declare_subscriber(self.key)
@@ -86,17 +86,12 @@ class UInbox:
         while self.take(None, k, drive, block=False) is not None:
             pass
 
-    def _sender(self, sample: zenoh.Sample) -> str:
-        """The controller name in the key a u came on (``controller/<name>/u``)."""
-        key = str(sample.key_expr)
-        return key[len(self._head):-len("/u")] if key.startswith(self._head) else ""
-
     def _owners(self, sample: zenoh.Sample, drive: loop.Drive) -> dict[str, Any] | None:
         if len(sample.payload) > MAX_U_BYTES:
             self.rejects.add(self.key, "too_large", f"{len(sample.payload)} bytes")
             return None
         raw = sample.payload.to_bytes()
-        sender = self._sender(sample)
+        sender = self.keys.u_sender(str(sample.key_expr))
         try:
             msg = codec.decode(raw, codec.U_FIELDS)
         except codec.Reject as r:
