@@ -334,8 +334,6 @@ class FrequencyIdentifier:
         self._check_robust(n_b)
 
     def _check_bandpass(self, n_b: int) -> None:
-        if isinstance(self.bandpass, (list, np.ndarray)):
-            object.__setattr__(self, "bandpass", tuple(self.bandpass))
         rho = np.array(_per_band(self.bandpass, "bandpass", n_b))
         if not isinstance(self.bandpass, tuple):  # one number: the bands k >= 1
             rho[0] = 0.0
@@ -350,11 +348,12 @@ class FrequencyIdentifier:
         object.__setattr__(self, "_bp", (rho > 0.0, gain, a1, a2))
 
     def _check_robust(self, n_b: int) -> None:
-        self._check_bandpass(n_b)
-        noise, sigma = self._check_robust_scalars()
-        for name in ("dead_zone", "excitation_min", "excitation_share", "normalization", "m0"):
+        for name in ("dead_zone", "excitation_min", "excitation_share", "normalization", "m0",
+                     "bandpass"):  # per-band lists held as tuples, like omega and gamma
             if isinstance(getattr(self, name), (list, np.ndarray)):
                 object.__setattr__(self, name, tuple(getattr(self, name)))
+        self._check_bandpass(n_b)
+        noise, sigma = self._check_robust_scalars()
         dz = np.array(_per_band(self.dead_zone, "dead_zone", n_b))
         kappa = np.array(_per_band(self.normalization, "normalization", n_b))
         if np.any(kappa > 0.0) and self.excitation_window == 0:
@@ -384,12 +383,11 @@ class FrequencyIdentifier:
         if isinstance(lag, bool) or not isinstance(lag, (int, np.integer)) or lag < 0:
             raise ValueError(f"lag0 = {lag!r}: band 0's regressor delay, a whole number of samples "
                              f">= 0 (0: none)")
-        noise = _per_band(self.noise_std, "noise_std", 1)[0] if not isinstance(
-            self.noise_std, (list, tuple, np.ndarray)) else None
-        if noise is None:
+        many = (list, tuple, np.ndarray)
+        if isinstance(self.noise_std, many):
             raise ValueError(f"noise_std = {self.noise_std!r}: must be one number >= 0 (V)")
-        sigma = _per_band(self.leakage, "leakage", 1)[0] if not isinstance(
-            self.leakage, (list, tuple, np.ndarray)) else None
+        noise = _non_negative("noise_std", self.noise_std)
+        sigma = None if isinstance(self.leakage, many) else _non_negative("leakage", self.leakage)
         if sigma is None or float(np.max(self.gammas)) * sigma >= 1.0:
             raise ValueError(f"leakage = {self.leakage!r}: must be one number >= 0 with gamma * "
                              f"leakage < 1 (the σ-modification must contract, not overshoot)")
