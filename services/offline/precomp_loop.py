@@ -159,7 +159,7 @@ def step_bound(model: str, ts: float, params: Mapping[str, Any], u: np.ndarray,
     full = replay(model, ts, params, u, events)
     for i, k0 in enumerate(ticks):
         without = replay(model, ts, params, u, {k: events[k] for k in ticks[:i]})
-        after = {**dict(params)}
+        after = dict(params)
         for k in ticks[: i + 1]:
             after.update(events[k])
         d = int(build_plant(model, ts, after).delay_samples)
