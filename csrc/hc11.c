@@ -290,6 +290,53 @@ long hc11_sbrbinv(hc11_state *s)
     return s->cnt.cycles - c0;
 }
 
+/* SBRADAPTA from "SalMult = rfm^2" to ParB's step, instruction by instruction: with AUX =
+ * gamma x e (sign in its first byte), ParB -/+= AUX/(1 + x^2) (the divide saturated at $FFFF). The
+ * listing's own sequence; the tracking program runs it on its regressor dx (x = HC11T_DX). */
+static void parb_step(hc11_state *s, int x)
+{
+    const int AA = HC11_AA, BB = HC11_BB, SM = HC11_SALMULT, AUX = HC11_AUX;
+    ldd_dir(s, x + 1);    /* SalMult = x^2 */
+    std_dir(s, AA + 1);
+    std_dir(s, BB + 1);
+    ldaa_imm(s, 0x00);
+    staa_dir(s, AA);
+    staa_dir(s, BB);
+    call_mult(s);
+    /* inc SalMult+1: 1 + x^2 on the integer byte, no carry into anything */
+    if (s->ram[SM + 1] == 0xFF) ++s->cnt.inc_wrap;
+    s->ram[SM + 1] = (uint8_t)(s->ram[SM + 1] + 1);
+    nz8(s, s->ram[SM + 1]);
+    cyc(s, T_INC_EXT);
+    ldd_dir(s, AUX + 1);
+    ldx_dir(s, SM + 1);
+    if (div88(s, AUX)) {  /* SatDiv */
+        ldd_imm(s, 0xFFFF);
+        std_dir(s, AUX + 1);
+    } else {
+        ldx_dir(s, SM + 1);
+        fdiv(s);
+        xgdx(s);
+        staa_dir(s, AUX + 2);
+        (void)br(s, 1);   /* bra Signo */
+    }
+    /* Signo (OCR: printed one line early, on std aux+1) */
+    ldaa_dir(s, AUX);
+    eora_dir(s, SM);
+    staa_dir(s, AUX);
+    cmpa_imm(s, 0x00);
+    if (!br(s, s->z)) {   /* beq SUMA not taken: negative step */
+        ldd_dir(s, HC11_PARB);
+        subd_val(s, rd16(s, AUX + 1), T_SUBD_DIR);
+        std_dir(s, HC11_PARB);
+        (void)br(s, 1);   /* OCR: "SUMA: bra FinAdapta" - label one line early; bra to the clamps */
+    } else {              /* SUMA */
+        ldd_dir(s, HC11_PARB);
+        addd_val(s, rd16(s, AUX + 1), T_ADDD_DIR);
+        std_dir(s, HC11_PARB);
+    }
+}
+
 /* SBRADAPTA: b(t+1) = b(t) + gamma rfm (yy - rfm b)/(1 + rfm^2), clamped to ParBMin/ParBMax. */
 long hc11_sbradapta(hc11_state *s)
 {
@@ -341,45 +388,7 @@ long hc11_sbradapta(hc11_state *s)
     std_dir(s, AUX);
     ldaa_dir(s, SM + 2);
     staa_dir(s, AUX + 2);
-    ldd_dir(s, RFM + 1);  /* SalMult = rfm^2 */
-    std_dir(s, AA + 1);
-    std_dir(s, BB + 1);
-    ldaa_imm(s, 0x00);
-    staa_dir(s, AA);
-    staa_dir(s, BB);
-    call_mult(s);
-    /* inc SalMult+1: 1 + rfm^2 on the integer byte, no carry into anything */
-    if (s->ram[SM + 1] == 0xFF) ++s->cnt.inc_wrap;
-    s->ram[SM + 1] = (uint8_t)(s->ram[SM + 1] + 1);
-    nz8(s, s->ram[SM + 1]);
-    cyc(s, T_INC_EXT);
-    ldd_dir(s, AUX + 1);
-    ldx_dir(s, SM + 1);
-    if (div88(s, AUX)) {  /* SatDiv */
-        ldd_imm(s, 0xFFFF);
-        std_dir(s, AUX + 1);
-    } else {
-        ldx_dir(s, SM + 1);
-        fdiv(s);
-        xgdx(s);
-        staa_dir(s, AUX + 2);
-        (void)br(s, 1);   /* bra Signo */
-    }
-    /* Signo (OCR: printed one line early, on std aux+1) */
-    ldaa_dir(s, AUX);
-    eora_dir(s, SM);
-    staa_dir(s, AUX);
-    cmpa_imm(s, 0x00);
-    if (!br(s, s->z)) {   /* beq SUMA not taken: negative step */
-        ldd_dir(s, HC11_PARB);
-        subd_val(s, rd16(s, AUX + 1), T_SUBD_DIR);
-        std_dir(s, HC11_PARB);
-        (void)br(s, 1);   /* OCR: "SUMA: bra FinAdapta" - label one line early; bra to the clamps */
-    } else {              /* SUMA */
-        ldd_dir(s, HC11_PARB);
-        addd_val(s, rd16(s, AUX + 1), T_ADDD_DIR);
-        std_dir(s, HC11_PARB);
-    }
+    parb_step(s, RFM);
     cpd_val(s, HC11_PARBMIN, T_CPD_IMM);
     if (!br(s, !s->n)) {  /* bpl (OCR: to FinAdapt, which would skip the max check) */
         ++s->cnt.clamp_min;
@@ -711,44 +720,7 @@ long hc11t_sbradapta(hc11t_state *t)
     t_ld3(s, BB, HC11_GAMMA);
     call_mult(s);                /* SalMult = gamma dx e */
     t_ld3(s, AUX, SM);
-    ldd_dir(s, HC11T_DX + 1);    /* SalMult = dx^2 */
-    std_dir(s, AA + 1);
-    std_dir(s, BB + 1);
-    ldaa_imm(s, 0x00);
-    staa_dir(s, AA);
-    staa_dir(s, BB);
-    call_mult(s);
-    /* inc SalMult+1: 1 + dx^2 on the integer byte, as SBRADAPTA */
-    if (s->ram[SM + 1] == 0xFF) ++s->cnt.inc_wrap;
-    s->ram[SM + 1] = (uint8_t)(s->ram[SM + 1] + 1);
-    nz8(s, s->ram[SM + 1]);
-    cyc(s, T_INC_EXT);
-    ldd_dir(s, AUX + 1);
-    ldx_dir(s, SM + 1);
-    if (div88(s, AUX)) {
-        ldd_imm(s, 0xFFFF);
-        std_dir(s, AUX + 1);
-    } else {
-        ldx_dir(s, SM + 1);
-        fdiv(s);
-        xgdx(s);
-        staa_dir(s, AUX + 2);
-        (void)br(s, 1);
-    }
-    ldaa_dir(s, AUX);            /* Signo */
-    eora_dir(s, SM);
-    staa_dir(s, AUX);
-    cmpa_imm(s, 0x00);
-    if (!br(s, s->z)) {
-        ldd_dir(s, HC11_PARB);
-        subd_val(s, rd16(s, AUX + 1), T_SUBD_DIR);
-        std_dir(s, HC11_PARB);
-        (void)br(s, 1);
-    } else {
-        ldd_dir(s, HC11_PARB);
-        addd_val(s, rd16(s, AUX + 1), T_ADDD_DIR);
-        std_dir(s, HC11_PARB);
-    }
+    parb_step(s, HC11T_DX);      /* ParB -/+= gamma dx e/(1 + dx^2), as SBRADAPTA */
     cpd_val(s, rd16(s, HC11T_PMIN), T_CPD_DIR); /* the bounds live in RAM: cpd/ldd direct */
     if (!br(s, !s->n)) {
         ++s->cnt.clamp_min;
